@@ -1,0 +1,93 @@
+"""Typed errors of preshape.
+
+Every error preshape raises on purpose is a :class:`PreshapeError`. Each child also
+inherits the builtin exception a Python user would expect (``ValueError`` for bad
+input, ``OSError`` for output problems), so library callers can catch either.
+
+The CLI maps each class to one line on stderr and to its ``exit_code``; the table of
+exit codes lives here so that the CLI, the README and the tests cannot drift.
+"""
+
+from __future__ import annotations
+
+#: Exit codes of the ``preshape`` command, by meaning.
+EXIT_OK = 0
+EXIT_QUALITY_FAILED = 1
+EXIT_USAGE = 2
+EXIT_INPUT = 3
+EXIT_MESH = 4
+EXIT_EXPRESSION = 5
+EXIT_MAX_ITER = 6
+EXIT_CONVERGENCE = 7
+EXIT_OUTPUT = 8
+EXIT_INTERRUPTED = 130
+
+EXIT_CODES = {
+    EXIT_OK: "success: converged (optimize) or all thresholds hold (quality)",
+    EXIT_QUALITY_FAILED: "quality: a threshold is violated",
+    EXIT_USAGE: "usage error: unknown option, out-of-range number (click)",
+    EXIT_INPUT: "input error: missing, unreadable or unsupported file",
+    EXIT_MESH: "mesh error: no simplices, inverted cells, bad coordinates, unknown tag",
+    EXIT_EXPRESSION: "target error: bad expression, or target not finite and positive",
+    EXIT_MAX_ITER: "optimize: iteration cap hit before a tolerance was reached",
+    EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed)",
+    EXIT_OUTPUT: "output error: cannot write the output file",
+    EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM): last accepted iterate written",
+}
+
+
+class PreshapeError(Exception):
+    """Root of all errors raised by preshape on purpose."""
+
+    exit_code = EXIT_INPUT
+
+
+class InputError(PreshapeError, ValueError):
+    """An input file or option value that cannot be used."""
+
+    exit_code = EXIT_INPUT
+
+
+class MeshError(InputError):
+    """A mesh that can be read but not optimized (no simplices, inverted cells, ...)."""
+
+    exit_code = EXIT_MESH
+
+
+class ExpressionError(InputError):
+    """A target expression that is refused, or a target that is not finite and > 0.
+
+    ``column`` is the 0-based column of the offending character in ``source`` when
+    the error points at one; ``str(error)`` then shows the source with a caret.
+    """
+
+    exit_code = EXIT_EXPRESSION
+
+    def __init__(self, message: str, source: str | None = None, column: int | None = None):
+        self.message = message
+        self.source = source
+        self.column = column
+        super().__init__(message)
+
+    def __str__(self) -> str:
+        if self.source is None or self.column is None:
+            return self.message
+        return f"{self.message} at column {self.column + 1}: {self.source!r}"
+
+    def caret(self) -> str:
+        """Two lines: the source and a caret under the offending column ('' if none)."""
+        if self.source is None or self.column is None:
+            return ""
+        return f"  {self.source}\n  {' ' * self.column}^"
+
+
+class ConvergenceError(PreshapeError, RuntimeError):
+    """The descent cannot continue (no admissible step, non-finite objective)."""
+
+    exit_code = EXIT_CONVERGENCE
+
+
+class OutputError(PreshapeError, OSError):
+    """An output file cannot be written."""
+
+    exit_code = EXIT_OUTPUT
