@@ -1,0 +1,101 @@
+"""The Python API: from a mesh file (or a read mesh) to an optimized mesh file.
+
+``optimize_file`` is what ``preshape optimize`` runs; ``prepare`` builds the tracking
+problem from a :class:`~preshape_cli.mesh_io.MeshFile` and target options.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
+from .errors import InputError, MeshError
+from .mesh_io import MeshFile, VolumeSelection, read_mesh, select_volume_cells, write_mesh
+from .optimize import OptimizeResult, Options, TrackingProblem, run
+
+
+@dataclass
+class Prepared:
+    """A mesh file, its tracked cells and the tracking problem built on them."""
+
+    mesh: MeshFile
+    selection: VolumeSelection
+    problem: TrackingProblem
+
+
+def make_target(mesh: MeshFile, selection: VolumeSelection, target: str | None,
+                target_field: str | None) -> Target:
+    """The target q: an expression (default uniform) or a point-data field of the mesh."""
+    if target is not None and target_field is not None:
+        raise InputError("give either --target or --target-field, not both")
+    if target_field is None:
+        return ExpressionTarget.parse(UNIFORM if target is None else target)
+    if target_field not in mesh.point_data:
+        names = ", ".join(sorted(mesh.point_data)) or "none"
+        raise MeshError(f"point field {target_field!r} does not exist (point fields: {names}),"
+                        " use one of them")
+    values = np.asarray(mesh.point_data[target_field], dtype=float)
+    if values.ndim == 2 and values.shape[1] == 1:
+        values = values[:, 0]
+    if values.shape != (len(mesh.points),):
+        raise MeshError(f"point field {target_field!r} has shape {values.shape}, a target needs"
+                        f" one value per point ({len(mesh.points)}), use a scalar field")
+    if not np.isfinite(values).all():
+        bad = int((~np.isfinite(values)).sum())
+        raise MeshError(f"point field {target_field!r} has {bad} non-finite values,"
+                        " fix the field")
+    return FieldTarget(target_field, values, selection.points, selection.cells)
+
+
+def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None = None,
+            mu: float = 1.0) -> Prepared:
+    """Select the tracked cells of ``mesh`` and build the tracking problem."""
+    selection = select_volume_cells(mesh)
+    q = make_target(mesh, selection, target, target_field)
+    problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu)
+    return Prepared(mesh, selection, problem)
+
+
+def output_fields(prepared: Prepared, result: OptimizeResult
+                  ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
+    """Points in the file's layout, point data and per-block cell data for writing."""
+    mesh, selection = prepared.mesh, prepared.selection
+    points = mesh.points.copy()
+    points[:, : result.points.shape[1]] = result.points
+    point_data = result.point_fields()
+    displacement = point_data["displacement"]
+    if displacement.shape[1] == 2:  # ParaView shows 3-component vectors as vectors
+        point_data["displacement"] = np.column_stack([displacement, np.zeros(len(points))])
+    sizes = [len(block) for _, block in mesh.blocks]
+    cell_data = {name: selection.per_block(values, sizes)
+                 for name, values in result.cell_fields().items()}
+    return points, point_data, cell_data
+
+
+def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = None,
+             target_field: str | None = None, callback=None, **options) -> OptimizeResult:
+    """Optimize a mesh's node positions for the target density.
+
+    Parameters
+    ----------
+    mesh_or_path : a mesh file path or a :class:`MeshFile` from ``read_mesh``.
+    target : expression in x, y, z for q (default uniform), or
+    target_field : name of a point-data field of the mesh to use as q.
+    callback : called with each :class:`IterationRecord`; a truthy return stops.
+    **options : fields of :class:`~preshape_cli.optimize.Options`.
+    """
+    mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
+    opts = Options(**options)
+    prepared = prepare(mesh, target, target_field, mu=opts.mu)
+    result = run(prepared.problem, opts, callback)
+    result.prepared = prepared
+    return result
+
+
+def write_result(path: str | os.PathLike, result: OptimizeResult) -> None:
+    """Write an ``optimize`` result (with its fields) to ``path`` atomically."""
+    points, point_data, cell_data = output_fields(result.prepared, result)
+    write_mesh(path, result.prepared.mesh, points, point_data, cell_data)

@@ -1,0 +1,646 @@
+"""Safe, vectorised target-density expressions in ``x``, ``y``, ``z`` with exact gradients.
+
+A target density ``q(x, y, z)`` is given as text in Python expression syntax, for
+example ``2 + cos(5*2*pi*((x-0.35)**2 + 2*(y-0.4)**2))``. The text is parsed with
+:func:`ast.parse` and every node is checked against a whitelist (numbers, the
+variables ``x``, ``y``, ``z``, the constants ``pi`` and ``e``, the operators
+``+ - * / **``, and calls of the functions in :data:`FUNCTIONS`). Anything else is
+refused with an :class:`~preshape_cli.errors.ExpressionError` that names the
+construct and its column.
+
+The accepted tree is compiled into numpy closures; no user text is ever passed to
+``eval`` or ``exec``. Each closure computes forward-mode dual numbers: the value
+``v`` of shape ``(n,)`` and, when asked, its exact gradient ``dv`` of shape
+``(n, 3)`` with respect to ``(x, y, z)`` by the chain rule. Floating-point warnings
+are silenced during evaluation; callers check finiteness and positivity.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import re
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from preshape_cli.errors import ExpressionError
+
+__all__ = [
+    "CONSTANTS",
+    "FUNCTIONS",
+    "MAX_DEPTH",
+    "MAX_LENGTH",
+    "VARIABLES",
+    "Expression",
+    "Function",
+]
+
+#: Longest accepted source, in characters (checked before parsing).
+MAX_LENGTH = 1000
+#: Deepest accepted nesting of expression nodes in the syntax tree.
+MAX_DEPTH = 50
+#: Named constants usable in expressions.
+CONSTANTS = {"pi": math.pi, "e": math.e}
+#: Variable names, in gradient column order.
+VARIABLES = ("x", "y", "z")
+
+_LN10 = math.log(10.0)
+
+Array = np.ndarray
+#: ``forward(values, gradients)``: argument values ``(n,)`` and gradients ``(n, 3)``
+#: (``None`` when only values are wanted) -> result value and gradient (or ``None``).
+Forward = Callable[[Sequence[Array], Sequence[Array] | None], tuple[Array, Array | None]]
+#: A compiled node: ``evaluate((x, y, z), with_gradient)`` -> ``(v, dv or None)``.
+Evaluator = Callable[[tuple[Array, Array, Array], bool], tuple[Array, Array | None]]
+
+
+@dataclass(frozen=True)
+class Function:
+    """One function allowed in expressions.
+
+    Attributes
+    ----------
+    name : str
+        Canonical (numpy) name.
+    arity : int
+        Number of positional arguments.
+    forward : callable
+        ``forward(values, gradients) -> (value, gradient)``; ``gradients`` and the
+        returned gradient are ``None`` when only values are wanted.
+    """
+
+    name: str
+    arity: int
+    forward: Forward
+
+
+def _unary(name: str, f: Callable[[Array], Array], df: Callable[[Array, Array], Array]) -> Function:
+    """Build a one-argument function from its value ``f(u)`` and derivative ``df(u, f(u))``."""
+
+    def forward(
+        values: Sequence[Array], grads: Sequence[Array] | None
+    ) -> tuple[Array, Array | None]:
+        u = values[0]
+        v = f(u)
+        if grads is None:
+            return v, None
+        return v, df(u, v)[:, None] * grads[0]
+
+    return Function(name, 1, forward)
+
+
+def _arctan2(values: Sequence[Array], grads: Sequence[Array] | None) -> tuple[Array, Array | None]:
+    a, b = values
+    v = np.arctan2(a, b)
+    if grads is None:
+        return v, None
+    da, db = grads
+    r2 = (a * a + b * b)[:, None]
+    return v, (b[:, None] * da - a[:, None] * db) / r2
+
+
+def _select(
+    pick: Callable[[Array, Array], Array], first: Callable[[Array, Array], Array]
+) -> Forward:
+    """Forward rule of minimum/maximum: the gradient of the chosen argument."""
+
+    def forward(
+        values: Sequence[Array], grads: Sequence[Array] | None
+    ) -> tuple[Array, Array | None]:
+        a, b = values
+        v = pick(a, b)
+        if grads is None:
+            return v, None
+        return v, np.where(first(a, b)[:, None], grads[0], grads[1])
+
+    return forward
+
+
+_SIN = _unary("sin", np.sin, lambda u, v: np.cos(u))
+_COS = _unary("cos", np.cos, lambda u, v: -np.sin(u))
+_TAN = _unary("tan", np.tan, lambda u, v: 1.0 + v * v)
+_ARCSIN = _unary("arcsin", np.arcsin, lambda u, v: 1.0 / np.sqrt(1.0 - u * u))
+_ARCCOS = _unary("arccos", np.arccos, lambda u, v: -1.0 / np.sqrt(1.0 - u * u))
+_ARCTAN = _unary("arctan", np.arctan, lambda u, v: 1.0 / (1.0 + u * u))
+_ARCTAN2 = Function("arctan2", 2, _arctan2)
+_SINH = _unary("sinh", np.sinh, lambda u, v: np.cosh(u))
+_COSH = _unary("cosh", np.cosh, lambda u, v: np.sinh(u))
+_TANH = _unary("tanh", np.tanh, lambda u, v: 1.0 - v * v)
+_EXP = _unary("exp", np.exp, lambda u, v: v)
+_LOG = _unary("log", np.log, lambda u, v: 1.0 / u)
+_LOG10 = _unary("log10", np.log10, lambda u, v: 1.0 / (u * _LN10))
+_SQRT = _unary("sqrt", np.sqrt, lambda u, v: 0.5 / v)
+_ABS = _unary("abs", np.abs, lambda u, v: np.sign(u))
+_MINIMUM = Function("minimum", 2, _select(np.minimum, np.less_equal))
+_MAXIMUM = Function("maximum", 2, _select(np.maximum, np.greater_equal))
+
+#: Registry of the functions allowed in expressions, by every accepted name
+#: (aliases such as ``asin`` share the :class:`Function` of ``arcsin``).
+FUNCTIONS: dict[str, Function] = {
+    "sin": _SIN,
+    "cos": _COS,
+    "tan": _TAN,
+    "arcsin": _ARCSIN,
+    "asin": _ARCSIN,
+    "arccos": _ARCCOS,
+    "acos": _ARCCOS,
+    "arctan": _ARCTAN,
+    "atan": _ARCTAN,
+    "arctan2": _ARCTAN2,
+    "atan2": _ARCTAN2,
+    "sinh": _SINH,
+    "cosh": _COSH,
+    "tanh": _TANH,
+    "exp": _EXP,
+    "log": _LOG,
+    "log10": _LOG10,
+    "sqrt": _SQRT,
+    "abs": _ABS,
+    "minimum": _MINIMUM,
+    "min": _MINIMUM,
+    "maximum": _MAXIMUM,
+    "max": _MAXIMUM,
+}
+
+_ALLOWED_NAMES = ", ".join((*VARIABLES, *CONSTANTS))
+_ALLOWED_FUNCTIONS = ", ".join(sorted(FUNCTIONS))
+
+_BINARY_OPERATORS = {
+    ast.Add: "+",
+    ast.Sub: "-",
+    ast.Mult: "*",
+    ast.Div: "/",
+    ast.Pow: "**",
+}
+_OTHER_OPERATORS = {
+    ast.Mod: "%",
+    ast.FloorDiv: "//",
+    ast.MatMult: "@",
+    ast.LShift: "<<",
+    ast.RShift: ">>",
+    ast.BitOr: "|",
+    ast.BitXor: "^",
+    ast.BitAnd: "&",
+    ast.Not: "not",
+    ast.Invert: "~",
+}
+
+#: Refusal messages of whole constructs, by node type.
+_REFUSED = {
+    ast.Attribute: "attribute access is not allowed",
+    ast.Subscript: "subscripts are not allowed",
+    ast.Slice: "slices are not allowed",
+    ast.Lambda: "lambda expressions are not allowed",
+    ast.ListComp: "comprehensions are not allowed",
+    ast.SetComp: "comprehensions are not allowed",
+    ast.DictComp: "comprehensions are not allowed",
+    ast.GeneratorExp: "comprehensions are not allowed",
+    ast.Compare: "comparisons are not allowed",
+    ast.BoolOp: "boolean operators (and, or) are not allowed",
+    ast.IfExp: "conditional expressions (a if b else c) are not allowed",
+    ast.Dict: "dict displays are not allowed",
+    ast.List: "list displays are not allowed",
+    ast.Set: "set displays are not allowed",
+    ast.Tuple: "tuple displays are not allowed",
+    ast.NamedExpr: "assignment expressions (:=) are not allowed",
+    ast.JoinedStr: "f-strings are not allowed",
+    ast.FormattedValue: "f-strings are not allowed",
+    ast.Starred: "starred expressions are not allowed",
+    ast.Await: "await is not allowed",
+    ast.Yield: "yield is not allowed",
+    ast.YieldFrom: "yield is not allowed",
+}
+
+_NEWLINE = re.compile(r"\r\n|\r|\n")
+
+
+class _Locator:
+    """Map parser positions to 0-based character columns of the user's source.
+
+    Parameters
+    ----------
+    source : str
+        The full source as given by the user.
+    shift : int
+        Number of leading whitespace characters removed before parsing; the parser
+        saw ``source[shift:]``.
+    """
+
+    def __init__(self, source: str, shift: int):
+        self.source = source
+        self.shift = shift
+        text = source[shift:]
+        self.starts: list[int] = [0]
+        self.lines: list[str] = []
+        position = 0
+        for match in _NEWLINE.finditer(text):
+            self.lines.append(text[position : match.start()])
+            position = match.end()
+            self.starts.append(position)
+        self.lines.append(text[position:])
+
+    def _column(self, lineno: int | None, characters: int) -> int:
+        index = min(max((lineno or 1) - 1, 0), len(self.lines) - 1)
+        column = self.shift + self.starts[index] + characters
+        return min(max(column, 0), max(len(self.source) - 1, 0))
+
+    def node(self, node: ast.AST) -> int:
+        """Column of an AST node (``col_offset`` counts UTF-8 bytes of its line)."""
+        lineno = getattr(node, "lineno", 1)
+        line = self.lines[min(max(lineno - 1, 0), len(self.lines) - 1)]
+        prefix = line.encode("utf-8", "surrogatepass")[: getattr(node, "col_offset", 0)]
+        return self._column(lineno, len(prefix.decode("utf-8", "ignore")))
+
+    def syntax_error(self, error: SyntaxError) -> int:
+        """Column of a :class:`SyntaxError` (``offset`` is 1-based, in characters)."""
+        if not error.offset:
+            return self._column(len(self.lines), len(self.lines[-1]))
+        return self._column(error.lineno, error.offset - 1)
+
+
+def _depth(tree: ast.Expression) -> tuple[int, ast.AST | None]:
+    """Nesting depth of the expression nodes of ``tree``, and the outermost node too deep.
+
+    The node is the first one found at depth ``MAX_DEPTH + 1`` (``None`` if the depth
+    is within the limit). Iterative, so that deep trees cannot exhaust the stack.
+    """
+    deepest, culprit = 0, None
+    stack: list[tuple[ast.AST, int]] = [(tree.body, 1)]
+    while stack:
+        node, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth == MAX_DEPTH + 1 and culprit is None:
+            culprit = node
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.expr):
+                stack.append((child, depth + 1))
+            else:  # keywords, comprehensions, arguments: look through them
+                stack.append((child, depth))
+    return deepest, culprit
+
+
+def _constant(c: float) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        n = xyz[0].shape[0]
+        return np.full(n, c), (np.zeros((n, 3)) if grad else None)
+
+    return evaluate
+
+
+def _variable(index: int) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        v = xyz[index]
+        if not grad:
+            return v, None
+        dv = np.zeros((v.shape[0], 3))
+        dv[:, index] = 1.0
+        return v, dv
+
+    return evaluate
+
+
+def _add(a: Evaluator, b: Evaluator, sign: float) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        w, dw = b(xyz, grad)
+        if sign > 0:
+            return u + w, (du + dw if grad else None)
+        return u - w, (du - dw if grad else None)
+
+    return evaluate
+
+
+def _multiply(a: Evaluator, b: Evaluator) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        w, dw = b(xyz, grad)
+        if not grad:
+            return u * w, None
+        return u * w, w[:, None] * du + u[:, None] * dw
+
+    return evaluate
+
+
+def _divide(a: Evaluator, b: Evaluator) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        w, dw = b(xyz, grad)
+        v = u / w
+        if not grad:
+            return v, None
+        return v, (du - v[:, None] * dw) / w[:, None]
+
+    return evaluate
+
+
+def _power_constant(a: Evaluator, c: float) -> Evaluator:
+    """``a ** c`` for a constant exponent: no log term, so negative bases work."""
+
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        v = np.power(u, c)
+        if not grad:
+            return v, None
+        if c == 0.0:
+            return v, np.zeros_like(du)
+        return v, (c * np.power(u, c - 1.0))[:, None] * du
+
+    return evaluate
+
+
+def _power(a: Evaluator, b: Evaluator) -> Evaluator:
+    """General ``a ** b``: ``d(u**w) = w u**(w-1) du + log(u) u**w dw``."""
+
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        w, dw = b(xyz, grad)
+        v = np.power(u, w)
+        if not grad:
+            return v, None
+        # Each term only where its operand varies: u**(w-1) or log(u) may be inf/nan
+        # where the term does not matter (e.g. 0**x, (-2)**x).
+        base = np.where(du != 0.0, (w * np.power(u, w - 1.0))[:, None] * du, 0.0)
+        # d(u**w)/dw = u**w log(u) tends to 0 where u**w == 0 (u -> 0+, w > 0).
+        log_term = np.where(v == 0.0, 0.0, np.log(u) * v)
+        exponent = np.where(dw != 0.0, log_term[:, None] * dw, 0.0)
+        return v, base + exponent
+
+    return evaluate
+
+
+def _negate(a: Evaluator) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        u, du = a(xyz, grad)
+        return -u, (-du if grad else None)
+
+    return evaluate
+
+
+def _call(function: Function, arguments: list[Evaluator]) -> Evaluator:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+        pairs = [argument(xyz, grad) for argument in arguments]
+        values = [v for v, _ in pairs]
+        grads = [dv for _, dv in pairs] if grad else None
+        return function.forward(values, grads)
+
+    return evaluate
+
+
+class _Compiler:
+    """Check an AST node by node against the whitelist and compile it to closures."""
+
+    def __init__(self, source: str, locator: _Locator):
+        self.source = source
+        self.locator = locator
+
+    def refuse(self, message: str, node: ast.AST) -> ExpressionError:
+        """The error refusing ``node``, located at its column."""
+        return ExpressionError(message, source=self.source, column=self.locator.node(node))
+
+    def _fold(
+        self, evaluator: Evaluator, *parts: tuple[Evaluator, float | None]
+    ) -> tuple[Evaluator, float | None]:
+        """Fold the node into a constant when all its operands are constants."""
+        if all(c is not None for _, c in parts):
+            with np.errstate(all="ignore"):
+                value = float(evaluator((np.zeros(1), np.zeros(1), np.zeros(1)), False)[0][0])
+            return _constant(value), value
+        return evaluator, None
+
+    def compile(self, node: ast.AST) -> tuple[Evaluator, float | None]:
+        """Compile ``node``; returns the evaluator and its value if it is constant."""
+        if isinstance(node, ast.Constant):
+            return self._number(node)
+        if isinstance(node, ast.Name):
+            return self._name(node)
+        if isinstance(node, ast.BinOp):
+            return self._binary(node)
+        if isinstance(node, ast.UnaryOp):
+            return self._unary(node)
+        if isinstance(node, ast.Call):
+            return self._call(node)
+        raise self.refuse(self._refusal(node), node)
+
+    @staticmethod
+    def _refusal(node: ast.AST) -> str:
+        return _REFUSED.get(type(node), f"{type(node).__name__} is not allowed")
+
+    def _number(self, node: ast.Constant) -> tuple[Evaluator, float | None]:
+        value = node.value
+        if type(value) in (int, float):
+            try:
+                number = float(value)
+            except OverflowError:
+                raise self.refuse("number is too large", node) from None
+            return _constant(number), number
+        if isinstance(value, bool):
+            message = "boolean literals are not allowed"
+        elif isinstance(value, str):
+            message = "string literals are not allowed"
+        elif isinstance(value, bytes):
+            message = "bytes literals are not allowed"
+        elif isinstance(value, complex):
+            message = "complex numbers are not allowed"
+        else:
+            message = f"constant {value!r} is not allowed"
+        raise self.refuse(message, node)
+
+    def _check_dunder(self, name: str, node: ast.AST) -> None:
+        if name.startswith("__") and name.endswith("__"):
+            raise self.refuse(f"dunder name {name!r} is not allowed", node)
+
+    def _name(self, node: ast.Name) -> tuple[Evaluator, float | None]:
+        name = node.id
+        if name in VARIABLES:
+            return _variable(VARIABLES.index(name)), None
+        if name in CONSTANTS:
+            return _constant(CONSTANTS[name]), CONSTANTS[name]
+        self._check_dunder(name, node)
+        if name in FUNCTIONS:
+            raise self.refuse(f"function {name!r} must be called, e.g. {name}(x)", node)
+        raise self.refuse(f"unknown name {name!r}; allowed: {_ALLOWED_NAMES}", node)
+
+    def _operator_refusal(self, node: ast.BinOp | ast.UnaryOp) -> ExpressionError:
+        symbol = _OTHER_OPERATORS.get(type(node.op), type(node.op).__name__)
+        return self.refuse(f"operator {symbol!r} is not allowed; allowed: + - * / **", node)
+
+    def _binary(self, node: ast.BinOp) -> tuple[Evaluator, float | None]:
+        if type(node.op) not in _BINARY_OPERATORS:
+            raise self._operator_refusal(node)
+        left = self.compile(node.left)
+        right = self.compile(node.right)
+        a, b = left[0], right[0]
+        if isinstance(node.op, ast.Add):
+            evaluator = _add(a, b, 1.0)
+        elif isinstance(node.op, ast.Sub):
+            evaluator = _add(a, b, -1.0)
+        elif isinstance(node.op, ast.Mult):
+            evaluator = _multiply(a, b)
+        elif isinstance(node.op, ast.Div):
+            evaluator = _divide(a, b)
+        elif right[1] is not None:
+            evaluator = _power_constant(a, right[1])
+        else:
+            evaluator = _power(a, b)
+        return self._fold(evaluator, left, right)
+
+    def _unary(self, node: ast.UnaryOp) -> tuple[Evaluator, float | None]:
+        if isinstance(node.op, ast.UAdd):
+            return self.compile(node.operand)
+        if not isinstance(node.op, ast.USub):
+            raise self._operator_refusal(node)
+        operand = self.compile(node.operand)
+        return self._fold(_negate(operand[0]), operand)
+
+    def _call(self, node: ast.Call) -> tuple[Evaluator, float | None]:
+        callee = node.func
+        if not isinstance(callee, ast.Name):
+            raise self.refuse(
+                _REFUSED.get(type(callee), "only named functions can be called"), callee
+            )
+        if self.locator.node(callee) != self.locator.node(node):  # "(sin)(x)"
+            raise self.refuse("only named functions can be called", node)
+        name = callee.id
+        self._check_dunder(name, callee)
+        function = FUNCTIONS.get(name)
+        if function is None:
+            raise self.refuse(f"unknown function {name!r}; allowed: {_ALLOWED_FUNCTIONS}", callee)
+        for keyword in node.keywords:
+            raise self.refuse("keyword arguments are not allowed", keyword)
+        for argument in node.args:
+            if isinstance(argument, ast.Starred):
+                raise self.refuse("starred arguments are not allowed", argument)
+        if len(node.args) != function.arity:
+            plural = "argument" if function.arity == 1 else "arguments"
+            raise self.refuse(
+                f"function {name!r} takes {function.arity} {plural}, got {len(node.args)}",
+                node,
+            )
+        arguments = [self.compile(argument) for argument in node.args]
+        evaluator = _call(function, [a for a, _ in arguments])
+        return self._fold(evaluator, *arguments)
+
+
+class Expression:
+    """A parsed, checked target expression in ``x``, ``y``, ``z``.
+
+    Build one with :meth:`parse`; evaluate with :meth:`value` or
+    :meth:`value_and_gradient`.
+
+    Attributes
+    ----------
+    source : str
+        The expression text as given.
+    """
+
+    def __init__(self, source: str, evaluator: Evaluator):
+        self.source = source
+        self._evaluator = evaluator
+
+    @classmethod
+    def parse(cls, source: str) -> Expression:
+        """Parse and check ``source``.
+
+        Parameters
+        ----------
+        source : str
+            Expression text, e.g. ``"1 + 0.5*sin(10*2*pi*x)"``.
+
+        Returns
+        -------
+        Expression
+
+        Raises
+        ------
+        ExpressionError
+            If the text is empty, too long, too deeply nested, not valid syntax, or
+            uses anything outside the whitelist.
+        """
+        if not isinstance(source, str):
+            raise ExpressionError(f"expression must be a string, got {type(source).__name__}")
+        if len(source) > MAX_LENGTH:
+            raise ExpressionError(
+                f"expression is {len(source)} characters long, the limit is {MAX_LENGTH}"
+            )
+        if not source.strip():
+            raise ExpressionError("empty expression")
+        text = source.lstrip()
+        locator = _Locator(source, len(source) - len(text))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                tree = ast.parse(text, mode="eval")
+        except SyntaxError as error:
+            raise ExpressionError(
+                "syntax error", source=source, column=locator.syntax_error(error)
+            ) from None
+        except ValueError:  # e.g. unencodable characters
+            raise ExpressionError("syntax error", source=source, column=0) from None
+        except (RecursionError, MemoryError):
+            raise ExpressionError("expression is too deeply nested to parse") from None
+        depth, culprit = _depth(tree)
+        if culprit is not None:
+            raise ExpressionError(
+                f"expression is nested {depth} levels deep, the limit is {MAX_DEPTH}",
+                source=source,
+                column=locator.node(culprit),
+            )
+        evaluator, _ = _Compiler(source, locator).compile(tree.body)
+        return cls(source, evaluator)
+
+    @staticmethod
+    def _columns(points: np.ndarray) -> tuple[Array, Array, Array]:
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] not in (2, 3):
+            raise ValueError(f"points must have shape (n, 2) or (n, 3), got {points.shape}")
+        x, y = points[:, 0], points[:, 1]
+        z = points[:, 2] if points.shape[1] == 3 else np.zeros(points.shape[0])
+        return x, y, z
+
+    def value(self, points: np.ndarray) -> np.ndarray:
+        """Values of the expression at ``points`` (no gradient is computed).
+
+        Parameters
+        ----------
+        points : numpy.ndarray
+            Shape ``(n, 2)`` or ``(n, 3)``; with 2 columns, ``z = 0``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(n,)``, float64; may contain non-finite entries.
+        """
+        xyz = self._columns(points)
+        with np.errstate(all="ignore"):
+            v, _ = self._evaluator(xyz, False)
+        return np.array(v, dtype=np.float64)
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values and exact gradients (forward mode) of the expression at ``points``.
+
+        Parameters
+        ----------
+        points : numpy.ndarray
+            Shape ``(n, 2)`` or ``(n, 3)``; with 2 columns, ``z = 0``.
+
+        Returns
+        -------
+        value : numpy.ndarray
+            Shape ``(n,)``.
+        gradient : numpy.ndarray
+            Shape ``(n, 3)``: derivatives with respect to ``x``, ``y``, ``z`` (always
+            three columns, also for 2-column points).
+        """
+        xyz = self._columns(points)
+        with np.errstate(all="ignore"):
+            v, dv = self._evaluator(xyz, True)
+        return np.array(v, dtype=np.float64), np.array(dv, dtype=np.float64)
+
+    def __repr__(self) -> str:
+        return self.source
+
+    def __str__(self) -> str:
+        return self.source

@@ -1,0 +1,215 @@
+"""Pure geometric functions on P1 simplices, vectorised over cells.
+
+Shapes: ``points`` is (N, d) with ambient dimension d in {2, 3}; ``cells`` is
+(M, k+1) integer node indices with intrinsic dimension k <= d (k = d: volume cells,
+k = d-1: surface triangles or curve segments). Nothing here loops over cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def edge_vectors(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Edge vectors from vertex 0 of each cell: (M, d, k), column j = x_{j+1} - x_0."""
+    corners = points[cells]  # (M, k+1, d)
+    return np.swapaxes(corners[:, 1:, :] - corners[:, :1, :], 1, 2)
+
+
+def signed_cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Signed k-volumes (M,) of full-dimensional cells (k = d): det(E) / k!."""
+    edges = edge_vectors(points, cells)
+    k = edges.shape[2]
+    if edges.shape[1] != k:
+        raise ValueError("signed volumes need full-dimensional cells (k = d)")
+    if k == 2:
+        det = edges[:, 0, 0] * edges[:, 1, 1] - edges[:, 0, 1] * edges[:, 1, 0]
+    elif k == 3:
+        det = np.einsum("mi,mi->m", edges[:, :, 0], np.cross(edges[:, :, 1], edges[:, :, 2]))
+    else:
+        det = np.linalg.det(edges)
+    return det / math.factorial(k)
+
+
+def cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Unsigned k-volumes (M,): |C| = sqrt(det(E^T E)) / k! (length, area or volume)."""
+    edges = edge_vectors(points, cells)
+    d, k = edges.shape[1:]
+    if d == k:
+        return np.abs(signed_cell_volumes(points, cells))
+    if k == 1:
+        return np.linalg.norm(edges[:, :, 0], axis=1)
+    if k == 2 and d == 3:
+        return 0.5 * np.linalg.norm(np.cross(edges[:, :, 0], edges[:, :, 1]), axis=1)
+    gram = np.einsum("mdi,mdj->mij", edges, edges)
+    return np.sqrt(np.maximum(np.linalg.det(gram), 0.0)) / math.factorial(k)
+
+
+def barycentric_gradients(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Gradients of the barycentric coordinates, (M, k+1, d).
+
+    For k < d these are the tangential gradients on the cell's affine hull:
+    ``grad lambda_{1..k} = E (E^T E)^{-1}`` and ``grad lambda_0 = -sum`` of the others.
+    With them, ``div_Gamma V = sum_a grad lambda_a . V_a`` for a P1 field V, and
+    ``d|C|/dX_a = |C| grad lambda_a`` (the exact first variation of the measure).
+    """
+    edges = edge_vectors(points, cells)
+    gram = np.einsum("mdi,mdj->mij", edges, edges)
+    grads = np.einsum("mdi,mij->mjd", edges, np.linalg.inv(gram))  # (M, k, d)
+    return np.concatenate([-grads.sum(axis=1, keepdims=True), grads], axis=1)
+
+
+def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Unit normals (M, d) of codimension-one cells: triangles in 3D, segments in 2D.
+
+    Orientation follows the vertex order (right-hand rule; for a counter-clockwise
+    closed curve the normal points outwards).
+    """
+    edges = edge_vectors(points, cells)
+    if edges.shape[1:] == (3, 2):
+        normal = np.cross(edges[:, :, 0], edges[:, :, 1])
+    elif edges.shape[1:] == (2, 1):
+        normal = np.stack([edges[:, 1, 0], -edges[:, 0, 0]], axis=1)
+    else:
+        raise ValueError("normals need codimension-one cells")
+    return normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+def facets(cells: np.ndarray) -> np.ndarray:
+    """All facets (M*(k+1), k) of the cells, each facet's vertex indices sorted."""
+    k1 = cells.shape[1]
+    local = np.array([[j for j in range(k1) if j != i] for i in range(k1)])
+    return np.sort(cells[:, local].reshape(-1, k1 - 1), axis=1)
+
+
+def boundary_facets(cells: np.ndarray) -> np.ndarray:
+    """Facets that belong to exactly one cell (the mesh boundary), (F, k), sorted rows."""
+    all_facets = facets(cells)
+    unique, counts = np.unique(all_facets, axis=0, return_counts=True)
+    return unique[counts == 1]
+
+
+def boundary_point_mask(n_points: int, cells: np.ndarray) -> np.ndarray:
+    """Boolean mask (N,): True for nodes on a boundary facet of the cell complex."""
+    mask = np.zeros(n_points, dtype=bool)
+    mask[boundary_facets(cells).ravel()] = True
+    return mask
+
+
+def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Normalised radius ratio k * r_in / r_circ per cell, (M,): 1 for a regular simplex.
+
+    Triangles (in 2D or 3D) and tetrahedra; segments get 1.
+    """
+    k = cells.shape[1] - 1
+    corners = points[cells]
+    if k == 1:
+        return np.ones(len(cells))
+    if k == 2:
+        a = np.linalg.norm(corners[:, 1] - corners[:, 2], axis=1)
+        b = np.linalg.norm(corners[:, 2] - corners[:, 0], axis=1)
+        c = np.linalg.norm(corners[:, 0] - corners[:, 1], axis=1)
+        # 2 r / R = 16 A^2 / (a b c (a + b + c)) with 16 A^2 from Heron's formula.
+        sixteen_area2 = (a + b + c) * (-a + b + c) * (a - b + c) * (a + b - c)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.maximum(sixteen_area2, 0.0) / (a * b * c * (a + b + c))
+        return np.nan_to_num(ratio)
+    if k == 3:
+        volume = np.abs(signed_cell_volumes(points, cells))
+        face_area = cell_volumes(points, facets(cells)).reshape(-1, 4).sum(axis=1)
+        r_in = 3.0 * volume / face_area
+        # Circumradius: R = |a^2 (b x c) + b^2 (c x a) + c^2 (a x b)| / (12 V).
+        e1, e2, e3 = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
+        num = (
+            np.sum(e1**2, axis=1)[:, None] * np.cross(e2, e3)
+            + np.sum(e2**2, axis=1)[:, None] * np.cross(e3, e1)
+            + np.sum(e3**2, axis=1)[:, None] * np.cross(e1, e2)
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_circ = np.linalg.norm(num, axis=1) / (12.0 * volume)
+            ratio = 3.0 * r_in / r_circ
+        return np.nan_to_num(ratio)
+    raise ValueError(f"radius ratio is defined for k = 1, 2, 3, not {k}")
+
+
+def triangle_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Interior angles in degrees of triangles (in 2D or 3D), (M, 3)."""
+    corners = points[cells]
+    angles = []
+    for i in range(3):
+        u = corners[:, (i + 1) % 3] - corners[:, i]
+        v = corners[:, (i + 2) % 3] - corners[:, i]
+        cosine = np.einsum("md,md->m", u, v) / (
+            np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
+        )
+        angles.append(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+    return np.stack(angles, axis=1)
+
+
+def tetra_dihedral_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Dihedral angles in degrees of tetrahedra, (M, 6)."""
+    corners = points[cells]
+    angles = []
+    for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):
+        k, m = (v for v in range(4) if v not in (i, j))
+        axis = corners[:, j] - corners[:, i]
+        axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+        u = corners[:, k] - corners[:, i]
+        v = corners[:, m] - corners[:, i]
+        u = u - np.einsum("md,md->m", u, axis)[:, None] * axis
+        v = v - np.einsum("md,md->m", v, axis)[:, None] * axis
+        cosine = np.einsum("md,md->m", u, v) / (
+            np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
+        )
+        angles.append(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+    return np.stack(angles, axis=1)
+
+
+def cell_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Angles per cell in degrees: triangle angles, or tetrahedron dihedral angles."""
+    k = cells.shape[1] - 1
+    if k == 2:
+        return triangle_angles(points, cells)
+    if k == 3:
+        return tetra_dihedral_angles(points, cells)
+    raise ValueError("angles are defined for triangles and tetrahedra")
+
+
+def orientation_changed(
+    points: np.ndarray, cells: np.ndarray, reference_volumes: np.ndarray, floor: float
+) -> np.ndarray:
+    """Boolean (M,): cells inverted or degenerate relative to their reference.
+
+    A full-dimensional cell is bad when ``signed_volume / reference_signed_volume``
+    is <= ``floor``; a surface or curve cell when its normal turned by more than 90
+    degrees or its measure ratio is <= ``floor`` (``reference_volumes`` then holds the
+    reference normals scaled by the reference measure, (M, d)).
+    """
+    k = cells.shape[1] - 1
+    if k == points.shape[1]:
+        return signed_cell_volumes(points, cells) / reference_volumes <= floor
+    normals = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
+    ref_measure = np.linalg.norm(reference_volumes, axis=1)
+    alignment = np.einsum("md,md->m", normals, reference_volumes) / ref_measure**2
+    return alignment <= floor
+
+
+def quadrature_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Degree-2 quadrature on the reference k-simplex.
+
+    Returns barycentric coordinates (P, k+1) of the points and weights (P,) that sum
+    to 1, so that ``integral over C of h = |C| * sum_p w_p h(x_p)``.
+    """
+    if k == 1:
+        a = 0.5 - 0.5 / math.sqrt(3.0)
+        bary = np.array([[1 - a, a], [a, 1 - a]])
+    elif k == 2:
+        bary = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+    elif k == 3:
+        a, b = 0.5854101966249685, 0.1381966011250105
+        bary = np.full((4, 4), b) + np.eye(4) * (a - b)
+    else:
+        raise ValueError(f"no quadrature rule for k = {k}")
+    return bary, np.full(len(bary), 1.0 / len(bary))

@@ -1,0 +1,53 @@
+"""Armijo backtracking under an inversion-safe check.
+
+Step ``X - t U`` with ``t = t0 * 0.5^j`` for the first j that gives an admissible mesh
+(no inverted or degenerate cell) and sufficient decrease
+``J(X - tU) <= J(X) - sigma t DJ[U]``. Only J is evaluated here: no metric assembly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outcome of one line search: accepted step t (0 if none), J there, trials used."""
+
+    accepted: bool
+    step: float
+    points: np.ndarray
+    value: float
+    trials: int
+
+
+def backtracking(
+    points: np.ndarray,
+    direction: np.ndarray,
+    value: float,
+    slope: float,
+    initial_step: float,
+    objective: Callable[[np.ndarray], float],
+    admissible: Callable[[np.ndarray], bool],
+    sigma: float = 1e-4,
+    shrink: float = 0.5,
+    max_trials: int = 40,
+) -> StepResult:
+    """Search ``t = initial_step * shrink^j`` along ``points - t direction``.
+
+    ``slope`` is DJ[direction] (> 0 for a descent direction). Returns the first
+    admissible trial with sufficient decrease, or ``accepted=False`` after
+    ``max_trials`` trials.
+    """
+    step = initial_step
+    for trial in range(1, max_trials + 1):
+        candidate = points - step * direction
+        if admissible(candidate):
+            new_value = objective(candidate)
+            if np.isfinite(new_value) and new_value <= value - sigma * step * slope:
+                return StepResult(True, step, candidate, new_value, trial)
+        step *= shrink
+    return StepResult(False, 0.0, points, value, max_trials)

@@ -1,0 +1,219 @@
+"""Reading and writing meshes: the only module that imports meshio.
+
+Reading turns every meshio failure into an :class:`InputError` that says what went
+wrong; writing goes to a temporary file in the target's folder that is renamed over
+the target only when complete, so an output is either the old file or the new one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MeshError, OutputError
+
+#: Cell types preshape can track, by intrinsic dimension.
+SIMPLEX_TYPES = {"line": 1, "triangle": 2, "tetra": 3}
+HIGHER_ORDER_SIMPLICES = {"line3", "triangle6", "triangle10", "tetra10", "tetra20"}
+
+
+def supported_extensions() -> list[str]:
+    """File extensions meshio can read, sorted."""
+    import meshio
+
+    return sorted(meshio._helpers.extension_to_filetypes)
+
+
+@dataclass
+class MeshFile:
+    """A mesh as read: points as in the file, cell blocks, data, physical groups."""
+
+    path: Path | None
+    points: np.ndarray  # (N, 2) or (N, 3)
+    blocks: list[tuple[str, np.ndarray]]
+    point_data: dict[str, np.ndarray] = field(default_factory=dict)
+    cell_data: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    cell_sets: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    field_data: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def cell_counts(self) -> dict[str, int]:
+        """Number of cells by type, summed over blocks."""
+        counts: dict[str, int] = {}
+        for cell_type, data in self.blocks:
+            counts[cell_type] = counts.get(cell_type, 0) + len(data)
+        return counts
+
+
+def _mesh_format(path: Path) -> str | None:
+    import meshio
+
+    suffixes = "".join(path.suffixes[-2:]).lower()
+    for ext in (suffixes, path.suffix.lower()):
+        if ext in meshio._helpers.extension_to_filetypes:
+            return meshio._helpers.extension_to_filetypes[ext][0]
+    return None
+
+
+def read_mesh(path: str | os.PathLike) -> MeshFile:
+    """Read any mesh meshio reads; raise InputError with a one-line reason otherwise."""
+    import meshio
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file, check the path")
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, give a mesh file")
+    if _mesh_format(path) is None:
+        raise InputError(f"{path}: unknown mesh format {path.suffix or '(no extension)'!r},"
+                         f" supported: {' '.join(supported_extensions())}")
+    try:
+        with path.open("rb") as handle:
+            empty = not handle.read(1)
+    except OSError as error:
+        raise InputError(f"{path}: cannot be read ({error.strerror}),"
+                         " check its permissions") from None
+    if empty:
+        raise InputError(f"{path}: file is empty, give a mesh file")
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")):
+            warnings.simplefilter("ignore")
+            mesh = meshio.read(path)
+    except Exception as error:  # meshio raises anything from ReadError to IndexError
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise InputError(f"{path}: not a readable {_mesh_format(path)} mesh ({reason[:200]}),"
+                         " check that the file is complete") from None
+    points = np.asarray(mesh.points, dtype=float)
+    if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
+        raise MeshError(f"{path}: mesh has no points with 2 or 3 coordinates")
+    blocks = [(block.type, np.asarray(block.data, dtype=np.int64)) for block in mesh.cells]
+    for cell_type, data in blocks:
+        if len(data) and (data.min() < 0 or data.max() >= len(points)):
+            raise MeshError(f"{path}: {cell_type} cells refer to nodes outside"
+                            f" 0..{len(points) - 1}, the file is corrupt")
+    return MeshFile(
+        path=path,
+        points=points,
+        blocks=blocks,
+        point_data={k: np.asarray(v) for k, v in mesh.point_data.items()},
+        cell_data={k: [np.asarray(a) for a in v] for k, v in mesh.cell_data.items()},
+        cell_sets={k: [np.asarray(a) if a is not None else np.zeros(0, int) for a in v]
+                   for k, v in mesh.cell_sets.items()},
+        field_data={k: np.asarray(v) for k, v in mesh.field_data.items()},
+    )
+
+
+def write_mesh(
+    path: str | os.PathLike,
+    mesh: MeshFile,
+    points: np.ndarray,
+    point_data: dict[str, np.ndarray],
+    cell_data: dict[str, list[np.ndarray]],
+) -> None:
+    """Write ``mesh`` with new ``points`` and extra fields to ``path``, atomically.
+
+    ``cell_data`` maps a name to one array per block of ``mesh.blocks``. Input fields
+    are kept unless overridden. The file appears complete or not at all.
+    """
+    import meshio
+
+    path = Path(path)
+    file_format = _mesh_format(path)
+    if file_format is None:
+        raise OutputError(f"{path}: unknown output format {path.suffix or '(no extension)'!r},"
+                          f" supported: {' '.join(supported_extensions())}")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise OutputError(f"{path}: folder {folder} does not exist, create it first")
+    data = {**mesh.point_data, **point_data}
+    cells_data = {**{k: v for k, v in mesh.cell_data.items() if k not in cell_data}, **cell_data}
+    if file_format.startswith("gmsh"):
+        # meshio's gmsh writer needs physical/geometrical tags on every block.
+        for key in ("gmsh:physical", "gmsh:geometrical"):
+            if key not in cells_data:
+                cells_data[key] = [np.zeros(len(b), dtype=int) for _, b in mesh.blocks]
+    out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
+                      field_data=mesh.field_data)
+    tmp = folder / f".{path.name}.preshape-{os.getpid()}.tmp{''.join(path.suffixes[-2:])}"
+    kwargs = {"data_format": "XML"} if file_format == "xdmf" else {}
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")):
+            warnings.simplefilter("ignore")
+            meshio.write(tmp, out, file_format=file_format, **kwargs)
+        os.replace(tmp, path)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot be written ({error.strerror or error}),"
+                          " check the folder's permissions and free space") from None
+    except Exception as error:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
+                          " try another output format such as .vtu") from None
+
+
+@dataclass
+class VolumeSelection:
+    """The tracked top-dimensional simplices of a mesh file.
+
+    points : (N, d) coordinates used for the computation (d = 2 for planar meshes).
+    cells : (M, d+1) the concatenated tracked blocks.
+    block_rows : for each block of the file, the slice of ``cells`` it holds, or None.
+    """
+
+    points: np.ndarray
+    cells: np.ndarray
+    block_rows: list[slice | None]
+
+    def per_block(self, values: np.ndarray, n_blocks_cells: list[int]) -> list[np.ndarray]:
+        """Spread per-tracked-cell values (M, ...) to one array per file block (NaN elsewhere)."""
+        out = []
+        for rows, n in zip(self.block_rows, n_blocks_cells):
+            if rows is None:
+                out.append(np.full((n, *values.shape[1:]), np.nan))
+            else:
+                out.append(values[rows])
+        return out
+
+
+def select_volume_cells(mesh: MeshFile) -> VolumeSelection:
+    """Pick the cells to track: tetrahedra of a 3D mesh, or triangles of a planar mesh."""
+    counts = mesh.cell_counts()
+    higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
+    simplex = {t: n for t, n in counts.items() if t in SIMPLEX_TYPES and n > 0}
+    where = f"{mesh.path}: " if mesh.path else ""
+    if not simplex:
+        found = ", ".join(f"{n} {t}" for t, n in counts.items()) or "no cells"
+        hint = (f" (quadratic {', '.join(higher)}: convert to linear cells first)" if higher
+                else "")
+        raise MeshError(f"{where}mesh has no linear simplices ({found}){hint},"
+                        " preshape tracks triangles and tetrahedra")
+    top = max(simplex, key=SIMPLEX_TYPES.get)
+    points = mesh.points
+    if top == "tetra":
+        if points.shape[1] != 3:
+            raise MeshError(f"{where}tetrahedra need 3 coordinates per point")
+    elif top == "triangle":
+        if points.shape[1] == 3:
+            z = points[:, 2]
+            if np.ptp(z) > 1e-12 * max(np.ptp(points[:, :2]), 1.0):
+                raise MeshError(f"{where}triangles are not planar (z spans {np.ptp(z):.3g}),"
+                                " surface tracking needs --surface")
+            points = points[:, :2]
+    else:
+        raise MeshError(f"{where}mesh has only line cells ({counts['line']}),"
+                        " curve tracking needs --surface")
+    rows: list[slice | None] = []
+    chunks = []
+    start = 0
+    for cell_type, data in mesh.blocks:
+        if cell_type == top and len(data):
+            rows.append(slice(start, start + len(data)))
+            chunks.append(data)
+            start += len(data)
+        else:
+            rows.append(None)
+    return VolumeSelection(np.ascontiguousarray(points, dtype=float), np.concatenate(chunks), rows)

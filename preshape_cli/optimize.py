@@ -1,0 +1,347 @@
+"""The descent driver: pre-shape gradient descent with a backtracking line search.
+
+Each iteration (paper, ``Section_NumericsGeneral``):
+
+1. J and its nodal derivative b at the iterate X_i (tangential part on surfaces);
+2. the gradient representation U_i: ``(alpha_LE K_mu + alpha_L2 M) U = b`` with U = 0
+   on the fixed nodes (``Eq_LinElasMetric``);
+3. the step ``X_{i+1} = X_i - t U_i`` by Armijo backtracking, never accepting an
+   inverted or degenerate cell.
+
+Record i describes the iterate X_i: J(X_i), ||U_i||_L2 and the step that led to it.
+The loop has distinct exits (``StopReason``). It never prints and never exits: it
+raises typed errors and calls ``callback(record)`` once per iteration; a truthy return
+value asks it to stop after that iteration.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .assembly import MetricAssembler
+from .density import Target, check_target_on_mesh, initial_density
+from .errors import ConvergenceError, MeshError
+from .geometry import boundary_point_mask, orientation_changed, radius_ratio, signed_cell_volumes
+from .linesearch import backtracking
+from .objective import DensityTracking, Objective
+from .solvers import choose_solver
+
+
+class StopReason:
+    """Why the descent stopped; the values are what logs and summaries show."""
+
+    GTOL = "gtol"  # ||U_i|| / ||U_0|| <= gtol
+    FTOL = "ftol"  # relative decrease of J below ftol
+    STATIONARY = "stationary"  # U_0 is zero: already optimal
+    MAX_ITER = "max_iter"
+    LINE_SEARCH = "line_search_failed"
+    INTERRUPTED = "interrupted"
+
+    CONVERGED = frozenset({GTOL, FTOL, STATIONARY})
+
+
+STEP_RULES = ("adaptive", "paper")
+METHODS = ("lbfgs", "gradient")
+#: ftol compares J with its value this many iterations back (per-iteration average).
+FTOL_WINDOW = 5
+
+
+@dataclass(frozen=True)
+class Options:
+    """Parameters of the descent; defaults are preshape's, ``paper()`` the paper's."""
+
+    alpha_le: float = 0.02
+    alpha_l2: float = 1.0
+    mu: float = 1.0
+    step: float = 0.01
+    step_rule: str = "adaptive"
+    step_growth: float = 2.0
+    gtol: float = 1e-3
+    ftol: float = 2e-3
+    max_iter: int = 100
+    armijo: float = 1e-4
+    max_trials: int = 40
+    volume_floor: float = 1e-3
+    solver: str = "auto"
+    method: str = "lbfgs"
+    memory: int = 10
+
+    def __post_init__(self) -> None:
+        if self.step_rule not in STEP_RULES:
+            raise ValueError(f"step_rule must be one of {STEP_RULES}, not {self.step_rule!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
+
+
+@dataclass
+class IterationRecord:
+    """One line of the log: the state of iterate ``iteration``."""
+
+    iteration: int
+    J: float
+    grad_norm: float
+    step: float
+    line_search_trials: int
+    density_error_max: float
+    density_error_p99: float
+    min_quality: float
+    inverted_cells: int
+    seconds: float
+    assembly_seconds: float = 0.0
+    solve_seconds: float = 0.0
+    line_search_seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+LOG_FIELDS = tuple(IterationRecord.__dataclass_fields__)
+
+
+@dataclass
+class TrackingProblem:
+    """What the descent needs, independent of where the mesh came from.
+
+    points0 : (N, d) the input mesh X0 (the model manifold).
+    tracked_cells : (M, k+1) cells on which the density is tracked.
+    metric_cells : (Mh, d+1) hold-all cells on which the metric lives.
+    fixed : (N,) bool, nodes with zero displacement.
+    mu : (Mh,) Lamé parameter per metric cell.
+    target : the un-normalised target q.
+    """
+
+    points0: np.ndarray
+    tracked_cells: np.ndarray
+    metric_cells: np.ndarray
+    fixed: np.ndarray
+    mu: np.ndarray
+    target: Target
+    density: DensityTracking = field(init=False)
+
+    def __post_init__(self) -> None:
+        g = initial_density(self.points0, self.tracked_cells)
+        self.density = DensityTracking(self.points0, self.tracked_cells, g, self.target)
+        self.reference_volumes = signed_cell_volumes(self.points0, self.metric_cells)
+
+    @classmethod
+    def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0):
+        """A volume mesh (triangles in 2D, tetrahedra in 3D) with its boundary fixed."""
+        check_input_cells(points0, cells)
+        check_target_on_mesh(target, points0, cells)
+        fixed = boundary_point_mask(len(points0), cells)
+        return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target)
+
+    def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
+        """Cells inverted or shrunk to <= floor of their input volume."""
+        return int(orientation_changed(points, self.metric_cells, self.reference_volumes,
+                                       floor).sum())
+
+    def density_errors(self, points: np.ndarray) -> np.ndarray:
+        """|density_ratio - 1| per tracked cell."""
+        return np.abs(self.density.cell_density_ratio(points) - 1.0)
+
+
+def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
+    """Refuse inverted or zero-volume cells in the input, counted and named."""
+    if not np.isfinite(points).all():
+        bad = int((~np.isfinite(points).all(axis=1)).sum())
+        raise MeshError(f"mesh has {plural(bad, 'node')} with NaN or infinite coordinates,"
+                        " fix the coordinates")
+    volumes = signed_cell_volumes(points, cells)
+    scale = np.max(np.abs(volumes)) if len(volumes) else 0.0
+    zero = np.abs(volumes) <= 1e-14 * scale
+    negative = (volumes < 0) & ~zero
+    positive = (volumes > 0) & ~zero
+    if zero.any():
+        raise MeshError(f"mesh has {plural(int(zero.sum()), 'zero-volume cell')}"
+                        f" (first: cell {int(np.flatnonzero(zero)[0])}), remove or repair them")
+    if negative.any() and positive.any():
+        minority = negative if negative.sum() <= positive.sum() else positive
+        raise MeshError(f"mesh has {plural(int(minority.sum()), 'inverted cell')}"
+                        f" (first: cell {int(np.flatnonzero(minority)[0])}),"
+                        " repair the mesh first")
+
+
+def plural(count: int, noun: str) -> str:
+    """'1 cell', '2 cells'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
+@dataclass
+class OptimizeResult:
+    """The outcome of a descent: final points, the per-iteration history, why it stopped."""
+
+    points: np.ndarray
+    history: list[IterationRecord]
+    stop_reason: str
+    problem: TrackingProblem
+
+    @property
+    def converged(self) -> bool:
+        return self.stop_reason in StopReason.CONVERGED
+
+    @property
+    def iterations(self) -> int:
+        return self.history[-1].iteration
+
+    @property
+    def J0(self) -> float:
+        return self.history[0].J
+
+    @property
+    def J(self) -> float:
+        return self.history[-1].J
+
+    def cell_fields(self) -> dict[str, np.ndarray]:
+        """Per tracked cell: ``density_ratio`` (1 is perfect) and ``radius_ratio``."""
+        p = self.problem
+        return {
+            "density_ratio": p.density.cell_density_ratio(self.points),
+            "radius_ratio": radius_ratio(self.points, p.tracked_cells),
+        }
+
+    def point_fields(self) -> dict[str, np.ndarray]:
+        """Per node: ``g``, ``target``, ``density`` and ``displacement`` (N, d)."""
+        p = self.problem
+        fields = {"g": p.density.g, **p.density.node_fields(self.points)}
+        fields["displacement"] = self.points - p.points0
+        return fields
+
+
+def run(
+    problem: TrackingProblem,
+    options: Options = Options(),
+    callback: Callable[[IterationRecord], object] | None = None,
+) -> OptimizeResult:
+    """Run the descent on ``problem``; see the module docstring."""
+    start = time.perf_counter()
+    points = problem.points0.copy()
+    n, d = points.shape
+    objective = Objective([(1.0, problem.density)])
+    assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
+    solve = choose_solver(options.solver, len(assembler.free_dofs), d)
+
+    def admissible(candidate: np.ndarray) -> bool:
+        return problem.count_bad_cells(candidate, options.volume_floor) == 0
+
+    history: list[IterationRecord] = []
+    value, gradient = objective.value_and_gradient(points)
+    step, trials, line_seconds = 0.0, 0, 0.0
+    norm0 = None
+    guess = None
+    next_step = options.step
+    memory = LbfgsMemory(options.memory)
+    iteration = 0
+    while True:
+        if not np.isfinite(value):
+            raise ConvergenceError(f"objective is not finite at iteration {iteration}")
+        t0 = time.perf_counter()
+        matrix, mass = assembler.assemble(points, problem.mu, options.alpha_le, options.alpha_l2)
+        t1 = time.perf_counter()
+        rhs = assembler.restrict(gradient)
+        reduced = solve(matrix, rhs, guess) if rhs.any() else np.zeros_like(rhs)
+        guess = reduced
+        t2 = time.perf_counter()
+        grad_norm = float(np.sqrt(max(reduced @ (mass @ reduced), 0.0)))
+        errors = problem.density_errors(points)
+        record = IterationRecord(
+            iteration=iteration,
+            J=value,
+            grad_norm=grad_norm,
+            step=step,
+            line_search_trials=trials,
+            density_error_max=float(errors.max()),
+            density_error_p99=float(np.percentile(errors, 99)),
+            min_quality=float(radius_ratio(points, problem.tracked_cells).min()),
+            inverted_cells=problem.count_bad_cells(points, 0.0),
+            seconds=time.perf_counter() - start,
+            assembly_seconds=t1 - t0,
+            solve_seconds=t2 - t1,
+            line_search_seconds=line_seconds,
+        )
+        history.append(record)
+        stop_requested = bool(callback(record)) if callback is not None else False
+
+        if norm0 is None:
+            norm0 = grad_norm
+            if grad_norm == 0.0:
+                return OptimizeResult(points, history, StopReason.STATIONARY, problem)
+        elif grad_norm <= options.gtol * norm0:
+            return OptimizeResult(points, history, StopReason.GTOL, problem)
+        elif (len(history) > FTOL_WINDOW
+              and history[-1 - FTOL_WINDOW].J - value
+              <= FTOL_WINDOW * options.ftol * history[-1 - FTOL_WINDOW].J):
+            return OptimizeResult(points, history, StopReason.FTOL, problem)
+        if stop_requested:
+            return OptimizeResult(points, history, StopReason.INTERRUPTED, problem)
+        if iteration >= options.max_iter:
+            return OptimizeResult(points, history, StopReason.MAX_ITER, problem)
+
+        if options.method == "lbfgs":
+            search = memory.direction(rhs, reduced)
+        else:
+            search = reduced
+        slope = float(rhs @ search)
+        initial = 1.0 if options.method == "lbfgs" and memory.pairs else next_step
+        t3 = time.perf_counter()
+        result = backtracking(points, assembler.extend(search, n), value, slope, initial,
+                              objective.value, admissible, sigma=options.armijo,
+                              max_trials=options.max_trials)
+        line_seconds = time.perf_counter() - t3
+        if not result.accepted:
+            return OptimizeResult(points, history, StopReason.LINE_SEARCH, problem)
+        points, step, trials = result.points, result.step, result.trials
+        if options.step_rule == "adaptive":
+            next_step = step * options.step_growth
+        value, gradient = objective.value_and_gradient(points)
+        memory.push(-step * search, assembler.restrict(gradient) - rhs)
+        iteration += 1
+
+
+class LbfgsMemory:
+    """Limited-memory BFGS with the metric as initial inverse Hessian.
+
+    Stores pairs ``s = X_{i+1} - X_i`` and ``y = b_{i+1} - b_i`` (reduced dofs, b the
+    derivative). ``H0 q = gamma A^{-1} q``; since ``A^{-1} b_i = U_i`` is known, the
+    first loop's ``A^{-1} y_j`` is taken as ``U_{j+1} - U_j`` (exact for a fixed metric),
+    so a direction costs no extra solve. Pairs violating ``s.y > 0`` are skipped;
+    a non-descent result falls back to the metric gradient U.
+    """
+
+    def __init__(self, size: int):
+        self.size = size
+        self.pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._last_u: np.ndarray | None = None
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None
+
+    def push(self, s: np.ndarray, y: np.ndarray) -> None:
+        self._pending = (s, y)
+
+    def direction(self, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The search direction d (descent: b.d > 0) from derivative b and U = A^{-1} b."""
+        if self._pending is not None and self._last_u is not None:
+            s, y = self._pending
+            z = u - self._last_u
+            if s @ y > 1e-12 * np.linalg.norm(s) * np.linalg.norm(y) and y @ z > 0:
+                self.pairs = [*self.pairs[-(self.size - 1):], (s, y, z)] if self.size else []
+        self._pending, self._last_u = None, u
+        if not self.pairs:
+            return u
+        alphas = []
+        correction = np.zeros_like(u)
+        q = b.copy()
+        for s, y, z in reversed(self.pairs):
+            alpha = (s @ q) / (s @ y)
+            alphas.append(alpha)
+            q -= alpha * y
+            correction -= alpha * z
+        s, y, z = self.pairs[-1]
+        r = (s @ y) / (y @ z) * (u + correction)
+        for (s, y, _), alpha in zip(self.pairs, reversed(alphas)):
+            beta = (y @ r) / (s @ y)
+            r += (alpha - beta) * s
+        return r if b @ r > 0 else u
