@@ -13,7 +13,7 @@ import numpy as np
 
 from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
 from .errors import InputError, MeshError
-from .mesh_io import MeshFile, VolumeSelection, read_mesh, select_volume_cells, write_mesh
+from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
 from .optimize import OptimizeResult, Options, TrackingProblem, run
 
 
@@ -22,11 +22,11 @@ class Prepared:
     """A mesh file, its tracked cells and the tracking problem built on them."""
 
     mesh: MeshFile
-    selection: VolumeSelection
+    selection: Selection
     problem: TrackingProblem
 
 
-def make_target(mesh: MeshFile, selection: VolumeSelection, target: str | None,
+def make_target(mesh: MeshFile, selection: Selection, target: str | None,
                 target_field: str | None) -> Target:
     """The target q: an expression (default uniform) or a point-data field of the mesh."""
     if target is not None and target_field is not None:
@@ -51,11 +51,32 @@ def make_target(mesh: MeshFile, selection: VolumeSelection, target: str | None,
 
 
 def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None = None,
-            mu: float = 1.0) -> Prepared:
-    """Select the tracked cells of ``mesh`` and build the tracking problem."""
-    selection = select_volume_cells(mesh)
+            surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
+            mu_min: float = 5.0, component: str = "tangential",
+            projection: str | None = None, geometry: str | os.PathLike | None = None
+            ) -> Prepared:
+    """Select the tracked cells of ``mesh`` and build the tracking problem.
+
+    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    """
+    selection = select_cells(mesh, surface)
     q = make_target(mesh, selection, target, target_field)
-    problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu)
+    if not selection.is_surface:
+        problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu)
+        return Prepared(mesh, selection, problem)
+    if projection is None:
+        projection = "cad" if geometry is not None else "mesh"
+    projector = None
+    if projection == "cad":
+        if geometry is None:
+            raise InputError("--projection cad needs --geometry FILE (.geo, .step, .brep, .msh)")
+        from .gmsh_tools import CadProjector
+
+        projector = CadProjector(geometry, selection.points.shape[1])
+    problem = TrackingProblem.surface(
+        selection.points, selection.cells, q, holdall=selection.holdall, mu=mu,
+        mu_max=mu_max, mu_min=mu_min, component=component, projection=projection,
+        projector=projector)
     return Prepared(mesh, selection, problem)
 
 
@@ -76,7 +97,10 @@ def output_fields(prepared: Prepared, result: OptimizeResult
 
 
 def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = None,
-             target_field: str | None = None, callback=None, **options) -> OptimizeResult:
+             target_field: str | None = None, surface: str | None = None,
+             component: str = "tangential", projection: str | None = None,
+             geometry: str | os.PathLike | None = None, mu_max: float = 30.0,
+             mu_min: float = 5.0, callback=None, **options) -> OptimizeResult:
     """Optimize a mesh's node positions for the target density.
 
     Parameters
@@ -84,12 +108,20 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     mesh_or_path : a mesh file path or a :class:`MeshFile` from ``read_mesh``.
     target : expression in x, y, z for q (default uniform), or
     target_field : name of a point-data field of the mesh to use as q.
+    surface : physical group name/number or ``FIELD:VALUE`` tag of a surface (3D) or
+        curve (2D) to track inside the hold-all mesh.
+    component : ``tangential`` (default, keeps the shape), ``full`` or ``normal``.
+    projection : ``mesh``, ``cad`` or ``none``: where tracked nodes are put back.
+    geometry : CAD file for ``projection="cad"``.
+    mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **options : fields of :class:`~preshape_cli.optimize.Options`.
     """
     mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
     opts = Options(**options)
-    prepared = prepare(mesh, target, target_field, mu=opts.mu)
+    prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
+                       mu_max=mu_max, mu_min=mu_min, component=component,
+                       projection=projection, geometry=geometry)
     result = run(prepared.problem, opts, callback)
     result.prepared = prepared
     return result

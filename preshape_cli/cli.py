@@ -7,8 +7,14 @@ Every :class:`~preshape_cli.errors.PreshapeError` becomes one line on stderr,
 
 from __future__ import annotations
 
-import json
 import os
+
+# The work is sparse and memory-bound: BLAS threads only contend (measured: a 12k-long
+# dot product is 7x slower with threads on a loaded 2-core machine). Users can override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import json
 import signal
 import sys
 import time
@@ -146,6 +152,22 @@ D = _options_defaults()
 @click.option("--target", metavar="EXPR",
               help="Target node density q(x, y, z), normalised on the mesh [default: 1].")
 @click.option("--target-field", metavar="NAME", help="Use point field NAME of IN as q.")
+@click.option("--surface", metavar="NAME",
+              help="Track this surface (3D) or curve (2D): a physical group name or number,"
+                   " or FIELD:VALUE of a cell-data tag; the rest of the mesh is the hold-all.")
+@click.option("--component", type=click.Choice(["tangential", "full", "normal"]),
+              default="tangential", show_default=True,
+              help="Surfaces: tangential keeps the shape; full distorts it; normal alone is a"
+                   " minimal-surface (Plateau) flow.")
+@click.option("--projection", type=click.Choice(["mesh", "cad", "none"]),
+              help="Surfaces: put tracked nodes back onto the input triangulation (mesh), the"
+                   " --geometry (cad), or nowhere [default: cad with --geometry, else mesh].")
+@click.option("--geometry", type=click.Path(path_type=Path), metavar="FILE",
+              help="CAD geometry of the surface (.geo, .step, .brep, .msh with its model).")
+@click.option("--mu-max", type=click.FloatRange(min=0.0, min_open=True), default=30.0,
+              show_default=True, help="Hold-all: Lamé parameter on the tracked surface.")
+@click.option("--mu-min", type=click.FloatRange(min=0.0, min_open=True), default=5.0,
+              show_default=True, help="Hold-all: Lamé parameter on the outer boundary.")
 @click.option("--alpha-le", type=click.FloatRange(min=0.0, min_open=True), default=D.alpha_le,
               show_default=True, help="Weight of the elasticity term of the metric.")
 @click.option("--alpha-l2", type=click.FloatRange(min=0.0, min_open=True), default=D.alpha_l2,
@@ -174,7 +196,8 @@ D = _options_defaults()
 @click.option("-q", "--quiet", is_flag=True, help="No per-iteration output.")
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the same file as IN.")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def optimize(inputs, output, target, target_field, alpha_le, alpha_l2, mu, step, step_rule,
+def optimize(inputs, output, target, target_field, surface, component, projection, geometry,
+             mu_max, mu_min, alpha_le, alpha_l2, mu, step, step_rule,
              method, gtol, ftol, max_iter, solver, log_path, as_json, quiet, in_place, debug):
     """Relocate the nodes of IN to the target density and write OUT.
 
@@ -184,7 +207,10 @@ def optimize(inputs, output, target, target_field, alpha_le, alpha_l2, mu, step,
     """
     try:
         summary, code = _optimize_one(
-            inputs, output, target=target, target_field=target_field, quiet=quiet,
+            inputs, output, quiet=quiet,
+            problem=dict(target=target, target_field=target_field, surface=surface,
+                         component=component, projection=projection, geometry=geometry,
+                         mu_max=mu_max, mu_min=mu_min),
             in_place=in_place, log_path=log_path,
             options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
                          step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
@@ -194,7 +220,8 @@ def optimize(inputs, output, target, target_field, alpha_le, alpha_l2, mu, step,
     except MemoryError as error:
         fail(InputError(f"out of memory ({error}), use a smaller mesh"), debug)
     if as_json:
-        click.echo(json.dumps(summary))
+        click.echo(json.dumps({k: (None if isinstance(v, float) and v != v else v)
+                               for k, v in summary.items()}))
     sys.exit(code)
 
 
@@ -205,8 +232,8 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def _optimize_one(inputs: Path, output: Path, *, target, target_field, quiet, in_place,
-                  log_path, options) -> tuple[dict, int]:
+def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_path,
+                  options) -> tuple[dict, int]:
     from .api import optimize as api_optimize
     from .api import write_result
     from .mesh_io import read_mesh
@@ -228,8 +255,7 @@ def _optimize_one(inputs: Path, output: Path, *, target, target_field, quiet, in
                 display.update(record)
                 return flag["stop"]
 
-            result = api_optimize(mesh, target=target, target_field=target_field,
-                                  callback=callback, **options)
+            result = api_optimize(mesh, callback=callback, **problem, **options)
     finally:
         if log is not None:
             log.close()
@@ -255,6 +281,8 @@ def _optimize_one(inputs: Path, output: Path, *, target, target_field, quiet, in
         "min_quality_before": result.history[0].min_quality,
         "min_quality_after": float(quality.min()),
         "inverted_cells": result.history[-1].inverted_cells,
+        "shape_deviation": result.history[-1].shape_deviation,
+        "volume_change": result.history[-1].volume_change,
         "seconds": time.perf_counter() - start,
     }
     if not quiet:
@@ -264,6 +292,210 @@ def _optimize_one(inputs: Path, output: Path, *, target, target_field, quiet, in
         click.echo("preshape: interrupted, wrote the last accepted iterate", err=True)
     return summary, STOP_EXIT[result.stop_reason]
 
+
+# --------------------------------------------------------------------- inspecting meshes
+
+
+def _print_rows(rows: list[tuple[str, str]], title: str | None = None) -> None:
+    """Label/value rows: a rich table on a TTY, aligned plain text on a pipe."""
+    if sys.stdout.isatty():
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=title, show_header=False, title_justify="left")
+        table.add_column(style="bold")
+        table.add_column()
+        for label, text in rows:
+            table.add_row(label, text)
+        Console().print(table)
+    else:
+        from .quality import aligned_text
+
+        if title:
+            click.echo(title)
+        click.echo(aligned_text(rows))
+
+
+@main.command()
+@click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def info(mesh_path, as_json, debug):
+    """Show what MESH holds: points, cells, bounding box, physical groups, fields, quality."""
+    from .mesh_io import read_mesh
+    from .quality import info_rows, mesh_info
+
+    try:
+        summary = mesh_info(read_mesh(mesh_path))
+    except PreshapeError as error:
+        fail(error, debug)
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        _print_rows(info_rows(summary))
+    sys.exit(EXIT_OK)
+
+
+@main.command()
+@click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
+@click.option("--min-angle", type=click.FloatRange(0.0, 180.0), metavar="DEG",
+              help="Fail when the smallest angle (dihedral angle for tetrahedra) is below DEG.")
+@click.option("--min-radius-ratio", type=click.FloatRange(0.0, 1.0), metavar="R",
+              help="Fail when the smallest radius ratio (1 = regular) is below R.")
+@click.option("--max-density-error", type=click.FloatRange(min=0.0), metavar="E",
+              help="Fail when the 99th percentile of |density ratio - 1| against --target"
+                   " is above E.")
+@click.option("--target", metavar="EXPR",
+              help="Target density q(x, y, z) that --max-density-error compares with.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the report, thresholds and verdict as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, as_json,
+            debug):
+    """Report the shape quality of MESH and check thresholds (exit 1 if one fails).
+
+    Histograms of radius ratio and angles, min and percentiles per metric, then
+    PASS/FAIL per threshold. The density error compares the node density of MESH as
+    it is (preshape's g) with the target normalised on MESH, cell by cell.
+    """
+    from .errors import EXIT_QUALITY_FAILED, MeshError
+    from .mesh_io import read_mesh
+    from .quality import (
+        check_thresholds,
+        density_error,
+        quality_cells,
+        quality_report,
+        quality_rows,
+        text_histogram,
+    )
+
+    if max_density_error is not None and target is None:
+        raise click.UsageError("--max-density-error needs --target EXPR",
+                               ctx=click.get_current_context())
+    try:
+        mesh = read_mesh(mesh_path)
+        selected = quality_cells(mesh)
+        if selected is None:
+            found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
+            raise MeshError(f"{mesh_path}: mesh has no triangles or tetrahedra ({found}),"
+                            " quality needs them")
+        report = quality_report(*selected)
+        density = density_error(*selected, target) if target is not None else None
+        checks = check_thresholds(report, min_angle=min_angle,
+                                  min_radius_ratio=min_radius_ratio,
+                                  max_density_error=max_density_error, density=density)
+    except PreshapeError as error:
+        fail(error, debug)
+    passed = all(check["passed"] for check in checks)
+    if as_json:
+        out = {"path": str(mesh_path), **report}
+        if density is not None:
+            out["density"] = density
+        click.echo(json.dumps({**out, "thresholds": checks, "passed": passed}))
+    else:
+        kind = report["angle"]["kind"]
+        lines = [f"{mesh_path}: {report['cells']} {report['cell_type']} cells", "",
+                 "radius ratio (1 = regular)",
+                 text_histogram(report["histograms"]["radius_ratio"], fmt="{:.1f}"), "",
+                 f"{kind}s (degrees)",
+                 text_histogram(report["histograms"]["angle"], fmt="{:.0f}"), ""]
+        click.echo("\n".join(lines))
+        rows = quality_rows(report)[1:]
+        if density is not None:
+            ratio = density["ratio"]
+            rows.append(("density ratio", "  ".join(
+                f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in ratio.items())))
+            rows.append(("density error", f"p99 {density['error_p99']:.4g}"
+                                          f"  max {density['error_max']:.4g}"
+                                          f"  (|ratio - 1| against {target})"))
+        _print_rows(rows)
+        click.echo("")
+        if not checks:
+            click.echo("thresholds: none given (--min-angle, --min-radius-ratio,"
+                       " --max-density-error)")
+        for check in checks:
+            value = "n/a" if check["value"] is None else f"{check['value']:.4g}"
+            click.echo(f"{'PASS' if check['passed'] else 'FAIL'}  {check['text']}"
+                       f" (is {value})")
+    sys.exit(EXIT_OK if passed else EXIT_QUALITY_FAILED)
+
+
+@main.command()
+@click.argument("paths", nargs=-1, metavar="[MESH] OUT", type=click.Path(path_type=Path))
+@click.option("--log", "log_path", type=click.Path(path_type=Path), metavar="LOG",
+              help="Plot J and ||U|| per iteration of an optimize --log file instead.")
+@click.option("--field", metavar="NAME",
+              help="Cell or point field to colour by [default: density_ratio if present].")
+@click.option("--edges/--no-edges", default=True, show_default=True, help="Draw cell edges.")
+@click.option("--size", nargs=2, type=click.IntRange(16, 8192), default=(1024, 768),
+              show_default=True, metavar="W H", help="Image size in pixels.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def plot(paths, log_path, field, edges, size, debug):
+    """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
+
+    Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
+    meshes cut in half. Works without a display (off-screen rendering).
+    """
+    ctx = click.get_current_context()
+    if log_path is not None:
+        if len(paths) != 1:
+            raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
+                                   ctx=ctx)
+        if field is not None:
+            raise click.UsageError("--field does not apply to --log plots", ctx=ctx)
+    elif len(paths) != 2:
+        raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
+    from .plotting import plot_log, plot_mesh
+
+    out = paths[-1]
+    try:
+        if log_path is not None:
+            plot_log(log_path, out, size=size)
+        else:
+            from .mesh_io import read_mesh
+
+            plot_mesh(read_mesh(paths[0]), out, field=field, show_edges=edges, size=size)
+    except PreshapeError as error:
+        fail(error, debug)
+    click.echo(f"wrote {out}", err=True)
+    sys.exit(EXIT_OK)
+
+
+@main.command()
+@click.argument("name", required=False, metavar="[NAME")
+@click.argument("out", required=False, metavar="OUT]", type=click.Path(path_type=Path))
+@click.option("--size", type=click.FloatRange(min=0.0, min_open=True), metavar="H",
+              help="Element size h [default: the sample's own].")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def sample(name, out, size, debug):
+    """List the sample meshes, or generate sample NAME into OUT (needs gmsh).
+
+    The format of OUT follows its extension (.msh by default).
+    """
+    from .gmsh_tools import SAMPLES, generate_sample
+
+    ctx = click.get_current_context()
+    if name is None:
+        if size is not None:
+            raise click.UsageError("--size needs NAME and OUT", ctx=ctx)
+        width = max(len(n) for n in SAMPLES)
+        for sample_name, entry in SAMPLES.items():
+            click.echo(f"{sample_name:<{width}}  {entry.description}"
+                       f" (size {entry.default_size:g})")
+        sys.exit(EXIT_OK)
+    if out is None:
+        raise click.UsageError(f"give OUT, the file to write: preshape sample {name} OUT",
+                               ctx=ctx)
+    try:
+        try:
+            generate_sample(name, out, size)
+        except ImportError as error:
+            raise InputError(f"generating samples needs gmsh ({error}), install it with"
+                             " pip install 'preshape[gmsh]'") from None
+    except PreshapeError as error:
+        fail(error, debug)
+    click.echo(f"wrote {out}", err=True)
+    sys.exit(EXIT_OK)
 
 if __name__ == "__main__":
     main()

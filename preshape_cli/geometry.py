@@ -177,6 +177,14 @@ def cell_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     raise ValueError("angles are defined for triangles and tetrahedra")
 
 
+def reference_orientation(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """What :func:`orientation_changed` compares with: signed volumes (M,) of
+    full-dimensional cells, or measure-scaled normals (M, d) of codimension-one cells."""
+    if cells.shape[1] - 1 == points.shape[1]:
+        return signed_cell_volumes(points, cells)
+    return cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
+
+
 def orientation_changed(
     points: np.ndarray, cells: np.ndarray, reference_volumes: np.ndarray, floor: float
 ) -> np.ndarray:

@@ -658,3 +658,65 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+class CadProjector:
+    """Closest-point projection onto the exact CAD surfaces (3D) or curves (2D) of a
+    geometry file, through gmsh's ``getClosestPoint``.
+
+    The gmsh session stays open for the projector's life (``close()`` ends it; it is
+    also ended at interpreter exit). Each point goes to the closest of all entities of
+    dimension ``dim - 1``.
+    """
+
+    def __init__(self, path: str | Path, dim: int):
+        import atexit
+
+        import gmsh
+
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: geometry file not found, check the path")
+        if gmsh.isInitialized():
+            raise InputError("a gmsh session is already active, cannot open the geometry")
+        gmsh.initialize(argv=["preshape", "-v", "0"], readConfigFiles=False,
+                        interruptible=False)
+        gmsh.option.setNumber("General.Terminal", 0)
+        self._gmsh = gmsh
+        atexit.register(self.close)
+        try:
+            gmsh.open(str(path))
+            gmsh.model.geo.synchronize()
+            gmsh.model.occ.synchronize()
+        except Exception as error:
+            self.close()
+            raise InputError(f"{path}: gmsh cannot open the geometry ({error})") from None
+        self.dim = dim
+        self.entities = [tag for _, tag in gmsh.model.getEntities(dim - 1)]
+        if not self.entities:
+            self.close()
+            raise InputError(f"{path}: geometry has no {'surfaces' if dim == 3 else 'curves'}"
+                             " to project onto")
+
+    def project(self, x):
+        """Closest points (n, d) on the geometry and their distances (n,)."""
+        import numpy as np
+
+        n = len(x)
+        coords = np.zeros((n, 3))
+        coords[:, : self.dim] = x
+        best = None
+        best_distance = np.full(n, np.inf)
+        for tag in self.entities:
+            closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
+            closest = np.asarray(closest).reshape(n, 3)
+            distance = np.linalg.norm(closest - coords, axis=1)
+            better = distance < best_distance
+            best = closest if best is None else np.where(better[:, None], closest, best)
+            best_distance = np.minimum(distance, best_distance)
+        return best[:, : self.dim], best_distance
+
+    def close(self) -> None:
+        if self._gmsh is not None and self._gmsh.isInitialized():
+            self._gmsh.finalize()
+        self._gmsh = None

@@ -32,19 +32,23 @@ def backtracking(
     initial_step: float,
     objective: Callable[[np.ndarray], float],
     admissible: Callable[[np.ndarray], bool],
+    retract: Callable[[np.ndarray], np.ndarray] | None = None,
     sigma: float = 1e-4,
     shrink: float = 0.5,
     max_trials: int = 40,
 ) -> StepResult:
     """Search ``t = initial_step * shrink^j`` along ``points - t direction``.
 
-    ``slope`` is DJ[direction] (> 0 for a descent direction). Returns the first
+    ``slope`` is DJ[direction] (> 0 for a descent direction). ``retract`` maps each
+    trial back onto the shape (surfaces) before it is checked. Returns the first
     admissible trial with sufficient decrease, or ``accepted=False`` after
     ``max_trials`` trials.
     """
     step = initial_step
     for trial in range(1, max_trials + 1):
         candidate = points - step * direction
+        if retract is not None:
+            candidate = retract(candidate)
         if admissible(candidate):
             new_value = objective(candidate)
             if np.isfinite(new_value) and new_value <= value - sigma * step * slope:

@@ -156,64 +156,141 @@ def write_mesh(
 
 
 @dataclass
-class VolumeSelection:
-    """The tracked top-dimensional simplices of a mesh file.
+class Selection:
+    """The cells to track, and the hold-all cells the metric lives on.
 
     points : (N, d) coordinates used for the computation (d = 2 for planar meshes).
-    cells : (M, d+1) the concatenated tracked blocks.
-    block_rows : for each block of the file, the slice of ``cells`` it holds, or None.
+    cells : (M, k+1) the tracked cells, concatenated over the file's blocks.
+    holdall : (Mh, d+1) volume cells around a tracked surface, or None.
+    block_index : for each block of the file, the indices of its tracked cells within
+        the block (in the order they appear in ``cells``), or None.
     """
 
     points: np.ndarray
     cells: np.ndarray
-    block_rows: list[slice | None]
+    holdall: np.ndarray | None
+    block_index: list[np.ndarray | None]
 
-    def per_block(self, values: np.ndarray, n_blocks_cells: list[int]) -> list[np.ndarray]:
+    @property
+    def is_surface(self) -> bool:
+        return self.cells.shape[1] == self.points.shape[1]
+
+    def per_block(self, values: np.ndarray, block_sizes: list[int]) -> list[np.ndarray]:
         """Spread per-tracked-cell values (M, ...) to one array per file block (NaN elsewhere)."""
-        out = []
-        for rows, n in zip(self.block_rows, n_blocks_cells):
-            if rows is None:
-                out.append(np.full((n, *values.shape[1:]), np.nan))
-            else:
-                out.append(values[rows])
+        out, start = [], 0
+        for index, n in zip(self.block_index, block_sizes):
+            block = np.full((n, *values.shape[1:]), np.nan)
+            if index is not None:
+                block[index] = values[start:start + len(index)]
+                start += len(index)
+            out.append(block)
         return out
 
 
-def select_volume_cells(mesh: MeshFile) -> VolumeSelection:
-    """Pick the cells to track: tetrahedra of a 3D mesh, or triangles of a planar mesh."""
+def _planar_points(mesh: MeshFile) -> np.ndarray | None:
+    """The (N, 2) points of a mesh lying in a plane z = const, else None."""
+    points = mesh.points
+    if points.shape[1] == 2:
+        return points
+    z = points[:, 2]
+    if np.ptp(z) <= 1e-12 * max(np.ptp(points[:, :2]), 1.0):
+        return points[:, :2]
+    return None
+
+
+def _blocks_of(mesh: MeshFile, cell_type: str) -> list[np.ndarray | None]:
+    return [np.arange(len(data)) if t == cell_type and len(data) else None
+            for t, data in mesh.blocks]
+
+
+def _gather(mesh: MeshFile, index: list[np.ndarray | None]) -> np.ndarray:
+    chunks = [mesh.blocks[b][1][i] for b, i in enumerate(index) if i is not None and len(i)]
+    return np.concatenate(chunks)
+
+
+def surface_groups(mesh: MeshFile, cell_type: str) -> list[str]:
+    """Names of physical groups (cell sets) made of ``cell_type`` cells only."""
+    names = []
+    for name, per_block in mesh.cell_sets.items():
+        if name.startswith("gmsh:"):
+            continue
+        sizes = {mesh.blocks[b][0]: 0 for b in range(len(mesh.blocks))}
+        for b, index in enumerate(per_block):
+            if index is not None and len(index):
+                sizes[mesh.blocks[b][0]] += len(index)
+        used = {t for t, n in sizes.items() if n}
+        if used == {cell_type}:
+            names.append(name)
+    return sorted(names)
+
+
+def _surface_index(mesh: MeshFile, name: str, cell_type: str) -> list[np.ndarray | None]:
+    """Per-block indices of the ``cell_type`` cells of group or tag ``name``."""
+    if name in mesh.cell_sets:
+        index = [np.asarray(i) if i is not None and len(i) and mesh.blocks[b][0] == cell_type
+                 else None for b, i in enumerate(mesh.cell_sets[name])]
+    else:
+        field, _, value = name.rpartition(":") if ":" in name else ("gmsh:physical", "", name)
+        try:
+            tag = int(value)
+        except ValueError:
+            tag = None
+        data = mesh.cell_data.get(field)
+        index = [None] * len(mesh.blocks)
+        if tag is not None and data is not None:
+            for b, (t, _) in enumerate(mesh.blocks):
+                if t == cell_type:
+                    hits = np.flatnonzero(np.asarray(data[b]).reshape(-1) == tag)
+                    index[b] = hits if len(hits) else None
+    if all(i is None for i in index):
+        groups = ", ".join(surface_groups(mesh, cell_type)) or "none"
+        raise MeshError(f"{mesh.path}: no {cell_type} cells in group or tag {name!r}"
+                        f" ({cell_type} groups: {groups}), use one of them")
+    return index
+
+
+def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
+    """Pick what to track.
+
+    Without ``surface``: tetrahedra of a 3D mesh, triangles of a planar mesh, or, when
+    the mesh is only a surface (triangles in 3D) or a planar curve (segments), that.
+    With ``surface``: the triangles (3D) or segments (2D) of that physical group or
+    tag, inside the hold-all volume cells when the mesh has them.
+    """
     counts = mesh.cell_counts()
-    higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
     simplex = {t: n for t, n in counts.items() if t in SIMPLEX_TYPES and n > 0}
     where = f"{mesh.path}: " if mesh.path else ""
     if not simplex:
+        higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
         found = ", ".join(f"{n} {t}" for t, n in counts.items()) or "no cells"
         hint = (f" (quadratic {', '.join(higher)}: convert to linear cells first)" if higher
                 else "")
         raise MeshError(f"{where}mesh has no linear simplices ({found}){hint},"
-                        " preshape tracks triangles and tetrahedra")
-    top = max(simplex, key=SIMPLEX_TYPES.get)
-    points = mesh.points
-    if top == "tetra":
-        if points.shape[1] != 3:
+                        " preshape tracks triangles, tetrahedra, surfaces and curves")
+    planar = _planar_points(mesh)
+    if "tetra" in simplex:
+        if mesh.points.shape[1] != 3:
             raise MeshError(f"{where}tetrahedra need 3 coordinates per point")
-    elif top == "triangle":
-        if points.shape[1] == 3:
-            z = points[:, 2]
-            if np.ptp(z) > 1e-12 * max(np.ptp(points[:, :2]), 1.0):
-                raise MeshError(f"{where}triangles are not planar (z spans {np.ptp(z):.3g}),"
-                                " surface tracking needs --surface")
-            points = points[:, :2]
+        points, volume_type, surface_type = mesh.points, "tetra", "triangle"
+    elif planar is not None:
+        points, volume_type, surface_type = planar, "triangle", "line"
+        if "triangle" not in simplex:
+            volume_type = None
     else:
-        raise MeshError(f"{where}mesh has only line cells ({counts['line']}),"
-                        " curve tracking needs --surface")
-    rows: list[slice | None] = []
-    chunks = []
-    start = 0
-    for cell_type, data in mesh.blocks:
-        if cell_type == top and len(data):
-            rows.append(slice(start, start + len(data)))
-            chunks.append(data)
-            start += len(data)
-        else:
-            rows.append(None)
-    return VolumeSelection(np.ascontiguousarray(points, dtype=float), np.concatenate(chunks), rows)
+        if "triangle" not in simplex:
+            raise MeshError(f"{where}segments off a plane are not supported,"
+                            " give a planar curve or a triangle surface")
+        points, volume_type, surface_type = mesh.points, None, "triangle"
+    points = np.ascontiguousarray(points, dtype=float)
+    holdall = _gather(mesh, _blocks_of(mesh, volume_type)) if volume_type else None
+    if surface is not None:
+        index = _surface_index(mesh, surface, surface_type)
+        return Selection(points, _gather(mesh, index), holdall, index)
+    if volume_type is not None:
+        return Selection(points, holdall, None, _blocks_of(mesh, volume_type))
+    index = _blocks_of(mesh, surface_type)
+    return Selection(points, _gather(mesh, index), None, index)
+
+
+#: The selection without a surface: volume cells, or a standalone surface or curve.
+select_volume_cells = select_cells

@@ -22,13 +22,28 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .assembly import MetricAssembler
+from .assembly import MetricAssembler, laplace_matrix
 from .density import Target, check_target_on_mesh, initial_density
 from .errors import ConvergenceError, MeshError
-from .geometry import boundary_point_mask, orientation_changed, radius_ratio, signed_cell_volumes
+from .geometry import (
+    boundary_point_mask,
+    orientation_changed,
+    radius_ratio,
+    reference_orientation,
+    signed_cell_volumes,
+)
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
 from .solvers import choose_solver
+from .surface import (
+    COMPONENTS,
+    SurfaceProjector,
+    check_surface,
+    enclosed_measure,
+    is_closed,
+    node_normals,
+    split_component,
+)
 
 
 class StopReason:
@@ -90,6 +105,8 @@ class IterationRecord:
     density_error_p99: float
     min_quality: float
     inverted_cells: int
+    shape_deviation: float
+    volume_change: float
     seconds: float
     assembly_seconds: float = 0.0
     solve_seconds: float = 0.0
@@ -102,16 +119,23 @@ class IterationRecord:
 LOG_FIELDS = tuple(IterationRecord.__dataclass_fields__)
 
 
+PROJECTIONS = ("mesh", "none", "cad")
+
+
 @dataclass
 class TrackingProblem:
     """What the descent needs, independent of where the mesh came from.
 
     points0 : (N, d) the input mesh X0 (the model manifold).
     tracked_cells : (M, k+1) cells on which the density is tracked.
-    metric_cells : (Mh, d+1) hold-all cells on which the metric lives.
+    metric_cells : (Mh, k'+1) cells on which the metric lives (the hold-all volume,
+        or the tracked cells themselves).
     fixed : (N,) bool, nodes with zero displacement.
     mu : (Mh,) Lamé parameter per metric cell.
     target : the un-normalised target q.
+    component : for surfaces, which part of the derivative drives the descent.
+    projector : for surfaces, ``project(x) -> (closest, distance)`` onto the shape
+        the tracked nodes are put back on after every step, or None.
     """
 
     points0: np.ndarray
@@ -120,12 +144,28 @@ class TrackingProblem:
     fixed: np.ndarray
     mu: np.ndarray
     target: Target
+    component: str = "tangential"
+    projector: object | None = None
     density: DensityTracking = field(init=False)
 
     def __post_init__(self) -> None:
         g = initial_density(self.points0, self.tracked_cells)
         self.density = DensityTracking(self.points0, self.tracked_cells, g, self.target)
-        self.reference_volumes = signed_cell_volumes(self.points0, self.metric_cells)
+        self.check_cells = [self.metric_cells]
+        if self.is_surface and self.tracked_cells is not self.metric_cells:
+            self.check_cells.append(self.tracked_cells)
+        self.references = [reference_orientation(self.points0, c) for c in self.check_cells]
+        if self.is_surface:
+            self.surface_nodes = np.unique(self.tracked_cells)
+            self.input_surface = SurfaceProjector(self.points0, self.tracked_cells)
+            self.shape_reference = self.input_surface
+            self.closed = is_closed(self.tracked_cells)
+            self.enclosed0 = (enclosed_measure(self.points0, self.tracked_cells)
+                              if self.closed else float("nan"))
+
+    @property
+    def is_surface(self) -> bool:
+        return self.tracked_cells.shape[1] == self.points0.shape[1]
 
     @classmethod
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0):
@@ -135,14 +175,100 @@ class TrackingProblem:
         fixed = boundary_point_mask(len(points0), cells)
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target)
 
+    @classmethod
+    def surface(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
+                holdall: np.ndarray | None = None, mu: float = 1.0, mu_max: float = 30.0,
+                mu_min: float = 5.0, component: str = "tangential",
+                projection: str = "mesh", projector=None):
+        """A surface (triangles in 3D) or curve (segments in 2D) to track.
+
+        With ``holdall`` volume cells the metric lives on them, U = 0 on their outer
+        boundary and mu solves Laplace's equation with mu_max on the surface and mu_min
+        on the outer boundary (paper, numerical section). Without, the metric lives on
+        the surface itself with constant ``mu``. The surface's own boundary (of an open
+        surface) stays fixed. ``projection`` puts the tracked nodes back onto the input
+        triangulation (``mesh``), onto ``projector`` (``cad``) or nowhere (``none``).
+        """
+        if component not in COMPONENTS:
+            raise ValueError(f"component must be one of {COMPONENTS}")
+        if projection not in PROJECTIONS:
+            raise ValueError(f"projection must be one of {PROJECTIONS}")
+        check_input_cells(points0, cells)
+        check_surface(cells)
+        check_target_on_mesh(target, points0, cells)
+        fixed = boundary_point_mask(len(points0), cells)
+        if holdall is None:
+            metric, mu_cells = cells, np.full(len(cells), float(mu))
+            fixed |= ~np.isin(np.arange(len(points0)), cells)
+        else:
+            check_input_cells(points0, holdall)
+            metric = holdall
+            outer = boundary_point_mask(len(points0), holdall)
+            fixed |= outer | ~np.isin(np.arange(len(points0)), holdall)
+            mu_nodes = laplace_mu(points0, holdall, np.unique(cells), np.flatnonzero(outer),
+                                  mu_max, mu_min)
+            mu_cells = mu_nodes[holdall].mean(axis=1)
+        problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
+        if projection == "mesh":
+            problem.projector = problem.input_surface
+        elif projection == "cad":
+            problem.projector = problem.shape_reference = projector
+        return problem
+
+    def split(self, gradient: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The part of the nodal derivative that drives the descent."""
+        if not self.is_surface or self.component == "full":
+            return gradient
+        return split_component(gradient, node_normals(points, self.tracked_cells),
+                               self.component)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Put the tracked nodes back onto the shape (a copy; unchanged without projector)."""
+        if self.projector is None:
+            return points
+        projected = points.copy()
+        projected[self.surface_nodes] = self.projector.project(points[self.surface_nodes])[0]
+        projected[self.fixed] = self.points0[self.fixed]
+        return projected
+
+    def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
+        """Largest distance of a tracked node from the input shape (the CAD model with
+        ``cad`` projection, else the input triangulation), and the relative change of
+        the enclosed volume (area for curves; NaN if open or a volume mesh)."""
+        if not self.is_surface:
+            return 0.0, float("nan")
+        distance = float(self.shape_reference.project(points[self.surface_nodes])[1].max())
+        if not self.closed:
+            return distance, float("nan")
+        enclosed = enclosed_measure(points, self.tracked_cells)
+        return distance, (enclosed - self.enclosed0) / abs(self.enclosed0)
+
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
-        """Cells inverted or shrunk to <= floor of their input volume."""
-        return int(orientation_changed(points, self.metric_cells, self.reference_volumes,
-                                       floor).sum())
+        """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure."""
+        return int(sum(orientation_changed(points, c, r, floor).sum()
+                       for c, r in zip(self.check_cells, self.references)))
 
     def density_errors(self, points: np.ndarray) -> np.ndarray:
         """|density_ratio - 1| per tracked cell."""
         return np.abs(self.density.cell_density_ratio(points) - 1.0)
+
+
+def laplace_mu(points: np.ndarray, cells: np.ndarray, surface_nodes: np.ndarray,
+               outer_nodes: np.ndarray, mu_max: float, mu_min: float) -> np.ndarray:
+    """Nodal mu (N,): -Laplace mu = 0, mu = mu_max on the surface, mu_min outside."""
+    import scipy.sparse.linalg as spla
+
+    stiffness = laplace_matrix(points, cells).tocsr()
+    mu = np.full(len(points), float(mu_min))
+    mu[surface_nodes] = mu_max
+    known = np.zeros(len(points), dtype=bool)
+    known[surface_nodes] = known[outer_nodes] = True
+    known |= np.bincount(cells.ravel(), minlength=len(points)) == 0
+    free = np.flatnonzero(~known)
+    if len(free):
+        rhs = -stiffness[free][:, np.flatnonzero(known)] @ mu[known]
+        mu[free] = spla.spsolve(stiffness[free][:, free].tocsc(), rhs)
+    return mu
 
 
 def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
@@ -151,7 +277,12 @@ def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
         bad = int((~np.isfinite(points).all(axis=1)).sum())
         raise MeshError(f"mesh has {plural(bad, 'node')} with NaN or infinite coordinates,"
                         " fix the coordinates")
-    volumes = signed_cell_volumes(points, cells)
+    if cells.shape[1] - 1 != points.shape[1]:
+        from .geometry import cell_volumes
+
+        volumes = cell_volumes(points, cells)
+    else:
+        volumes = signed_cell_volumes(points, cells)
     scale = np.max(np.abs(volumes)) if len(volumes) else 0.0
     zero = np.abs(volumes) <= 1e-14 * scale
     negative = (volumes < 0) & ~zero
@@ -230,6 +361,7 @@ def run(
 
     history: list[IterationRecord] = []
     value, gradient = objective.value_and_gradient(points)
+    gradient = problem.split(gradient, points)
     step, trials, line_seconds = 0.0, 0, 0.0
     norm0 = None
     guess = None
@@ -248,6 +380,7 @@ def run(
         t2 = time.perf_counter()
         grad_norm = float(np.sqrt(max(reduced @ (mass @ reduced), 0.0)))
         errors = problem.density_errors(points)
+        deviation, volume_change = problem.shape_deviation(points)
         record = IterationRecord(
             iteration=iteration,
             J=value,
@@ -258,6 +391,8 @@ def run(
             density_error_p99=float(np.percentile(errors, 99)),
             min_quality=float(radius_ratio(points, problem.tracked_cells).min()),
             inverted_cells=problem.count_bad_cells(points, 0.0),
+            shape_deviation=deviation,
+            volume_change=volume_change,
             seconds=time.perf_counter() - start,
             assembly_seconds=t1 - t0,
             solve_seconds=t2 - t1,
@@ -289,8 +424,8 @@ def run(
         initial = 1.0 if options.method == "lbfgs" and memory.pairs else next_step
         t3 = time.perf_counter()
         result = backtracking(points, assembler.extend(search, n), value, slope, initial,
-                              objective.value, admissible, sigma=options.armijo,
-                              max_trials=options.max_trials)
+                              objective.value, admissible, retract=problem.project,
+                              sigma=options.armijo, max_trials=options.max_trials)
         line_seconds = time.perf_counter() - t3
         if not result.accepted:
             return OptimizeResult(points, history, StopReason.LINE_SEARCH, problem)
@@ -298,6 +433,7 @@ def run(
         if options.step_rule == "adaptive":
             next_step = step * options.step_growth
         value, gradient = objective.value_and_gradient(points)
+        gradient = problem.split(gradient, points)
         memory.push(-step * search, assembler.restrict(gradient) - rhs)
         iteration += 1
 

@@ -14,7 +14,7 @@ import scipy.sparse.linalg as spla
 
 from .errors import ConvergenceError
 
-CG_RTOL = 1e-8
+CG_RTOL = 1e-6
 
 
 def solve_direct(matrix: sp.csr_matrix, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:

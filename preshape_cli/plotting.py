@@ -1,0 +1,235 @@
+"""Off-screen pictures of meshes and iteration logs with pyvista (no display needed).
+
+pyvista and vtk are imported inside the functions only, so that importing this
+module (and starting the CLI) stays fast and works without them. Images are
+rendered to a temporary file beside the target and renamed onto it when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MeshError, OutputError
+from .mesh_io import MeshFile
+from .quality import top_simplices
+
+#: Image formats pyvista's screenshot writes.
+IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+#: Default window size (width, height) in pixels.
+DEFAULT_SIZE = (1024, 768)
+
+DEFAULT_FIELD = "density_ratio"
+
+
+def _pyvista():
+    """Import pyvista for off-screen rendering, with vtk's warnings switched off."""
+    os.environ["PYVISTA_OFF_SCREEN"] = "true"
+    try:
+        import pyvista as pv
+        import vtk
+    except ImportError as error:
+        raise InputError(f"plotting needs pyvista ({error}), install it with"
+                         " pip install 'preshape[plot]'") from None
+    vtk.vtkObject.GlobalWarningDisplayOff()
+    try:
+        vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.VERBOSITY_OFF)
+    except AttributeError:  # vtk built without vtkLogger
+        pass
+    pv.OFF_SCREEN = True
+    return pv
+
+
+def _check_output(out_path: str | os.PathLike) -> Path:
+    out = Path(out_path)
+    if out.suffix.lower() not in IMAGE_FORMATS:
+        raise OutputError(f"{out}: unknown image format {out.suffix or '(no extension)'!r},"
+                          f" use one of {' '.join(IMAGE_FORMATS)}")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise OutputError(f"{out}: folder {folder} does not exist, create it first")
+    return out
+
+
+def _window_size(size) -> list[int]:
+    width, height = (int(v) for v in (size if size is not None else DEFAULT_SIZE))
+    if width < 16 or height < 16 or width > 8192 or height > 8192:
+        raise InputError(f"image size {width}x{height} is out of range, use 16 to 8192 pixels")
+    return [width, height]
+
+
+def _screenshot(plotter, out: Path) -> None:
+    """Render ``plotter`` to ``out`` atomically, then close it."""
+    folder = (out.parent if str(out.parent) else Path(".")).resolve()
+    tmp = folder / f".{out.name}.preshape-{os.getpid()}.tmp{out.suffix.lower()}"
+    try:
+        plotter.screenshot(str(tmp))
+        os.replace(tmp, out)
+    except OSError as error:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{out}: cannot be written ({error.strerror or error}),"
+                          " check the folder's permissions and free space") from None
+    except Exception as error:  # vtk/PIL failures
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{out}: rendering failed ({error})") from None
+    finally:
+        plotter.close()
+
+
+def field_names(mesh: MeshFile) -> list[str]:
+    """Names of the cell and point fields of ``mesh`` (cell fields first), unique."""
+    return list(dict.fromkeys([*mesh.cell_data, *mesh.point_data]))
+
+
+def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndarray, str]:
+    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'."""
+    if name in mesh.cell_data:
+        arrays = mesh.cell_data[name]
+        values, where = np.concatenate([np.asarray(arrays[i]) for i in blocks]), "cell"
+    elif name in mesh.point_data:
+        values, where = np.asarray(mesh.point_data[name]), "point"
+    else:
+        names = ", ".join(field_names(mesh)) or "none"
+        raise InputError(f"field {name!r} does not exist (fields: {names}), use one of them")
+    values = np.asarray(values, dtype=float)
+    if values.ndim > 1:  # vectors and tensors: their magnitude
+        values = np.linalg.norm(values.reshape(len(values), -1), axis=1)
+    return values, where
+
+
+def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = None,
+              show_edges: bool = True, size: tuple[int, int] | None = None) -> str | None:
+    """Render the top-dimensional simplices of ``mesh`` to an image file.
+
+    ``field`` names a cell or point field to colour by (default ``density_ratio`` when
+    it is cell data, else a plain colour). Planar meshes are seen from above, surface
+    meshes from an isometric camera, tetrahedral meshes cut in half through their
+    centre (the cells behind the cut are kept whole). Returns the field used.
+    """
+    out = _check_output(out_path)
+    window = _window_size(size)
+    top = top_simplices(mesh)
+    if top is None:
+        found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
+        where = f"{mesh.path}: " if mesh.path else ""
+        raise MeshError(f"{where}mesh has no simplices to plot ({found}),"
+                        " give a mesh with lines, triangles or tetrahedra")
+    cell_type, blocks = top
+    if field is None and DEFAULT_FIELD in mesh.cell_data:
+        field = DEFAULT_FIELD
+    values = where = None
+    if field is not None:
+        values, where = _field_values(mesh, field, blocks)
+
+    pv = _pyvista()
+    vtk_type = {"line": pv.CellType.LINE, "triangle": pv.CellType.TRIANGLE,
+                "tetra": pv.CellType.TETRA}[cell_type]
+    points = np.zeros((len(mesh.points), 3))
+    points[:, : mesh.points.shape[1]] = mesh.points
+    cells = np.concatenate([mesh.blocks[i][1] for i in blocks])
+    grid = pv.UnstructuredGrid({vtk_type: cells}, points)
+    if values is not None:
+        (grid.cell_data if where == "cell" else grid.point_data)[field] = values
+    flat = np.ptp(points[:, 2]) <= 1e-12 * max(float(np.ptp(points[:, :2])), 1.0)
+
+    shown = grid
+    if cell_type == "tetra":
+        clipped = grid.clip(normal=(1.0, 1.0, 1.0), origin=grid.center, crinkle=True)
+        shown = clipped if clipped.n_cells else grid
+
+    plotter = pv.Plotter(off_screen=True, window_size=window)
+    plotter.set_background("white")
+    kwargs = dict(show_edges=show_edges, edge_color="#303030", line_width=1.0)
+    if cell_type == "line":
+        kwargs = dict(line_width=2.0)
+    if values is None:
+        plotter.add_mesh(shown, color="#9db8d9" if cell_type != "line" else "#1f4e8c",
+                         **kwargs)
+    else:
+        finite = values[np.isfinite(values)]
+        clim = None
+        cmap = "viridis"
+        if field == DEFAULT_FIELD and finite.size:
+            spread = max(float(np.max(np.abs(finite - 1.0))), 1e-6)
+            clim, cmap = [1.0 - spread, 1.0 + spread], "coolwarm"
+        plotter.add_mesh(shown, scalars=field,
+                         preference="cell" if where == "cell" else "point", cmap=cmap,
+                         clim=clim, nan_color="lightgrey",
+                         scalar_bar_args=dict(title="", color="black", vertical=True,
+                                              position_x=0.86, position_y=0.1,
+                                              width=0.05, height=0.8, fmt="%.3g"),
+                         **kwargs)
+        plotter.add_text(field, position="upper_left", font_size=10, color="black")
+    if flat:
+        plotter.view_xy()
+    else:
+        plotter.view_isometric()
+    plotter.reset_camera()
+    plotter.camera.zoom(1.3 if values is None else 1.1)
+    _screenshot(plotter, out)
+    return field
+
+
+def _log_series(records: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """Iterations and positive finite values of ``key`` (log axes cannot show others)."""
+    x = np.array([r.get("iteration", i) if r.get("iteration") is not None else i
+                  for i, r in enumerate(records)], dtype=float)
+    y = np.array([r.get(key) if r.get(key) is not None else np.nan for r in records],
+                 dtype=float)
+    keep = np.isfinite(y) & (y > 0) & np.isfinite(x)
+    return x[keep], y[keep]
+
+
+def read_log_records(log_path: str | os.PathLike) -> list[dict]:
+    """Read a preshape log (.jsonl or .csv), raising InputError when it cannot be used."""
+    from .records import read_log
+
+    path = Path(log_path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such log file, check the path")
+    try:
+        records = read_log(path)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as error:
+        raise InputError(f"{path}: not a readable preshape log ({error}),"
+                         " give the .jsonl or .csv written by optimize --log") from None
+    if not records or not all(isinstance(r, dict) for r in records):
+        raise InputError(f"{path}: the log has no records, run optimize with --log first")
+    if not any("J" in r for r in records):
+        raise InputError(f"{path}: the log has no J column, give a log written by"
+                         " optimize --log")
+    return records
+
+
+def plot_log(log_path: str | os.PathLike, out_path: str | os.PathLike,
+             size: tuple[int, int] | None = None) -> int:
+    """Plot J and grad_norm (||U||) against the iteration on log y axes.
+
+    Returns the number of records plotted.
+    """
+    out = _check_output(out_path)
+    window = _window_size(size)
+    records = read_log_records(log_path)
+    series = {key: _log_series(records, key) for key in ("J", "grad_norm")}
+    if not any(len(x) for x, _ in series.values()):
+        raise InputError(f"{log_path}: no positive finite J or grad_norm values to plot")
+
+    pv = _pyvista()
+    chart = pv.Chart2D(x_label="iteration", y_label="J, grad_norm")
+    colours = {"J": "#1f4e8c", "grad_norm": "#c0392b"}
+    labels = {"J": "J", "grad_norm": "grad_norm"}
+    for key, (x, y) in series.items():
+        if len(x) == 1:  # a single point: a line needs two
+            chart.scatter(x, y, color=colours[key], label=labels[key], size=8)
+        elif len(x):
+            chart.line(x, y, color=colours[key], width=2.0, label=labels[key])
+    chart.y_axis.log_scale = True
+    chart.title = f"{Path(log_path).name}: {len(records)} records"
+    plotter = pv.Plotter(off_screen=True, window_size=window)
+    plotter.set_background("white")
+    plotter.add_chart(chart)
+    _screenshot(plotter, out)
+    return len(records)

@@ -1,0 +1,149 @@
+"""Tracked surfaces and curves: normals, tangential projection, closest-point projection.
+
+Shapes: ``points`` (N, d); surface cells (M, d) are triangles in 3D or segments in 2D
+(codimension one). The tangential/normal split of a nodal derivative b (N, d) uses
+nodal normals n_i (measure-weighted facet normals): ``b_tau = (I - n n^T) b``,
+``b_n = (n n^T) b`` (paper ``Eq_PrShpDerivativeTrackingDecompo`` with
+``V_tau = V - (V.n) n``); they add up to b exactly. The sign of n does not matter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import MeshError
+from .geometry import cell_normals, cell_volumes, facets
+
+COMPONENTS = ("tangential", "full", "normal")
+
+
+def check_surface(cells: np.ndarray, what: str = "surface") -> None:
+    """Refuse non-manifold or inconsistently oriented codimension-one meshes.
+
+    A facet (edge of a triangle, end point of a segment) shared by more than two cells
+    is non-manifold; two cells sharing one must traverse it in opposite directions.
+    """
+    k1 = cells.shape[1]
+    if k1 == 3:
+        directed = np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]])
+    else:
+        directed = cells[:, [0, 1]]
+    if k1 == 3:
+        undirected = np.sort(directed, axis=1)
+        _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True,
+                                       return_counts=True)
+        if (counts > 2).any():
+            raise MeshError(f"{what} is non-manifold: {int((counts > 2).sum())} edges belong to"
+                            " more than two triangles, split it into manifold pieces")
+        _, directed_counts = np.unique(directed, axis=0, return_counts=True)
+        if (directed_counts > 1).any():
+            raise MeshError(f"{what} is inconsistently oriented:"
+                            f" {int((directed_counts > 1).sum())} edges are traversed twice in"
+                            " the same direction, orient its triangles consistently")
+    else:
+        starts = np.bincount(directed[:, 0], minlength=directed.max() + 1)
+        ends = np.bincount(directed[:, 1], minlength=directed.max() + 1)
+        if (starts > 1).any() or (ends > 1).any():
+            bad = int(((starts > 1) | (ends > 1)).sum())
+            raise MeshError(f"{what} is non-manifold or inconsistently oriented at {bad} nodes"
+                            " (a node starts or ends two segments), orient the curve")
+
+
+def node_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Unit nodal normals (N, d), measure-weighted mean of facet normals; 0 off the surface."""
+    weighted = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
+    n, d = points.shape
+    normals = np.stack([np.bincount(cells.ravel(), weights=np.repeat(weighted[:, j],
+                        cells.shape[1]), minlength=n) for j in range(d)], axis=1)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+
+
+def split_component(gradient: np.ndarray, normals: np.ndarray, component: str) -> np.ndarray:
+    """The tangential, normal or full part of a nodal derivative (N, d)."""
+    if component == "full":
+        return gradient
+    normal_part = np.einsum("nd,nd->n", gradient, normals)[:, None] * normals
+    if component == "normal":
+        return normal_part
+    if component == "tangential":
+        return gradient - normal_part
+    raise ValueError(f"component must be one of {COMPONENTS}, not {component!r}")
+
+
+def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
+    """Signed volume enclosed by a closed triangle surface, or area by a closed curve."""
+    corners = points[cells]
+    if cells.shape[1] == 3:
+        return float(np.einsum("md,md->m", corners[:, 0],
+                               np.cross(corners[:, 1], corners[:, 2])).sum() / 6.0)
+    return float(0.5 * np.sum(corners[:, 0, 0] * corners[:, 1, 1]
+                              - corners[:, 0, 1] * corners[:, 1, 0]))
+
+
+def is_closed(cells: np.ndarray) -> bool:
+    """True when every facet of the surface (edge, or curve end) is shared by two cells."""
+    _, counts = np.unique(facets(cells), axis=0, return_counts=True)
+    return bool((counts == 2).all())
+
+
+def closest_points_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closest points (n, d) on segments [a, b] (n, d) to x (n, d)."""
+    ab = b - a
+    t = np.einsum("nd,nd->n", x - a, ab) / np.maximum(np.einsum("nd,nd->n", ab, ab), 1e-300)
+    return a + np.clip(t, 0.0, 1.0)[:, None] * ab
+
+
+def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
+                                c: np.ndarray) -> np.ndarray:
+    """Closest points (n, 3) on triangles (a, b, c) to x, each (n, 3).
+
+    The plane projection when it falls inside the triangle, otherwise the closest of
+    the three edge projections (where the closest point must then lie).
+    """
+    normal = np.cross(b - a, c - a)
+    normal2 = np.maximum(np.einsum("nd,nd->n", normal, normal), 1e-300)
+    p = x - (np.einsum("nd,nd->n", x - a, normal) / normal2)[:, None] * normal
+    # Barycentric signs from sub-triangle orientations.
+    wa = np.einsum("nd,nd->n", np.cross(c - b, p - b), normal)
+    wb = np.einsum("nd,nd->n", np.cross(a - c, p - c), normal)
+    wc = np.einsum("nd,nd->n", np.cross(b - a, p - a), normal)
+    inside = (wa >= 0) & (wb >= 0) & (wc >= 0)
+    candidates = np.stack([closest_points_on_segments(x, a, b),
+                           closest_points_on_segments(x, b, c),
+                           closest_points_on_segments(x, c, a)])
+    distance = np.linalg.norm(candidates - x[None], axis=2)
+    edge_best = candidates[np.argmin(distance, axis=0), np.arange(len(x))]
+    return np.where(inside[:, None], p, edge_best)
+
+
+class SurfaceProjector:
+    """Closest-point projection onto a fixed input triangulation or polyline.
+
+    A KD-tree of cell centroids gives ``candidates`` nearest cells per query point; the
+    exact closest point over those cells is returned, so a node may slide across
+    facets. Candidate count grows with the ratio of cell size to mesh spacing.
+    """
+
+    def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 16):
+        from scipy.spatial import cKDTree
+
+        self.corners = points[cells]  # (M, k+1, d)
+        self.tree = cKDTree(self.corners.mean(axis=1))
+        self.candidates = min(candidates, len(cells))
+
+    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) on the input surface and their distances (n,)."""
+        _, near = self.tree.query(x, k=self.candidates)
+        near = near.reshape(len(x), self.candidates)
+        xs = np.repeat(x, self.candidates, axis=0)
+        corners = self.corners[near.ravel()]
+        if corners.shape[1] == 3:
+            closest = closest_points_on_triangles(xs, corners[:, 0], corners[:, 1], corners[:, 2])
+        else:
+            closest = closest_points_on_segments(xs, corners[:, 0], corners[:, 1])
+        distance = np.linalg.norm(closest - xs, axis=1).reshape(len(x), self.candidates)
+        best = np.argmin(distance, axis=1)
+        rows = np.arange(len(x))
+        closest = closest.reshape(len(x), self.candidates, -1)[rows, best]
+        return closest, distance[rows, best]
