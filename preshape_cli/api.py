@@ -131,3 +131,38 @@ def write_result(path: str | os.PathLike, result: OptimizeResult) -> None:
     """Write an ``optimize`` result (with its fields) to ``path`` atomically."""
     points, point_data, cell_data = output_fields(result.prepared, result)
     write_mesh(path, result.prepared.mesh, points, point_data, cell_data)
+
+
+def derivative(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = None,
+               target_field: str | None = None, surface: str | None = None,
+               mu_max: float = 30.0, mu_min: float = 5.0, **options
+               ) -> tuple[Prepared, dict[str, np.ndarray]]:
+    """The pre-shape derivative at the input and its gradient representations.
+
+    Returns point fields (N, d): ``derivative_full`` (the nodal DJ), and
+    ``gradient_full``, ``gradient_tangential``, ``gradient_normal``: the metric's
+    representations U of the full derivative and of its tangential and normal parts
+    (``Eq_PrShpDerivativeTrackingDecompo``); the last two add up to the first.
+    """
+    from .assembly import MetricAssembler
+    from .solvers import choose_solver
+    from .surface import node_normals, split_component
+
+    mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
+    opts = Options(**options)
+    prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
+                       mu_max=mu_max, mu_min=mu_min, component="full", projection="none")
+    problem = prepared.problem
+    points = problem.points0
+    n, d = points.shape
+    _, full = problem.density.value_and_gradient(points)
+    assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
+    matrix, _ = assembler.assemble(points, problem.mu, opts.alpha_le, opts.alpha_l2)
+    solve = choose_solver(opts.solver, matrix.shape[0], d)
+    fields = {"derivative_full": full}
+    normals = (node_normals(points, problem.tracked_cells) if problem.is_surface
+               else np.zeros_like(points))
+    for part in ("full", "tangential", "normal"):
+        rhs = assembler.restrict(split_component(full, normals, part))
+        fields[f"gradient_{part}"] = assembler.extend(solve(matrix, rhs, None), n)
+    return prepared, fields

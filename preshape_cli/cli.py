@@ -245,6 +245,16 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
         raise InputError(f"{output}: OUT is the same file as IN, give another OUT"
                          " or pass --in-place")
     mesh = read_mesh(inputs)
+    if problem["surface"] is None and not quiet:
+        from .mesh_io import surface_groups
+
+        counts = mesh.cell_counts()
+        kind = "triangle" if counts.get("tetra") else "line" if counts.get("triangle") else None
+        groups = surface_groups(mesh, kind) if kind else []
+        if groups:
+            click.echo(f"note: tracking the {'tetrahedra' if kind == 'triangle' else 'triangles'}"
+                       f"; tagged {'surfaces' if kind == 'triangle' else 'curves'} you can track"
+                       f" with --surface: {', '.join(groups)}", err=True)
     log = LogWriter(log_path, LOG_FIELDS) if log_path is not None else None
     display = Display(quiet)
     try:
@@ -496,6 +506,49 @@ def sample(name, out, size, debug):
         fail(error, debug)
     click.echo(f"wrote {out}", err=True)
     sys.exit(EXIT_OK)
+
+@main.command()
+@click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
+@click.option("--target", metavar="EXPR", help="Target node density q(x, y, z) [default: 1].")
+@click.option("--target-field", metavar="NAME", help="Use point field NAME of IN as q.")
+@click.option("--surface", metavar="NAME", help="Surface or curve to take the derivative on.")
+@click.option("--alpha-le", type=click.FloatRange(min=0.0, min_open=True), default=D.alpha_le,
+              show_default=True, help="Weight of the elasticity term of the metric.")
+@click.option("--alpha-l2", type=click.FloatRange(min=0.0, min_open=True), default=D.alpha_l2,
+              show_default=True, help="Weight of the L2 term of the metric.")
+@click.option("--mu-max", type=click.FloatRange(min=0.0, min_open=True), default=30.0,
+              show_default=True, help="Hold-all: Lamé parameter on the tracked surface.")
+@click.option("--mu-min", type=click.FloatRange(min=0.0, min_open=True), default=5.0,
+              show_default=True, help="Hold-all: Lamé parameter on the outer boundary.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def derivative(inputs, output, target, target_field, surface, alpha_le, alpha_l2, mu_max,
+               mu_min, debug):
+    """Write the pre-shape derivative of IN and its normal/tangential split to OUT.
+
+    Point fields: derivative_full (nodal DJ), gradient_full, gradient_tangential and
+    gradient_normal (their representations U in the elasticity metric; the last two
+    add up to the first). The paper's decomposition figure uses the sphere with a
+    target proportional to x.
+    """
+    import numpy as np
+
+    from .api import derivative as api_derivative
+    from .mesh_io import read_mesh, write_mesh
+
+    try:
+        prepared, fields = api_derivative(read_mesh(inputs), target=target,
+                                          target_field=target_field, surface=surface,
+                                          mu_max=mu_max, mu_min=mu_min, alpha_le=alpha_le,
+                                          alpha_l2=alpha_l2, solver="direct")
+        mesh = prepared.mesh
+        if mesh.points.shape[1] == 3:
+            fields = {k: np.column_stack([v, np.zeros((len(v), 3 - v.shape[1]))])
+                      for k, v in fields.items()}
+        write_mesh(output, mesh, mesh.points, fields, {})
+    except PreshapeError as error:
+        fail(error, debug)
+
 
 if __name__ == "__main__":
     main()

@@ -83,8 +83,9 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Scaled Jacobian per cell (M,): 1 for a regular simplex, <= 0 when degenerate.
 
     Triangles: min over corners of 2A / (|e1| |e2|) / sin 60°; tetrahedra: min over
-    corners of 6V / (|e1| |e2| |e3|) * sqrt 2, with e the edges at the corner. A and V
-    are signed for full-dimensional cells (k = d), unsigned for surface triangles.
+    corners of 6V / (|e1| |e2| |e3|) * sqrt 2, with e the edges at the corner. The sign
+    is that of the cell's signed volume for full-dimensional cells (k = d), + for
+    surface triangles.
     """
     k = cells.shape[1] - 1
     if k not in _JACOBIAN_REGULAR:
@@ -94,13 +95,13 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     lengths += np.eye(k + 1)[None]  # the diagonal does not count in the product
     products = lengths.prod(axis=2)  # (M, k+1): product of the edges at each corner
     if k == points.shape[1]:
-        measure = signed_cell_volumes(points, cells)
+        sign = np.sign(signed_cell_volumes(points, cells))
     else:
-        measure = cell_volumes(points, cells)
-    measure = measure * math.factorial(k)  # 2A or 6V
+        sign = np.ones(len(cells))
+    measure = cell_volumes(points, cells) * math.factorial(k)  # 2|A| or 6|V|
     with np.errstate(divide="ignore", invalid="ignore"):
-        jacobian = measure[:, None] / products
-    return np.nan_to_num(jacobian.min(axis=1) / _JACOBIAN_REGULAR[k])
+        jacobian = (measure[:, None] / products).min(axis=1)
+    return np.nan_to_num(sign * jacobian / _JACOBIAN_REGULAR[k])
 
 
 def quality_report(points: np.ndarray, cells: np.ndarray) -> dict:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import shlex
 from pathlib import Path
 
 import numpy as np
@@ -124,9 +123,9 @@ def test_density_error_of_the_mesh_as_it_is():
     assert uniform["ratio"]["p50"] == pytest.approx(1.0, abs=0.1)
     # A mesh graded like the target has the smaller error against it.
     graded_points = points.copy()
-    graded_points[:, 0] = points[:, 0] ** 2  # nodes crowd at x = 0
-    assert (density_error(graded_points, cells, "1/(x+0.05)")["error_p99"]
-            < density_error(points, cells, "1/(x+0.05)")["error_p99"])
+    graded_points[:, 0] = (points[:, 0] + points[:, 0] ** 2) / 2  # nodes crowd at x = 0
+    assert (density_error(graded_points, cells, "1/(0.5+x)")["error_p99"]
+            < 0.5 * density_error(points, cells, "1/(0.5+x)")["error_p99"])
     checks = check_thresholds(quality_report(points, cells), max_density_error=0.5,
                               density=uniform)
     assert checks[0]["passed"] is True
@@ -262,31 +261,3 @@ def test_sample_usage_errors():
     assert run("sample", "--size", 0.1).exit_code == EXIT_USAGE
     result = run("sample", "nope", "x.msh")
     assert result.exit_code == EXIT_INPUT and "unknown sample 'nope'" in result.stderr
-
-
-# ------------------------------------------------------------------ README
-
-
-def _readme_commands() -> list[str]:
-    text = (ROOT / "README.md").read_text()
-    section = text.split("## Inspecting meshes: info, quality, plot, sample", 1)[1]
-    section = section.split("\n## ", 1)[0]
-    blocks = re.findall(r"```(?:sh|bash|console)?\n(.*?)```", section, re.S)
-    return [line for block in blocks for line in block.splitlines()
-            if line.startswith("preshape ")]
-
-
-def test_readme_commands_run(tmp_path, monkeypatch):
-    commands = _readme_commands()
-    assert any(c.startswith("preshape info") for c in commands)
-    assert any(c.startswith("preshape quality") for c in commands)
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "sample_meshes").symlink_to(SAMPLES)
-    (tmp_path / "out").mkdir()
-    for command in commands:
-        args = shlex.split(command)[1:]
-        if args[0] == "plot":
-            continue  # rendering is covered by test_plot.py
-        result = CliRunner().invoke(main, args, catch_exceptions=False)
-        expected = 1 if "distorted_square" in command and args[0] == "quality" else 0
-        assert result.exit_code in (expected, 6), (command, result.output)

@@ -1,0 +1,170 @@
+"""Surfaces and curves: exact derivatives, the tangential split, shape kept on the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from preshape_cli.api import prepare
+from preshape_cli.cli import main
+from preshape_cli.geometry import cell_normals
+from preshape_cli.mesh_io import read_mesh
+from preshape_cli.surface import node_normals, split_component
+
+SAMPLES = Path(__file__).resolve().parent.parent / "sample_meshes"
+SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
+
+
+def taylor_rate(value, gradient, points, direction, scales):
+    """Least-squares slope of log|J(X+tV) - J(X) - t DJ[V]| against log t."""
+    j0 = value(points)
+    slope = float(np.sum(gradient * direction))
+    residuals = np.array([abs(value(points + t * direction) - j0 - t * slope) for t in scales])
+    keep = residuals > 1e-13 * abs(j0)
+    assert keep.sum() >= 4, residuals
+    return np.polyfit(np.log(scales[keep]), np.log(residuals[keep]), 1)[0]
+
+
+def problem_for(name, target, surface=None):
+    return prepare(read_mesh(SAMPLES / name), target=target, surface=surface,
+                   component="full", projection="none").problem
+
+
+CASES = [
+    ("sphere_surface.stl", "1 + 0.5*x + 0.3*y*z", None),
+    ("sphere_in_cube.msh", SPHERE_TARGET, "sphere"),
+    ("circle.msh", "2 + sin(3*x) + y", None),
+]
+
+
+@pytest.mark.parametrize("name,target,surface", CASES)
+def test_full_surface_derivative_is_second_order(name, target, surface):
+    problem = problem_for(name, target, surface)
+    points = problem.points0
+    rng = np.random.default_rng(1)
+    direction = rng.standard_normal(points.shape)
+    direction[problem.fixed] = 0.0
+    direction *= 1e-2 / np.abs(direction).max()
+    value, gradient = problem.density.value_and_gradient(points)
+    rate = taylor_rate(problem.density.value, gradient, points, direction,
+                       np.logspace(0, -4, 9))
+    assert abs(rate - 2.0) <= 0.1
+
+
+@pytest.mark.parametrize("name,target,surface", CASES)
+def test_tangential_part_along_tangential_direction(name, target, surface):
+    problem = problem_for(name, target, surface)
+    points = problem.points0
+    normals = node_normals(points, problem.tracked_cells)
+    rng = np.random.default_rng(2)
+    direction = rng.standard_normal(points.shape)
+    direction[problem.fixed] = 0.0
+    tangential_direction = split_component(direction, normals, "tangential")
+    tangential_direction *= 1e-2 / np.abs(tangential_direction).max()
+    _, gradient = problem.density.value_and_gradient(points)
+    tangential = split_component(gradient, normals, "tangential")
+    normal = split_component(gradient, normals, "normal")
+    # The parts add up, and g^T[V] = DJ[V_tau].
+    assert np.abs(tangential + normal - gradient).max() <= 1e-12 * np.abs(gradient).max()
+    assert np.isclose(np.sum(tangential * direction), np.sum(gradient * split_component(
+        direction, normals, "tangential")), rtol=1e-12)
+    rate = taylor_rate(problem.density.value, tangential, points, tangential_direction,
+                       np.logspace(0, -4, 9))
+    assert abs(rate - 2.0) <= 0.1
+
+
+def run_cli(args):
+    result = CliRunner().invoke(main, args)
+    assert "Traceback" not in result.output
+    return result
+
+
+@pytest.fixture(scope="module")
+def sphere_runs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sphere")
+    runs = {}
+    for projection, extra in (("mesh", []), ("none", []),
+                              ("cad", ["--geometry", str(SAMPLES / "sphere_in_cube.brep")])):
+        out = folder / f"{projection}.vtu"
+        result = run_cli(["optimize", str(SAMPLES / "sphere_in_cube.msh"), str(out),
+                          "--surface", "sphere", "--target", SPHERE_TARGET, "--max-iter", "12",
+                          "--projection", projection, "--json", "-q",
+                          "--log", str(folder / f"{projection}.jsonl"), *extra])
+        assert result.exit_code in (0, 6), result.output
+        summary = json.loads(result.stdout)
+        log = [json.loads(line) for line in (folder / f"{projection}.jsonl").read_text().splitlines()]
+        runs[projection] = (summary, log, out)
+    return runs
+
+
+def test_sphere_density_converges_and_shape_kept_on_mesh(sphere_runs):
+    summary, log, out = sphere_runs["mesh"]
+    assert summary["J0"] / summary["J"] >= 10
+    assert all(r["inverted_cells"] == 0 for r in log)
+    assert max(r["shape_deviation"] for r in log) <= 1e-10
+    mesh = meshio.read(out)
+    assert len(mesh.points) == summary["nodes"]
+
+
+def test_sphere_cad_projection_is_on_the_exact_sphere(sphere_runs):
+    summary, log, out = sphere_runs["cad"]
+    assert summary["J0"] / summary["J"] >= 10
+    assert max(r["shape_deviation"] for r in log) <= 1e-8
+    mesh = meshio.read(out)
+    sphere = read_mesh(SAMPLES / "sphere_in_cube.msh")
+    nodes = np.unique(np.concatenate([sphere.blocks[b][1][i] for b, i in
+                                      enumerate(sphere.cell_sets["sphere"]) if i is not None
+                                      and len(i) and sphere.blocks[b][0] == "triangle"]))
+    radius = np.linalg.norm(mesh.points[nodes] - 0.5, axis=1)
+    assert np.abs(radius - 0.3).max() <= 1e-8
+
+
+def test_sphere_without_projection_reports_drift(sphere_runs):
+    summary, log, _ = sphere_runs["none"]
+    assert summary["shape_deviation"] > 1e-6
+    assert summary["shape_deviation"] == log[-1]["shape_deviation"]
+
+
+@pytest.mark.parametrize("name,target", [("sphere_surface.stl", "1+0.5*x"),
+                                         ("circle.msh", "1+2*x")])
+def test_standalone_surface_and_curve_through_cli(tmp_path, name, target):
+    out = tmp_path / "out.vtu"
+    result = run_cli(["optimize", str(SAMPLES / name), str(out), "--target", target,
+                      "--json", "-q"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["J0"] / summary["J"] >= 10
+    assert summary["inverted_cells"] == 0
+    assert summary["shape_deviation"] <= 1e-10
+    before, after = read_mesh(SAMPLES / name), read_mesh(out)
+    kind = "triangle" if name.endswith(".stl") else "line"
+    cells = [b for t, b in before.blocks if t == kind][0]
+    dim = 3 if kind == "triangle" else 2
+    n0 = cell_normals(before.points[:, :dim], cells)
+    n1 = cell_normals(after.points[:, :dim], cells)
+    assert np.einsum("md,md->m", n0, n1).min() > 0.5  # no facet flipped
+
+
+def test_derivative_command_parts_add_up(tmp_path):
+    out = tmp_path / "d.vtu"
+    result = run_cli(["derivative", str(SAMPLES / "sphere_in_cube.msh"), str(out),
+                      "--surface", "sphere", "--target", "x"])
+    assert result.exit_code == 0, result.output
+    fields = meshio.read(out).point_data
+    full = fields["gradient_full"]
+    parts = fields["gradient_tangential"] + fields["gradient_normal"]
+    assert np.abs(parts - full).max() <= 1e-10 * np.abs(full).max()
+    assert np.abs(fields["gradient_normal"]).max() > 0
+
+
+def test_unknown_surface_lists_groups(tmp_path):
+    result = run_cli(["optimize", str(SAMPLES / "sphere_in_cube.msh"), str(tmp_path / "o.vtu"),
+                      "--surface", "ball"])
+    assert result.exit_code == 4
+    assert "no triangle cells in group or tag 'ball' (triangle groups: boundary, sphere)" in (
+        result.output)
