@@ -132,7 +132,7 @@ class Display:
 
 
 def _options_defaults():
-    from .optimize import Options
+    from .options import Options
 
     return Options()
 

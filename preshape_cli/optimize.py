@@ -34,6 +34,7 @@ from .geometry import (
 )
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
+from .options import FTOL_WINDOW, Options
 from .solvers import choose_solver
 from .surface import (
     COMPONENTS,
@@ -57,39 +58,6 @@ class StopReason:
     INTERRUPTED = "interrupted"
 
     CONVERGED = frozenset({GTOL, FTOL, STATIONARY})
-
-
-STEP_RULES = ("adaptive", "paper")
-METHODS = ("lbfgs", "gradient")
-#: ftol compares J with its value this many iterations back (per-iteration average).
-FTOL_WINDOW = 5
-
-
-@dataclass(frozen=True)
-class Options:
-    """Parameters of the descent; defaults are preshape's, ``paper()`` the paper's."""
-
-    alpha_le: float = 0.02
-    alpha_l2: float = 1.0
-    mu: float = 1.0
-    step: float = 0.01
-    step_rule: str = "adaptive"
-    step_growth: float = 2.0
-    gtol: float = 1e-3
-    ftol: float = 2e-3
-    max_iter: int = 100
-    armijo: float = 1e-4
-    max_trials: int = 40
-    volume_floor: float = 1e-3
-    solver: str = "auto"
-    method: str = "lbfgs"
-    memory: int = 10
-
-    def __post_init__(self) -> None:
-        if self.step_rule not in STEP_RULES:
-            raise ValueError(f"step_rule must be one of {STEP_RULES}, not {self.step_rule!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
 
 
 @dataclass

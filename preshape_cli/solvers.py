@@ -8,22 +8,28 @@ in 3D by far). ``auto`` picks by problem size and dimension.
 
 from __future__ import annotations
 
-import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+from typing import TYPE_CHECKING
 
 from .errors import ConvergenceError
+
+if TYPE_CHECKING:
+    import numpy as np
+    import scipy.sparse as sp
 
 CG_RTOL = 1e-6
 
 
 def solve_direct(matrix: sp.csr_matrix, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
     """Solve by sparse LU (SuperLU, COLAMD ordering)."""
+    import scipy.sparse.linalg as spla
+
     return spla.splu(matrix.tocsc()).solve(rhs)
 
 
 def solve_cg(matrix: sp.csr_matrix, rhs: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
     """Jacobi-preconditioned CG to relative residual ``CG_RTOL``, warm-started."""
+    import scipy.sparse.linalg as spla
+
     inverse_diagonal = 1.0 / matrix.diagonal()
     preconditioner = spla.LinearOperator(matrix.shape, matvec=lambda r: inverse_diagonal * r)
     solution, info = spla.cg(matrix, rhs, x0=guess, rtol=CG_RTOL, atol=0.0,

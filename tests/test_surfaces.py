@@ -97,7 +97,8 @@ def sphere_runs(tmp_path_factory):
                           "--log", str(folder / f"{projection}.jsonl"), *extra])
         assert result.exit_code in (0, 6), result.output
         summary = json.loads(result.stdout)
-        log = [json.loads(line) for line in (folder / f"{projection}.jsonl").read_text().splitlines()]
+        log_text = (folder / f"{projection}.jsonl").read_text()
+        log = [json.loads(line) for line in log_text.splitlines()]
         runs[projection] = (summary, log, out)
     return runs
 
