@@ -33,5 +33,8 @@ samples: $(STAMP) ## Regenerate sample_meshes/ with gmsh
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check preshape_cli tests
 
+bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
+	$(BIN)/python bench/bench.py $(BENCH_ARGS)
+
 clean: ## Remove .venv and outputs
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -31,7 +31,7 @@ def __getattr__(name):
 
         return read_mesh
     if name in ("Options", "OptimizeResult"):
-        from . import optimize as module
+        from . import descent as module
 
         return getattr(module, name)
     if name == "ExpressionTarget":

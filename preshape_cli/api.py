@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
+from .descent import OptimizeResult, Options, TrackingProblem, run
 from .errors import InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
-from .optimize import OptimizeResult, Options, TrackingProblem, run
 
 
 @dataclass
@@ -115,14 +115,19 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     geometry : CAD file for ``projection="cad"``.
     mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
     callback : called with each :class:`IterationRecord`; a truthy return stops.
-    **options : fields of :class:`~preshape_cli.optimize.Options`.
+    **options : fields of :class:`~preshape_cli.descent.Options`.
     """
     mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
     opts = Options(**options)
     prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
                        mu_max=mu_max, mu_min=mu_min, component=component,
                        projection=projection, geometry=geometry)
-    result = run(prepared.problem, opts, callback)
+    try:
+        result = run(prepared.problem, opts, callback)
+    finally:
+        close = getattr(prepared.problem.projector, "close", None)
+        if close is not None:  # a CAD projector holds the process-wide gmsh session
+            close()
     result.prepared = prepared
     return result
 

@@ -205,6 +205,13 @@ def optimize(inputs, output, target, target_field, surface, component, projectio
     OUT gets point data g, target, density, displacement and cell data
     density_ratio (1 is perfect) and radius_ratio.
     """
+    import math
+
+    for name, value in (("--mu-max", mu_max), ("--mu-min", mu_min), ("--alpha-le", alpha_le),
+                        ("--alpha-l2", alpha_l2), ("--mu", mu), ("--step", step),
+                        ("--gtol", gtol), ("--ftol", ftol)):
+        if not math.isfinite(value):  # click's FloatRange lets nan and inf through
+            raise click.BadParameter(f"{value} is not a finite number.", param_hint=f"'{name}'")
     try:
         summary, code = _optimize_one(
             inputs, output, quiet=quiet,
@@ -236,8 +243,8 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
                   options) -> tuple[dict, int]:
     from .api import optimize as api_optimize
     from .api import write_result
+    from .descent import LOG_FIELDS, StopReason
     from .mesh_io import read_mesh
-    from .optimize import LOG_FIELDS, StopReason
     from .records import LogWriter
 
     start = time.perf_counter()

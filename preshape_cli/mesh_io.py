@@ -49,14 +49,23 @@ class MeshFile:
         return counts
 
 
-def _mesh_format(path: Path) -> str | None:
+def _mesh_formats(path: Path) -> list[str]:
+    """meshio's file formats for the extension of ``path`` ([] if unknown)."""
     import meshio
 
     suffixes = "".join(path.suffixes[-2:]).lower()
     for ext in (suffixes, path.suffix.lower()):
         if ext in meshio._helpers.extension_to_filetypes:
-            return meshio._helpers.extension_to_filetypes[ext][0]
-    return None
+            return list(meshio._helpers.extension_to_filetypes[ext])
+    return []
+
+
+def _mesh_format(path: Path) -> str | None:
+    """The format to write ``path`` in (and to read first): gmsh for .msh, not ansys."""
+    formats = _mesh_formats(path)
+    if not formats:
+        return None
+    return "gmsh" if "gmsh" in formats else formats[0]
 
 
 def read_mesh(path: str | os.PathLike) -> MeshFile:
@@ -79,14 +88,24 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
                          " check its permissions") from None
     if empty:
         raise InputError(f"{path}: file is empty, give a mesh file")
-    try:
-        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")):
-            warnings.simplefilter("ignore")
-            mesh = meshio.read(path)
-    except Exception as error:  # meshio raises anything from ReadError to IndexError
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise InputError(f"{path}: not a readable {_mesh_format(path)} mesh ({reason[:200]}),"
-                         " check that the file is complete") from None
+    preferred = _mesh_format(path)
+    reason = None
+    # Call the readers directly: meshio.read prints to stderr and calls sys.exit(1)
+    # when every reader of an extension raises ReadError.
+    for file_format in [preferred, *(f for f in _mesh_formats(path) if f != preferred)]:
+        try:
+            with warnings.catch_warnings(), open(os.devnull, "w") as devnull, \
+                    contextlib.redirect_stdout(devnull):
+                warnings.simplefilter("ignore")
+                mesh = meshio._helpers.reader_map[file_format](str(path))
+            break
+        except (Exception, SystemExit) as error:  # anything from ReadError to IndexError
+            if reason is None:
+                text = str(error).strip()
+                reason = text.splitlines()[0] if text else type(error).__name__
+    else:
+        raise InputError(f"{path}: not a readable {preferred} mesh ({reason[:200]}),"
+                         " check that the file is complete")
     points = np.asarray(mesh.points, dtype=float)
     if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
         raise MeshError(f"{path}: mesh has no points with 2 or 3 coordinates")
@@ -262,7 +281,7 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
     where = f"{mesh.path}: " if mesh.path else ""
     if not simplex:
         higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
-        found = ", ".join(f"{n} {t}" for t, n in counts.items()) or "no cells"
+        found = ", ".join(f"{n} {t}" for t, n in counts.items() if n) or "no cells"
         hint = (f" (quadratic {', '.join(higher)}: convert to linear cells first)" if higher
                 else "")
         raise MeshError(f"{where}mesh has no linear simplices ({found}){hint},"

@@ -37,6 +37,8 @@ class LogWriter:
         folder = self.path.parent
         if not folder.is_dir():
             raise OutputError(f"{self.path}: folder {folder} does not exist, create it first")
+        if self.path.is_dir():  # found now, not after the whole run when renaming onto it
+            raise OutputError(f"{self.path}: is a directory, give a log file name")
         self.tmp = folder / f".{self.path.name}.preshape-{os.getpid()}.tmp"
         try:
             self.handle = self.tmp.open("w", newline="")
@@ -66,7 +68,9 @@ class LogWriter:
             self.handle.close()
             os.replace(self.tmp, self.path)
         except OSError as error:
-            raise OutputError(f"{self.path}: cannot be written ({error.strerror})") from None
+            self.tmp.unlink(missing_ok=True)
+            raise OutputError(f"{self.path}: cannot be written ({error.strerror}),"
+                              " check the folder's permissions") from None
 
     def __enter__(self) -> LogWriter:
         return self

@@ -10,9 +10,9 @@ import pytest
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
+from preshape_cli.descent import Options, TrackingProblem, run
 from preshape_cli.geometry import cell_volumes, signed_cell_volumes
 from preshape_cli.mesh_io import read_mesh, select_volume_cells
-from preshape_cli.optimize import Options, TrackingProblem, run
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE_2D = "distorted_square.msh"

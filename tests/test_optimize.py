@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from preshape_cli.api import optimize
+from preshape_cli.descent import StopReason
 from preshape_cli.mesh_io import read_mesh, select_volume_cells
-from preshape_cli.optimize import StopReason
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"

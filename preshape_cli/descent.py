@@ -140,7 +140,9 @@ class TrackingProblem:
         """A volume mesh (triangles in 2D, tetrahedra in 3D) with its boundary fixed."""
         check_input_cells(points0, cells)
         check_target_on_mesh(target, points0, cells)
-        fixed = boundary_point_mask(len(points0), cells)
+        # Nodes no cell refers to are kept where they are (and out of the metric).
+        fixed = boundary_point_mask(len(points0), cells) | ~np.isin(np.arange(len(points0)),
+                                                                    cells)
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target)
 
     @classmethod

@@ -1,0 +1,362 @@
+"""Benchmarks of ``preshape optimize`` (not part of ``make test``).
+
+Run ``make bench`` or ``.venv/bin/python bench/bench.py [--quick] [--large] [--out FILE]``.
+
+Each case runs in a fresh process (multiprocessing "spawn"), so the peak RSS
+(``ru_maxrss`` at the end of the case) belongs to that case alone. Per case it reports
+the seconds per iteration split into assembly / solve / line search / other (from the
+``IterationRecord`` fields; other = per-iteration time minus those three) and "solves
+per iteration": seconds per iteration divided by the seconds of ONE solve of the metric
+system on the input mesh (assembled with ``MetricAssembler`` on the input points, solved
+with ``choose_solver('auto', n, d)`` for the restricted derivative, best of 3).
+
+Cases:
+
+- ``square-uniform`` / ``square-graded``: the paper's 2D examples on
+  ``sample_meshes/distorted_square.msh`` with target ``1`` and
+  ``2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))``, default options.
+- ``sphere``: ``sample_meshes/sphere_in_cube.msh`` with ``surface="sphere"`` and target
+  ``1 + 0.5*sin(10*2*pi*x)``, default options (``max_iter=20`` with ``--quick``).
+- ``tri-*`` / ``tet-*``: scaling series on the unit square / unit cube, ~1e4 and 1e5
+  cells (and 1e6 with ``--large``). The meshes are built with numpy, not gmsh: a
+  structured grid (2 triangles per square, 6 Kuhn tetrahedra per cube) whose interior
+  nodes are jittered by a uniform random offset of up to 10% of h per coordinate (seed
+  0). Target ``1+0.5*sin(2*pi*x)*cos(2*pi*y)``, ``gtol=ftol=0`` and a fixed
+  ``max_iter`` (``--series-iter``, default 10; 5 with ``--quick``) so every series case
+  runs the same number of iterations and seconds/iteration is comparable.
+
+Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
+Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
+least squares) for each series, times ``preshape --help`` (best of 5) and a whole
+``preshape optimize`` process on the graded square, prints ``os.cpu_count()`` and
+writes everything to ``--out`` (JSON) plus the printed table to the same name with
+``.txt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "sample_meshes"
+GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
+SERIES_TARGET = "1+0.5*sin(2*pi*x)*cos(2*pi*y)"
+JITTER = 0.1  # fraction of h
+SERIES_2D = {"1e4": 71, "1e5": 224, "1e6": 707}  # 2 n^2 triangles
+SERIES_3D = {"1e4": 12, "1e5": 26, "1e6": 55}  # 6 n^3 tetrahedra
+
+
+# ---------------------------------------------------------------- structured meshes
+
+def square_mesh(n: int, seed: int = 0):
+    """Unit square, n x n squares of 2 triangles each, interior nodes jittered."""
+    import numpy as np
+
+    h = 1.0 / n
+    x, y = np.meshgrid(np.linspace(0.0, 1.0, n + 1), np.linspace(0.0, 1.0, n + 1),
+                       indexing="ij")
+    points = np.column_stack([x.ravel(), y.ravel()])
+    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a = index[:-1, :-1].ravel()
+    b = index[1:, :-1].ravel()
+    c = index[1:, 1:].ravel()
+    d = index[:-1, 1:].ravel()
+    cells = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    interior = ((points > 0.0) & (points < 1.0)).all(axis=1)
+    rng = np.random.default_rng(seed)
+    points[interior] += rng.uniform(-JITTER * h, JITTER * h, (int(interior.sum()), 2))
+    return points, cells
+
+
+def cube_mesh(n: int, seed: int = 0):
+    """Unit cube, n^3 cubes of 6 Kuhn tetrahedra each, interior nodes jittered."""
+    import itertools
+
+    import numpy as np
+
+    h = 1.0 / n
+    grid = np.linspace(0.0, 1.0, n + 1)
+    x, y, z = np.meshgrid(grid, grid, grid, indexing="ij")
+    points = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    index = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
+
+    def corner(offset):
+        i, j, k = offset
+        return index[i:n + i, j:n + j, k:n + k].ravel()
+
+    tets = []
+    for perm in itertools.permutations(range(3)):
+        offset = [0, 0, 0]
+        path = [corner(offset)]
+        for axis in perm:
+            offset[axis] = 1
+            path.append(corner(offset))
+        tets.append(np.column_stack(path))
+    cells = np.concatenate(tets)
+    e1, e2, e3 = (points[cells[:, i]] - points[cells[:, 0]] for i in (1, 2, 3))
+    negative = np.einsum("ij,ij->i", np.cross(e1, e2), e3) < 0
+    cells[negative, 1], cells[negative, 2] = cells[negative, 2], cells[negative, 1].copy()
+    interior = ((points > 0.0) & (points < 1.0)).all(axis=1)
+    rng = np.random.default_rng(seed)
+    points[interior] += rng.uniform(-JITTER * h, JITTER * h, (int(interior.sum()), 3))
+    return points, cells
+
+
+# ---------------------------------------------------------------- one case (child process)
+
+def time_one_solve(problem) -> float:
+    """Best of 3 seconds of one metric solve on the input points (choose_solver 'auto')."""
+    import numpy as np
+
+    from preshape_cli.assembly import MetricAssembler
+    from preshape_cli.options import Options
+    from preshape_cli.solvers import choose_solver
+
+    opts = Options()
+    points = problem.points0
+    n, d = points.shape
+    _, gradient = problem.density.value_and_gradient(points)
+    gradient = problem.split(gradient, points)
+    assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
+    matrix, _ = assembler.assemble(points, problem.mu, opts.alpha_le, opts.alpha_l2)
+    rhs = assembler.restrict(gradient)
+    solve = choose_solver("auto", matrix.shape[0], d)
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        solution = solve(matrix, rhs, None)
+        best = min(best, time.perf_counter() - t0)
+    assert np.isfinite(solution).all()
+    return best
+
+
+def run_case(spec: dict) -> dict:
+    """Run one case (in a fresh process) and return its measurements."""
+    import numpy as np
+
+    from preshape_cli import api
+    from preshape_cli.mesh_io import MeshFile
+
+    if spec["mesh"] == "square":
+        points, cells = square_mesh(spec["n"])
+        mesh = MeshFile(None, points, [("triangle", cells)])
+    elif spec["mesh"] == "cube":
+        points, cells = cube_mesh(spec["n"])
+        mesh = MeshFile(None, points, [("tetra", cells)])
+    else:
+        mesh = str(SAMPLES / spec["mesh"])
+
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
+                          **spec.get("options", {}))
+    total = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    problem = result.prepared.problem
+    one_solve = time_one_solve(problem)
+
+    history = result.history
+    k = result.iterations
+    steps = history[1:]
+    per_iteration = (history[-1].seconds - history[0].seconds) / k if k else float("nan")
+    assembly = float(np.mean([r.assembly_seconds for r in steps])) if k else float("nan")
+    solve = float(np.mean([r.solve_seconds for r in steps])) if k else float("nan")
+    line_search = float(np.mean([r.line_search_seconds for r in steps])) if k else float("nan")
+    return {
+        "case": spec["case"],
+        "nodes": int(len(problem.points0)),
+        "cells": int(len(problem.tracked_cells)),
+        "metric_cells": int(len(problem.metric_cells)),
+        "iterations": int(k),
+        "stop_reason": result.stop_reason,
+        "J0": float(result.J0),
+        "J": float(result.J),
+        "total_seconds": total,
+        "setup_seconds": float(history[0].seconds),
+        "seconds_per_iteration": per_iteration,
+        "assembly_per_iteration": assembly,
+        "solve_per_iteration": solve,
+        "line_search_per_iteration": line_search,
+        "other_per_iteration": per_iteration - assembly - solve - line_search,
+        "one_solve_seconds": one_solve,
+        "solves_per_iteration": per_iteration / one_solve,
+        "cpu_seconds": cpu,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def run_in_fresh_process(spec: dict) -> dict:
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(1, maxtasksperchild=1) as pool:
+        return pool.apply(run_case, (spec,))
+
+
+# ---------------------------------------------------------------- CLI timings
+
+def wall(command: list[str], repeats: int) -> tuple[float, int]:
+    """Best wall seconds of ``repeats`` runs of ``command`` and the last exit code."""
+    best, code = float("inf"), 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        code = subprocess.run(command, cwd=ROOT, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL).returncode
+        best = min(best, time.perf_counter() - t0)
+    return best, code
+
+
+# ---------------------------------------------------------------- main
+
+def cases(args) -> list[dict]:
+    sphere_options = {"max_iter": 20} if args.quick else {}
+    series_options = {"max_iter": args.series_iter, "gtol": 0.0, "ftol": 0.0}
+    sizes = ["1e4", "1e5", "1e6"] if args.large else ["1e4", "1e5"]
+    specs = [
+        {"case": "square-uniform", "mesh": "distorted_square.msh", "target": "1"},
+        {"case": "square-graded", "mesh": "distorted_square.msh", "target": GRADED},
+        {"case": "sphere", "mesh": "sphere_in_cube.msh", "target": SPHERE_TARGET,
+         "surface": "sphere", "options": sphere_options},
+    ]
+    for size in sizes:
+        specs.append({"case": f"tri-{size}", "series": "2D", "mesh": "square",
+                      "n": SERIES_2D[size], "target": SERIES_TARGET,
+                      "options": series_options})
+    for size in sizes:
+        specs.append({"case": f"tet-{size}", "series": "3D", "mesh": "cube",
+                      "n": SERIES_3D[size], "target": SERIES_TARGET,
+                      "options": series_options})
+    return specs
+
+
+HEADER = ("case", "nodes", "cells", "metric", "iter", "total s", "cpu s", "s/iter", "assembly",
+          "solve", "line srch", "other", "1 solve s", "solves/it", "peak MB")
+
+
+def row(r: dict) -> tuple:
+    return (r["case"], r["nodes"], r["cells"], r["metric_cells"], r["iterations"],
+            f"{r['total_seconds']:.2f}", f"{r['cpu_seconds']:.1f}",
+            f"{r['seconds_per_iteration']:.4f}", f"{r['assembly_per_iteration']:.4f}",
+            f"{r['solve_per_iteration']:.4f}", f"{r['line_search_per_iteration']:.4f}",
+            f"{r['other_per_iteration']:.4f}", f"{r['one_solve_seconds']:.4f}",
+            f"{r['solves_per_iteration']:.1f}", f"{r['peak_rss_mb']:.0f}")
+
+
+def format_table(rows: list[tuple]) -> str:
+    widths = [max(len(str(x[i])) for x in [HEADER, *rows]) for i in range(len(HEADER))]
+    lines = []
+    for values in [HEADER, *rows]:
+        cells = [str(v).ljust(w) if i == 0 else str(v).rjust(w)
+                 for i, (v, w) in enumerate(zip(values, widths))]
+        lines.append("  ".join(cells))
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def growth_exponent(results: list[dict]) -> float | None:
+    """Least-squares slope of log(seconds/iteration) against log(cells)."""
+    import numpy as np
+
+    usable = [r for r in results if r["iterations"] > 0]
+    if len(usable) < 2:
+        return None
+    cells = np.log([r["cells"] for r in usable])
+    seconds = np.log([r["seconds_per_iteration"] for r in usable])
+    return float(np.polyfit(cells, seconds, 1)[0])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--large", action="store_true", help="add the ~1e6-cell cases")
+    parser.add_argument("--quick", action="store_true",
+                        help="cap the sphere at max_iter=20 and the series at 5 iterations")
+    parser.add_argument("--series-iter", type=int, default=None,
+                        help="max_iter of the scaling series (default 10, 5 with --quick)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="JSON file (default bench_results/bench-<date>.json); the table"
+                             " also goes to the same name with .txt")
+    args = parser.parse_args(argv)
+    if args.series_iter is None:
+        args.series_iter = 5 if args.quick else 10
+    out = args.out or ROOT / "bench_results" / f"bench-{datetime.date.today().isoformat()}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    lines: list[str] = []
+
+    def say(text: str = "") -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    say(f"preshape benchmarks {datetime.datetime.now().isoformat(timespec='seconds')}"
+        f"  python {platform.python_version()}  {platform.machine()}"
+        f"  cpu_count={os.cpu_count()}")
+    say(f"series: structured numpy meshes, interior jitter {JITTER:.0%} of h,"
+        f" target {SERIES_TARGET}, max_iter={args.series_iter}, gtol=ftol=0")
+
+    results = []
+    for spec in cases(args):
+        print(f"  running {spec['case']} ...", file=sys.stderr, flush=True)
+        result = run_in_fresh_process(spec)
+        result["series"] = spec.get("series")
+        results.append(result)
+        print(f"    {result['case']}: {result['total_seconds']:.1f} s,"
+              f" {result['iterations']} iterations ({result['stop_reason']})",
+              file=sys.stderr, flush=True)
+
+    say()
+    say(format_table([row(r) for r in results]))
+    say("seconds per iteration = (record[k].seconds - record[0].seconds) / k; the split is"
+        " the mean of records 1..k; total s = wall of api.optimize (read + setup + run);"
+        " metric = cells the metric is assembled on (the hold-all for the sphere);"
+        " cpu s = process CPU time of api.optimize (all threads; cpu s well below total s"
+        " means the machine was busy); peak MB = ru_maxrss of the case's process")
+    say("stop reasons: " + ", ".join(f"{r['case']}={r['stop_reason']}" for r in results))
+
+    exponents = {}
+    for series in ("2D", "3D"):
+        exponent = growth_exponent([r for r in results if r["series"] == series])
+        exponents[series] = exponent
+        text = "n/a" if exponent is None else f"{exponent:.2f}"
+        say(f"growth exponent of s/iter vs cells, {series} series: {text}")
+
+    preshape = str(Path(sys.executable).parent / "preshape")
+    help_seconds, help_code = wall([preshape, "--help"], 5)
+    with tempfile.TemporaryDirectory() as tmp:
+        command = [preshape, "optimize", str(SAMPLES / "distorted_square.msh"),
+                   str(Path(tmp) / "out.vtu"), "--target", GRADED, "-q"]
+        optimize_seconds, optimize_code = wall(command, 1)
+    say(f"preshape --help wall (best of 5): {help_seconds:.3f} s (exit {help_code})")
+    say(f"preshape optimize distorted_square.msh graded target, process wall:"
+        f" {optimize_seconds:.2f} s (exit {optimize_code})")
+    say(f"cpu_count: {os.cpu_count()}")
+
+    report = {
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "args": {"large": args.large, "quick": args.quick, "series_iter": args.series_iter},
+        "series_mesh": f"structured numpy grid, interior jitter {JITTER} h, seed 0",
+        "cases": results,
+        "growth_exponent": exponents,
+        "cli": {"help_seconds": help_seconds, "help_exit": help_code,
+                "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code},
+    }
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out} and {out.with_suffix('.txt')}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,456 @@
+"""The ``preshape`` command line, end to end through click's CliRunner."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shutil
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import preshape_cli
+from preshape_cli.cli import main
+from preshape_cli.descent import LOG_FIELDS
+from preshape_cli.mesh_io import read_mesh, select_volume_cells, supported_extensions
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
+SQUARE = SAMPLES / "distorted_square.msh"
+SUMMARY_KEYS = {"input", "output", "nodes", "cells", "iterations", "stop_reason", "J0", "J",
+                "density_ratio_p01", "density_ratio_p50", "density_ratio_p99",
+                "min_quality_before", "min_quality_after", "seconds"}
+ITERATION_LINE = re.compile(r"^\s*(\d+)\s+\S+e[+-]\d+\s+\S+\s+\S+\s+\d+\s+\S+$")
+
+
+def invoke(*args) -> object:
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    for text in (result.stdout, result.stderr):
+        assert "Traceback" not in text, text
+    # a SystemExit is how the command ends; anything else escaped the error handling
+    assert result.exception is None or isinstance(result.exception, SystemExit), (
+        repr(result.exception), result.stderr)
+    return result
+
+
+def error_of(result) -> str:
+    """The stderr of a failed run, which must be one ``preshape: error:`` line (+ caret)."""
+    assert result.stdout == ""
+    return result.stderr
+
+
+def square_mesh() -> meshio.Mesh:
+    return meshio.read(SQUARE, file_format="gmsh")
+
+
+def cells_of(mesh: meshio.Mesh, kind: str) -> np.ndarray:
+    blocks = [b.data for b in mesh.cells if b.type == kind]
+    return np.concatenate(blocks) if blocks else np.empty((0, 0), dtype=int)
+
+
+def triangles(mesh: meshio.Mesh) -> np.ndarray:
+    return cells_of(mesh, "triangle")
+
+
+# --------------------------------------------------------------------------- success
+
+
+@pytest.fixture(scope="module")
+def converged(tmp_path_factory):
+    """One full default run: -q --json --log .jsonl, output .vtu."""
+    folder = tmp_path_factory.mktemp("converged")
+    out, log = folder / "out.vtu", folder / "run.jsonl"
+    before = (SQUARE.read_bytes(), SQUARE.stat().st_mtime_ns)
+    result = invoke("optimize", SQUARE, out, "-q", "--json", "--log", log)
+    after = (SQUARE.read_bytes(), SQUARE.stat().st_mtime_ns)
+    return result, out, log, before, after
+
+
+def test_converged_exit_code_and_quiet(converged):
+    result, out, *_ = converged
+    assert result.exit_code == 0, result.stderr
+    assert result.stderr == ""
+    assert out.exists()
+
+
+def test_input_unchanged(converged):
+    *_, before, after = converged
+    assert before[0] == after[0]
+    assert before[1] == after[1]
+
+
+def test_json_summary(converged):
+    result, out, log, *_ = converged
+    lines = result.stdout.splitlines()
+    assert len(lines) == 1
+    summary = json.loads(lines[0])
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["input"] == str(SQUARE)
+    assert summary["output"] == str(out)
+    assert summary["nodes"] == 2211
+    assert summary["cells"] == 4260
+    assert summary["stop_reason"] in ("gtol", "ftol")
+    assert summary["J"] < summary["J0"] / 25
+    assert summary["density_ratio_p01"] <= summary["density_ratio_p50"] <= summary[
+        "density_ratio_p99"]
+    assert 0.93 <= summary["density_ratio_p01"] and summary["density_ratio_p99"] <= 1.07
+    assert 0 < summary["min_quality_before"] <= 1 and 0 < summary["min_quality_after"] <= 1
+    assert summary["seconds"] > 0
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert summary["iterations"] == len(records) - 1
+    assert summary["J"] == records[-1]["J"] and summary["J0"] == records[0]["J"]
+
+
+def test_jsonl_log(converged):
+    _, _, log, *_ = converged
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(records) >= 2
+    for record in records:
+        assert list(record) == list(LOG_FIELDS)
+    assert [r["iteration"] for r in records] == list(range(len(records)))
+    assert records[0]["step"] == 0 and records[0]["line_search_trials"] == 0
+    assert all(r["inverted_cells"] == 0 for r in records)
+    js = [r["J"] for r in records]
+    assert all(b <= a for a, b in zip(js, js[1:]))
+    assert not list(log.parent.glob(".*.tmp*")), "temporary files left behind"
+
+
+def check_output(path: Path) -> None:
+    """OUT has the input's points count, the same cells and the documented fields."""
+    given = square_mesh()
+    out = meshio.read(path)
+    n = len(given.points)
+    assert len(out.points) == n
+    assert np.array_equal(triangles(out), triangles(given))
+    # formats may merge blocks of one type (VTU), but not reorder or change cells
+    for kind in {b.type for b in given.cells} | {b.type for b in out.cells}:
+        assert np.array_equal(cells_of(out, kind), cells_of(given, kind)), kind
+    for name in ("g", "target", "density"):
+        assert np.asarray(out.point_data[name]).reshape(n, -1).shape == (n, 1), name
+    displacement = np.asarray(out.point_data["displacement"])
+    assert displacement.shape == (n, 3)
+    np.testing.assert_allclose(out.points[:, :2] - given.points[:, :2], displacement[:, :2],
+                               atol=1e-12)
+    assert np.all(displacement[:, 2] == 0)
+    assert np.abs(displacement).max() > 1e-4  # the nodes did move
+    for name in ("density_ratio", "radius_ratio"):
+        blocks = out.cell_data[name]
+        assert len(blocks) == len(out.cells)
+        for block, data in zip(out.cells, blocks):
+            data = np.asarray(data).reshape(len(block.data), -1)
+            if block.type == "triangle":
+                assert np.isfinite(data).all() and (data > 0).all(), name
+    # boundary nodes stay where they are
+    boundary = np.unique(np.concatenate([b.data for b in given.cells if b.type == "line"]))
+    assert np.array_equal(out.points[boundary], given.points[boundary])
+
+
+def test_vtu_output(converged):
+    check_output(converged[1])
+
+
+@pytest.mark.parametrize("suffix", [".msh", ".xdmf"])
+def test_other_outputs_with_iteration_cap(tmp_path, suffix):
+    out = tmp_path / f"out{suffix}"
+    result = invoke("optimize", SQUARE, out, "--max-iter", "2", "-q")
+    assert result.exit_code == 6, result.stderr
+    assert result.stderr == "" and result.stdout == ""
+    check_output(out)
+
+
+def test_csv_log_and_progress_lines(tmp_path):
+    out, log = tmp_path / "out.vtu", tmp_path / "run.csv"
+    result = invoke("optimize", SQUARE, out, "--max-iter", "3", "--log", log)
+    assert result.exit_code == 6, result.stderr
+    assert result.stdout == ""
+    assert out.exists()
+    with log.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        assert tuple(reader.fieldnames) == LOG_FIELDS
+        rows = list(reader)
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    lines = result.stderr.splitlines()
+    header = [i for i, line in enumerate(lines) if line.split()[:2] == ["iter", "J"]]
+    assert len(header) == 1
+    iteration_lines = [line for line in lines if ITERATION_LINE.match(line)]
+    assert [int(line.split()[0]) for line in iteration_lines] == [0, 1, 2, 3]
+    first_iteration = lines.index(iteration_lines[0])
+    assert first_iteration == header[0] + 1
+    for line, row in zip(iteration_lines, rows):
+        assert float(line.split()[1]) == pytest.approx(float(row["J"]), rel=1e-6)
+    assert "Traceback" not in result.stderr
+
+
+def test_max_iter_zero_writes_input(tmp_path):
+    out = tmp_path / "out.vtu"
+    result = invoke("optimize", SQUARE, out, "--max-iter", "0", "-q", "--json")
+    assert result.exit_code == 6
+    summary = json.loads(result.stdout)
+    assert summary["iterations"] == 0 and summary["stop_reason"] == "max_iter"
+    assert np.array_equal(meshio.read(out).points[:, :2], square_mesh().points[:, :2])
+
+
+def test_target_field(tmp_path):
+    mesh = square_mesh()
+    x = mesh.points[:, 0]
+    given = tmp_path / "in.vtu"
+    meshio.write(given, meshio.Mesh(mesh.points, [("triangle", triangles(mesh))],
+                                    point_data={"q": 1 + x}))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--target-field", "q",
+                    "--max-iter", "2", "-q", "--json")
+    assert result.exit_code == 6, result.stderr
+    assert json.loads(result.stdout)["J"] < json.loads(result.stdout)["J0"]
+
+
+def test_same_file_refused(tmp_path):
+    given = tmp_path / "in.msh"
+    shutil.copyfile(SQUARE, given)
+    data = given.read_bytes()
+    for out in (given, tmp_path / "sub" / ".." / "in.msh"):
+        (tmp_path / "sub").mkdir(exist_ok=True)
+        result = invoke("optimize", given, out, "-q")
+        assert result.exit_code == 3
+        assert error_of(result) == (f"preshape: error: {out}: OUT is the same file as IN,"
+                                    " give another OUT or pass --in-place\n")
+    link = tmp_path / "link.msh"
+    link.symlink_to(given)
+    result = invoke("optimize", given, link, "-q")
+    assert result.exit_code == 3
+    assert given.read_bytes() == data
+
+
+def test_in_place(tmp_path):
+    given = tmp_path / "in.vtu"
+    mesh = square_mesh()
+    meshio.write(given, meshio.Mesh(mesh.points, [("triangle", triangles(mesh))]))
+    before = meshio.read(given).points.copy()
+    result = invoke("optimize", given, given, "--in-place", "--max-iter", "1", "-q")
+    assert result.exit_code == 6, result.stderr
+    after = meshio.read(given)
+    assert len(after.points) == len(before)
+    assert not np.array_equal(after.points, before)
+    assert np.array_equal(triangles(after), triangles(mesh))
+
+
+def test_version():
+    result = invoke("--version")
+    assert result.exit_code == 0
+    assert result.stdout.strip() == f"preshape, version {preshape_cli.__version__}"
+
+
+def test_help_lists_options():
+    result = invoke("optimize", "--help")
+    assert result.exit_code == 0
+    for option in ("--target", "--target-field", "--alpha-le", "--alpha-l2", "--mu",
+                   "--step", "--step-rule", "--method", "--gtol", "--ftol", "--max-iter",
+                   "--solver", "--log", "--json", "-q, --quiet", "--in-place", "--debug",
+                   "--help"):
+        assert option in result.stdout, option
+    top = invoke("--help")
+    assert top.exit_code == 0 and "optimize" in top.stdout and "--version" in top.stdout
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_missing_input(tmp_path):
+    path = tmp_path / "nope.msh"
+    result = invoke("optimize", path, tmp_path / "out.vtu")
+    assert result.exit_code == 3
+    assert error_of(result) == f"preshape: error: {path}: no such file, check the path\n"
+
+
+def test_debug_shows_traceback(tmp_path):
+    path = tmp_path / "nope.msh"
+    result = CliRunner().invoke(main, ["optimize", str(path), str(tmp_path / "o.vtu"),
+                                       "--debug"])
+    assert result.exit_code == 3
+    assert "Traceback" in result.stderr
+    assert result.stderr.rstrip().endswith(f"preshape: error: {path}: no such file,"
+                                           " check the path")
+
+
+def test_input_is_directory(tmp_path):
+    result = invoke("optimize", tmp_path, tmp_path / "out.vtu")
+    assert result.exit_code == 3
+    assert error_of(result) == f"preshape: error: {tmp_path}: is a directory, give a mesh file\n"
+
+
+def test_unknown_extension(tmp_path):
+    path = tmp_path / "mesh.xyz"
+    path.write_text("1 2 3\n")
+    result = invoke("optimize", path, tmp_path / "out.vtu")
+    assert result.exit_code == 3
+    assert error_of(result) == (f"preshape: error: {path}: unknown mesh format '.xyz',"
+                                f" supported: {' '.join(supported_extensions())}\n")
+
+
+def test_empty_file(tmp_path):
+    path = tmp_path / "empty.msh"
+    path.write_bytes(b"")
+    result = invoke("optimize", path, tmp_path / "out.vtu")
+    assert result.exit_code == 3
+    assert error_of(result) == f"preshape: error: {path}: file is empty, give a mesh file\n"
+
+
+@pytest.mark.parametrize("suffix", [".msh", ".vtu"])
+def test_garbage_file(tmp_path, suffix):
+    path = tmp_path / f"garbage{suffix}"
+    path.write_text("this is not a mesh\n")
+    result = invoke("optimize", path, tmp_path / "out.vtu")
+    assert result.exit_code == 3, result.output
+    lines = error_of(result).splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"preshape: error: {path}: not a readable ")
+    assert lines[0].endswith(", check that the file is complete")
+
+
+def test_bad_expression_has_caret(tmp_path):
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1 + foo", "-q")
+    assert result.exit_code == 5
+    assert error_of(result).splitlines() == [
+        "preshape: error: unknown name 'foo'; allowed: x, y, z, pi, e at column 5: '1 + foo'",
+        "  1 + foo",
+        "      ^",
+    ]
+    assert not (tmp_path / "out.vtu").exists()
+
+
+def test_bad_expression_without_quiet_ends_with_the_error(tmp_path):
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1 + foo")
+    assert result.exit_code == 5
+    assert result.stderr.splitlines()[-3].startswith("preshape: error: unknown name 'foo'")
+
+
+@pytest.mark.parametrize("command", ["true", "touch pwned"])
+def test_forbidden_expression(tmp_path, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    source = f"__import__('os').system('{command}')"
+    result = invoke("optimize", SQUARE, "out.vtu", "--target", source, "-q")
+    assert result.exit_code == 5
+    assert error_of(result).splitlines() == [
+        f"preshape: error: attribute access is not allowed at column 1: {source!r}",
+        f"  {source}",
+        "  ^",
+    ]
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_non_positive_target(tmp_path):
+    selection = select_volume_cells(read_mesh(SQUARE))
+    used = np.unique(selection.cells)
+    bad = used[selection.points[used, 0] - 0.5 <= 0]
+    first = ", ".join(f"{c:.6g}" for c in selection.points[bad[0]])
+    q0 = selection.points[bad[0], 0] - 0.5
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "x-0.5", "-q")
+    assert result.exit_code == 5
+    assert error_of(result) == (
+        f"preshape: error: target 'x-0.5' is not finite and positive at {len(bad)} of"
+        f" {len(used)} nodes (e.g. {q0:.6g} at ({first})), use a target that is > 0 on the"
+        " whole mesh\n")
+    assert len(bad) > 1000
+
+
+def test_target_and_target_field(tmp_path):
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1",
+                    "--target-field", "q", "-q")
+    assert result.exit_code == 3
+    assert error_of(result) == "preshape: error: give either --target or --target-field, not both\n"
+
+
+def test_unknown_target_field(tmp_path):
+    mesh = square_mesh()
+    given = tmp_path / "in.vtu"
+    n = len(mesh.points)
+    meshio.write(given, meshio.Mesh(mesh.points, [("triangle", triangles(mesh))],
+                                    point_data={"beta": np.ones(n), "alpha": np.ones(n)}))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--target-field", "q", "-q")
+    assert result.exit_code == 4
+    assert error_of(result) == ("preshape: error: point field 'q' does not exist"
+                                " (point fields: alpha, beta), use one of them\n")
+
+
+@pytest.mark.parametrize(("option", "value"), [("--step", "-1"), ("--step", "0"),
+                                               ("--max-iter", "-1"), ("--gtol", "-1"),
+                                               ("--method", "newton"), ("--bogus", "1")])
+def test_usage_errors(tmp_path, option, value):
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", option, value)
+    assert result.exit_code == 2
+    assert result.stdout == ""
+    assert option in result.stderr
+    assert "Usage: " in result.stderr
+    assert not (tmp_path / "out.vtu").exists()
+
+
+def test_output_folder_missing(tmp_path):
+    out = tmp_path / "nodir" / "out.vtu"
+    result = invoke("optimize", SQUARE, out, "--max-iter", "0", "-q")
+    assert result.exit_code == 8
+    assert error_of(result) == (f"preshape: error: {out}: folder {out.parent} does not exist,"
+                                " create it first\n")
+
+
+def test_unknown_output_extension(tmp_path):
+    out = tmp_path / "out.foo"
+    result = invoke("optimize", SQUARE, out, "--max-iter", "0", "-q")
+    assert result.exit_code == 8
+    assert error_of(result) == (f"preshape: error: {out}: unknown output format '.foo',"
+                                f" supported: {' '.join(supported_extensions())}\n")
+    assert not out.exists()
+
+
+def test_unknown_log_suffix(tmp_path):
+    log = tmp_path / "run.txt"
+    result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--max-iter", "0", "-q",
+                    "--log", log)
+    assert result.exit_code == 8
+    assert error_of(result) == (f"preshape: error: {log}: unknown log format '.txt',"
+                                " use .jsonl or .csv\n")
+    assert not log.exists()
+
+
+def grid_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """A 2x2 grid of squares split into 8 counter-clockwise triangles."""
+    points = np.array([[i / 2, j / 2, 0.0] for j in range(3) for i in range(3)])
+    cells = []
+    for j in range(2):
+        for i in range(2):
+            a, b, c, d = 3 * j + i, 3 * j + i + 1, 3 * j + i + 4, 3 * j + i + 3
+            cells += [[a, b, c], [a, c, d]]
+    return points, np.array(cells)
+
+
+def test_grid_mesh_is_accepted(tmp_path):
+    points, cells = grid_mesh()
+    given = tmp_path / "grid.vtu"
+    meshio.write(given, meshio.Mesh(points, [("triangle", cells)]))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1", "-q")
+    assert result.exit_code in (0, 6, 7), result.stderr
+
+
+def test_inverted_triangle(tmp_path):
+    points, cells = grid_mesh()
+    cells[5] = cells[5][::-1]
+    given = tmp_path / "inverted.vtu"
+    meshio.write(given, meshio.Mesh(points, [("triangle", cells)]))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "-q")
+    assert result.exit_code == 4
+    assert error_of(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 5),"
+                                " repair the mesh first\n")
+    assert not (tmp_path / "out.vtu").exists()
+
+
+def test_quad_only_mesh(tmp_path):
+    points = np.array([[i / 2, j / 2, 0.0] for j in range(3) for i in range(3)])
+    quads = np.array([[3 * j + i, 3 * j + i + 1, 3 * j + i + 4, 3 * j + i + 3]
+                      for j in range(2) for i in range(2)])
+    given = tmp_path / "quads.vtu"
+    meshio.write(given, meshio.Mesh(points, [("quad", quads)]))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "-q")
+    assert result.exit_code == 4
+    lines = error_of(result).splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith(f"preshape: error: {given}: mesh has no linear simplices (4 quad)")
