@@ -45,7 +45,8 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None,
                         f" one value per point ({len(mesh.points)}), use a scalar field")
     if not np.isfinite(values).all():
         bad = int((~np.isfinite(values)).sum())
-        raise MeshError(f"point field {target_field!r} has {bad} non-finite values,"
+        raise MeshError(f"point field {target_field!r} has {bad} non-finite"
+                        f" value{'' if bad == 1 else 's'},"
                         " fix the field")
     return FieldTarget(target_field, values, selection.points, selection.cells)
 
@@ -122,8 +123,13 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
                        mu_max=mu_max, mu_min=mu_min, component=component,
                        projection=projection, geometry=geometry)
+    return run_prepared(prepared, opts, callback)
+
+
+def run_prepared(prepared: Prepared, options: Options, callback=None) -> OptimizeResult:
+    """Run the descent on a prepared problem; the result remembers ``prepared``."""
     try:
-        result = run(prepared.problem, opts, callback)
+        result = run(prepared.problem, options, callback)
     finally:
         close = getattr(prepared.problem.projector, "close", None)
         if close is not None:  # a CAD projector holds the process-wide gmsh session

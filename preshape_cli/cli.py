@@ -26,6 +26,7 @@ import click
 from . import __version__
 from .errors import (
     EXIT_CONVERGENCE,
+    EXIT_INTERNAL,
     EXIT_INTERRUPTED,
     EXIT_MAX_ITER,
     EXIT_OK,
@@ -94,31 +95,33 @@ class Display:
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.live = None
-        self.tty = sys.stderr.isatty() and os.environ.get("NO_COLOR") is not None or (
-            sys.stderr.isatty())
-        self.lines = 0
+        self.started = False
 
     def line(self, r) -> str:
         return (f"{r.iteration:5d} {r.J:12.6e} {r.grad_norm:11.4e} {r.step:9.3g}"
                 f" {r.line_search_trials:6d} {r.density_error_p99:9.4f}")
 
     def __enter__(self):
-        if self.quiet:
-            return self
+        return self
+
+    def _start(self) -> None:
+        # Started on the first record, so that an error before it is the only output.
+        self.started = True
         if sys.stderr.isatty():
             from rich.console import Console
             from rich.live import Live
 
-            self.console = Console(stderr=True)
-            self.live = Live("", console=self.console, transient=False, refresh_per_second=8)
+            console = Console(stderr=True, no_color=bool(os.environ.get("NO_COLOR")))
+            self.live = Live("", console=console, transient=False, refresh_per_second=8)
             self.live.__enter__()
         else:
             click.echo(self.HEADER, err=True)
-        return self
 
     def update(self, record) -> None:
         if self.quiet:
             return
+        if not self.started:
+            self._start()
         if self.live is not None:
             from rich.text import Text
 
@@ -137,7 +140,36 @@ def _options_defaults():
     return Options()
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class Guarded(click.Group):
+    """Turns any error a command lets through into one line and an exit code."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit):
+            raise
+        except PreshapeError as error:
+            fail(error, _debug_requested())
+        except MemoryError:
+            fail(InputError("out of memory, use a smaller mesh or a machine with more memory"),
+                 _debug_requested())
+        except Exception as error:
+            internal = PreshapeError(f"internal error: {type(error).__name__}: {error}"
+                                     " (rerun with --debug and report it)")
+            internal.exit_code = EXIT_INTERNAL
+            internal.__cause__ = error
+            if _debug_requested():
+                import traceback
+
+                traceback.print_exception(error)
+            fail(internal, False)
+
+
+def _debug_requested() -> bool:
+    return "--debug" in sys.argv[1:] or bool(os.environ.get("PRESHAPE_DEBUG"))
+
+
+@click.group(cls=Guarded, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="preshape")
 def main() -> None:
     """preshape: move mesh nodes to a target density, keeping the shape (pre-shape calculus)."""
@@ -241,20 +273,20 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_path,
                   options) -> tuple[dict, int]:
-    from .api import optimize as api_optimize
-    from .api import write_result
-    from .descent import LOG_FIELDS, StopReason
-    from .mesh_io import read_mesh
+    from .api import prepare, run_prepared, write_result
+    from .descent import LOG_FIELDS, Options, StopReason
+    from .mesh_io import check_output_path, read_mesh, surface_groups
     from .records import LogWriter
 
     start = time.perf_counter()
     if (_same_file(inputs, output) or inputs.resolve() == output.resolve()) and not in_place:
         raise InputError(f"{output}: OUT is the same file as IN, give another OUT"
                          " or pass --in-place")
+    check_output_path(output)
     mesh = read_mesh(inputs)
+    options = Options(**options)
+    prepared = prepare(mesh, mu=options.mu, **problem)
     if problem["surface"] is None and not quiet:
-        from .mesh_io import surface_groups
-
         counts = mesh.cell_counts()
         kind = "triangle" if counts.get("tetra") else "line" if counts.get("triangle") else None
         groups = surface_groups(mesh, kind) if kind else []
@@ -272,7 +304,7 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
                 display.update(record)
                 return flag["stop"]
 
-            result = api_optimize(mesh, callback=callback, **problem, **options)
+            result = run_prepared(prepared, options, callback)
     finally:
         if log is not None:
             log.close()

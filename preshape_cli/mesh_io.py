@@ -126,6 +126,24 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
     )
 
 
+def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
+    """The output format and folder of ``path``; OutputError if it cannot be written.
+
+    Called before a long run, so that a typo in OUT fails at once.
+    """
+    path = Path(path)
+    file_format = _mesh_format(path)
+    if file_format is None:
+        raise OutputError(f"{path}: unknown output format {path.suffix or '(no extension)'!r},"
+                          f" supported: {' '.join(supported_extensions())}")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise OutputError(f"{path}: folder {folder} does not exist, create it first")
+    if path.is_dir():
+        raise OutputError(f"{path}: is a directory, give a file name for OUT")
+    return file_format, folder
+
+
 def write_mesh(
     path: str | os.PathLike,
     mesh: MeshFile,
@@ -141,13 +159,7 @@ def write_mesh(
     import meshio
 
     path = Path(path)
-    file_format = _mesh_format(path)
-    if file_format is None:
-        raise OutputError(f"{path}: unknown output format {path.suffix or '(no extension)'!r},"
-                          f" supported: {' '.join(supported_extensions())}")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OutputError(f"{path}: folder {folder} does not exist, create it first")
+    file_format, folder = check_output_path(path)
     data = {**mesh.point_data, **point_data}
     cells_data = {**{k: v for k, v in mesh.cell_data.items() if k not in cell_data}, **cell_data}
     if file_format.startswith("gmsh"):

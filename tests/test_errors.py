@@ -245,8 +245,7 @@ def test_out_is_a_directory(tmp_path):
     out.mkdir()
     result = invoke(SQUARE, out, "--max-iter", "1", "-q")
     assert result.exit_code == EXIT_OUTPUT
-    assert error_line(result) == (f"preshape: error: {out}: cannot be written (Is a directory),"
-                                  " check the folder's permissions and free space")
+    assert error_line(result) == f"preshape: error: {out}: is a directory, give a file name for OUT"
     assert out.is_dir() and leftovers(tmp_path) == []
 
 
@@ -453,7 +452,7 @@ FIELDS = {"short": np.ones(5), "bad": np.array([1, 1, np.nan, 1, 1.0]), "vec": n
                         " use one of them"),
     ("vec", EXIT_MESH, "point field 'vec' has shape (5, 3), a target needs one value per point"
                        " (5), use a scalar field"),
-    ("bad", EXIT_MESH, "point field 'bad' has 1 non-finite values, fix the field"),
+    ("bad", EXIT_MESH, "point field 'bad' has 1 non-finite value, fix the field"),
 ])
 def test_bad_target_field(tmp_path, name, code, message):
     path = fan(tmp_path, point_data=FIELDS)
