@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -62,7 +62,11 @@ class StopReason:
 
 @dataclass
 class IterationRecord:
-    """One line of the log: the state of iterate ``iteration``."""
+    """One line of the log: the state of iterate ``iteration``.
+
+    ``points`` (N, d) is the iterate itself, for callbacks (series, pictures); it is
+    not part of the log record.
+    """
 
     iteration: int
     J: float
@@ -79,12 +83,14 @@ class IterationRecord:
     assembly_seconds: float = 0.0
     solve_seconds: float = 0.0
     line_search_seconds: float = 0.0
+    points: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The log record: every field but ``points``."""
+        return {name: getattr(self, name) for name in LOG_FIELDS}
 
 
-LOG_FIELDS = tuple(IterationRecord.__dataclass_fields__)
+LOG_FIELDS = tuple(name for name in IterationRecord.__dataclass_fields__ if name != "points")
 
 
 PROJECTIONS = ("mesh", "none", "cad")
@@ -367,6 +373,7 @@ def run(
             assembly_seconds=t1 - t0,
             solve_seconds=t2 - t1,
             line_search_seconds=line_seconds,
+            points=points,
         )
         history.append(record)
         stop_requested = bool(callback(record)) if callback is not None else False
