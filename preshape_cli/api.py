@@ -169,11 +169,11 @@ def derivative(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = 
     _, full = problem.density.value_and_gradient(points)
     assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
     matrix, _ = assembler.assemble(points, problem.mu, opts.alpha_le, opts.alpha_l2)
-    solve = choose_solver(opts.solver, matrix.shape[0], d)
+    solve = choose_solver(opts.solver, matrix.shape[0], d)(matrix)
     fields = {"derivative_full": full}
     normals = (node_normals(points, problem.tracked_cells) if problem.is_surface
                else np.zeros_like(points))
     for part in ("full", "tangential", "normal"):
         rhs = assembler.restrict(split_component(full, normals, part))
-        fields[f"gradient_{part}"] = assembler.extend(solve(matrix, rhs, None), n)
+        fields[f"gradient_{part}"] = assembler.extend(solve(rhs, None), n)
     return prepared, fields

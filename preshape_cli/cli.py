@@ -31,6 +31,7 @@ from .errors import (
     EXIT_MAX_ITER,
     EXIT_OK,
     InputError,
+    OutputError,
     PreshapeError,
 )
 from .solvers import SOLVER_CHOICES
@@ -88,18 +89,32 @@ def stop_on_signals():
 
 
 class Display:
-    """Per-iteration output: a rich live table on a TTY, plain lines on a pipe, or none."""
+    """Per-iteration output: a rich live table on a TTY, plain lines on a pipe, or none.
 
-    HEADER = f"{'iter':>5} {'J':>12} {'||U||':>11} {'step':>9} {'trials':>6} {'err_p99':>9}"
+    ``verbose`` adds the smallest radius ratio and the shape deviation to each line.
+    Colour and the live display only appear on a terminal, never with NO_COLOR set
+    (colour) or on a pipe (both).
+    """
 
-    def __init__(self, quiet: bool):
+    BASE = f"{'iter':>5} {'J':>12} {'||U||':>11} {'step':>9} {'trials':>6} {'err_p99':>9}"
+    EXTRA = f" {'min_q':>8} {'shape_dev':>10}"
+
+    def __init__(self, quiet: bool, verbose: bool = False):
         self.quiet = quiet
+        self.verbose = verbose
         self.live = None
         self.started = False
 
+    @property
+    def HEADER(self) -> str:  # noqa: N802 - kept from when it was a constant
+        return self.BASE + (self.EXTRA if self.verbose else "")
+
     def line(self, r) -> str:
-        return (f"{r.iteration:5d} {r.J:12.6e} {r.grad_norm:11.4e} {r.step:9.3g}"
+        text = (f"{r.iteration:5d} {r.J:12.6e} {r.grad_norm:11.4e} {r.step:9.3g}"
                 f" {r.line_search_trials:6d} {r.density_error_p99:9.4f}")
+        if self.verbose:
+            text += f" {r.min_quality:8.4f} {r.shape_deviation:10.3e}"
+        return text
 
     def __enter__(self):
         return self
@@ -111,7 +126,7 @@ class Display:
             from rich.console import Console
             from rich.live import Live
 
-            console = Console(stderr=True, no_color=bool(os.environ.get("NO_COLOR")))
+            console = Console(stderr=True, no_color=_no_color())
             self.live = Live("", console=console, transient=False, refresh_per_second=8)
             self.live.__enter__()
         else:
@@ -132,6 +147,11 @@ class Display:
     def __exit__(self, *exc):
         if self.live is not None:
             self.live.__exit__(*exc)
+
+
+def _no_color() -> bool:
+    """NO_COLOR (https://no-color.org): set and not empty switches colour off."""
+    return bool(os.environ.get("NO_COLOR"))
 
 
 def _options_defaults():
@@ -179,8 +199,7 @@ D = _options_defaults()
 
 
 @main.command()
-@click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
-@click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
+@click.argument("paths", nargs=-1, metavar="IN... [OUT]", type=click.Path(path_type=Path))
 @click.option("--target", metavar="EXPR",
               help="Target node density q(x, y, z), normalised on the mesh [default: 1].")
 @click.option("--target-field", metavar="NAME", help="Use point field NAME of IN as q.")
@@ -222,46 +241,91 @@ D = _options_defaults()
               help="Iteration cap (exit code 6 when reached).")
 @click.option("--solver", type=click.Choice(SOLVER_CHOICES), default=D.solver,
               show_default=True, help="Linear solver for the metric system.")
-@click.option("--log", "log_path", type=click.Path(path_type=Path), metavar="FILE",
-              help="Per-iteration log, JSON Lines (.jsonl) or CSV (.csv).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+@click.option("--log", "log_path", metavar="FILE",
+              help="Per-iteration log, JSON Lines (.jsonl) or CSV (.csv). With --out-dir it"
+                   " must contain {stem}, e.g. logs/{stem}.jsonl.")
+@click.option("--series", "series_dir", metavar="DIR",
+              help="Write the iterates with all fields to DIR/step_0000.vtu, ... and the"
+                   " ParaView index DIR/series.pvd (timestep = iteration). With --out-dir"
+                   " it must contain {stem}.")
+@click.option("--every", type=click.IntRange(min=1), metavar="K",
+              help="With --series: write every K-th iterate, and the last [default: 1].")
+@click.option("--out-dir", type=click.Path(path_type=Path, file_okay=False), metavar="DIR",
+              help="Batch: every positional argument is an input; write DIR/<stem><suffix>"
+                   " (DIR is created).")
+@click.option("--suffix", metavar=".EXT",
+              help="Batch: extension of the outputs in --out-dir [default: .vtu].")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), metavar="N",
+              help="Batch: optimize N meshes at a time in separate processes [default: 1].")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print a JSON summary on stdout (batch: one JSON line per mesh).")
 @click.option("-q", "--quiet", is_flag=True, help="No per-iteration output.")
+@click.option("-v", "--verbose", is_flag=True,
+              help="Per-iteration lines also show min_quality and shape deviation.")
 @click.option("--in-place", is_flag=True, help="Allow OUT to be the same file as IN.")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def optimize(inputs, output, target, target_field, surface, component, projection, geometry,
+def optimize(paths, target, target_field, surface, component, projection, geometry,
              mu_max, mu_min, alpha_le, alpha_l2, mu, step, step_rule,
-             method, gtol, ftol, max_iter, solver, log_path, as_json, quiet, in_place, debug):
+             method, gtol, ftol, max_iter, solver, log_path, series_dir, every, out_dir,
+             suffix, jobs, as_json, quiet, verbose, in_place, debug):
     """Relocate the nodes of IN to the target density and write OUT.
 
     Same cells, same order, same connectivity; boundary nodes stay where they are.
     OUT gets point data g, target, density, displacement and cell data
     density_ratio (1 is perfect) and radius_ratio.
+
+    Batch: preshape optimize A.msh B.msh ... --out-dir DIR [--jobs N] writes
+    DIR/A.vtu, DIR/B.vtu, ... and one summary line per mesh on stdout; a mesh that
+    fails does not stop the others, and the exit code is the worst of them.
     """
     import math
 
+    ctx = click.get_current_context()
     for name, value in (("--mu-max", mu_max), ("--mu-min", mu_min), ("--alpha-le", alpha_le),
                         ("--alpha-l2", alpha_l2), ("--mu", mu), ("--step", step),
                         ("--gtol", gtol), ("--ftol", ftol)):
         if not math.isfinite(value):  # click's FloatRange lets nan and inf through
             raise click.BadParameter(f"{value} is not a finite number.", param_hint=f"'{name}'")
-    try:
-        summary, code = _optimize_one(
-            inputs, output, quiet=quiet,
-            problem=dict(target=target, target_field=target_field, surface=surface,
-                         component=component, projection=projection, geometry=geometry,
-                         mu_max=mu_max, mu_min=mu_min),
-            in_place=in_place, log_path=log_path,
-            options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
-                         step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
-                         max_iter=max_iter, solver=solver))
-    except PreshapeError as error:
-        fail(error, debug)
-    except MemoryError as error:
-        fail(InputError(f"out of memory ({error}), use a smaller mesh"), debug)
-    if as_json:
-        click.echo(json.dumps({k: (None if isinstance(v, float) and v != v else v)
-                               for k, v in summary.items()}))
-    sys.exit(code)
+    if quiet and verbose:
+        raise click.UsageError("-q/--quiet and -v/--verbose exclude each other", ctx=ctx)
+    if every is not None and series_dir is None:
+        raise click.UsageError("--every needs --series DIR", ctx=ctx)
+    job = dict(
+        problem=dict(target=target, target_field=target_field, surface=surface,
+                     component=component, projection=projection, geometry=geometry,
+                     mu_max=mu_max, mu_min=mu_min),
+        options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
+                     step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
+                     max_iter=max_iter, solver=solver),
+        in_place=in_place, every=every or 1, verbose=verbose)
+    if out_dir is None:
+        if suffix is not None or jobs is not None:
+            raise click.UsageError("--suffix and --jobs need --out-dir DIR (batch mode)",
+                                   ctx=ctx)
+        if len(paths) != 2:
+            raise click.UsageError(
+                "give IN and OUT, or several inputs with --out-dir DIR"
+                f" (got {len(paths)} path{'' if len(paths) == 1 else 's'})", ctx=ctx)
+        try:
+            summary, code = _optimize_one(
+                paths[0], paths[1], quiet=quiet, announce=True,
+                log_path=Path(log_path) if log_path is not None else None,
+                series_dir=Path(series_dir) if series_dir is not None else None, **job)
+        except PreshapeError as error:
+            fail(error, debug)
+        except MemoryError as error:
+            fail(InputError(f"out of memory ({error}), use a smaller mesh"), debug)
+        if as_json:
+            click.echo(_json_line(summary))
+        sys.exit(code)
+    sys.exit(_optimize_batch(ctx, paths, out_dir, suffix or ".vtu", jobs or 1, job,
+                             log_path=log_path, series_dir=series_dir, quiet=quiet,
+                             as_json=as_json, debug=debug))
+
+
+def _json_line(summary: dict) -> str:
+    return json.dumps({k: (None if isinstance(v, float) and v != v else v)
+                       for k, v in summary.items()})
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -272,9 +336,10 @@ def _same_file(a: Path, b: Path) -> bool:
 
 
 def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_path,
-                  options) -> tuple[dict, int]:
-    from .api import prepare, run_prepared, write_result
-    from .descent import LOG_FIELDS, Options, StopReason
+                  options, series_dir: Path | None = None, every: int = 1,
+                  verbose: bool = False, announce: bool = True) -> tuple[dict, int]:
+    from .api import output_fields, prepare, run_prepared, write_result
+    from .descent import LOG_FIELDS, OptimizeResult, Options, StopReason
     from .mesh_io import check_output_path, read_mesh, surface_groups
     from .records import LogWriter
 
@@ -294,13 +359,30 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
             click.echo(f"note: tracking the {'tetrahedra' if kind == 'triangle' else 'triangles'}"
                        f"; tagged {'surfaces' if kind == 'triangle' else 'curves'} you can track"
                        f" with --surface: {', '.join(groups)}", err=True)
+    series = current_points = None
+    if series_dir is not None:
+        from .series import SeriesWriter
+
+        series = SeriesWriter(series_dir, mesh, every)
+        current_points = _points_hook(prepared.problem)
+
+        def iterate_fields(points):
+            state = OptimizeResult(points, [], "running", prepared.problem)
+            _, point_data, cell_data = output_fields(prepared, state)
+            return point_data, cell_data
     log = LogWriter(log_path, LOG_FIELDS) if log_path is not None else None
-    display = Display(quiet)
+    display = Display(quiet, verbose)
     try:
         with stop_on_signals() as flag, display:
             def callback(record):
                 if log is not None:
                     log.write(record.as_dict())
+                if series is not None:
+                    points = getattr(record, "points", None)
+                    if points is None:
+                        points = current_points()
+                    series.add(record.iteration, points,
+                               lambda p=points: iterate_fields(p))
                 display.update(record)
                 return flag["stop"]
 
@@ -308,12 +390,15 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
     finally:
         if log is not None:
             log.close()
+        if series is not None:
+            series.close()
     write_result(output, result)
     fields = result.cell_fields()
     import numpy as np
 
     ratio = fields["density_ratio"]
     quality = fields["radius_ratio"]
+    code = STOP_EXIT[result.stop_reason]
     summary = {
         "input": str(inputs),
         "output": str(output),
@@ -333,13 +418,171 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
         "shape_deviation": result.history[-1].shape_deviation,
         "volume_change": result.history[-1].volume_change,
         "seconds": time.perf_counter() - start,
+        "exit_code": code,
     }
-    if not quiet:
+    if series is not None:
+        summary["series"] = str(series.index_path)
+    if not quiet and announce:
         click.echo(f"{STOP_TEXT[result.stop_reason]} after {result.iterations} iterations,"
                    f" J {result.J0:.4e} -> {result.J:.4e}; wrote {output}", err=True)
     if result.stop_reason == StopReason.INTERRUPTED:
-        click.echo("preshape: interrupted, wrote the last accepted iterate", err=True)
-    return summary, STOP_EXIT[result.stop_reason]
+        click.echo(f"preshape: interrupted, wrote the last accepted iterate to {output}",
+                   err=True)
+    return summary, code
+
+
+def _points_hook(problem):
+    """A function returning the points of the iterate the descent last reported.
+
+    ``descent.run`` does not hand the points to its callback (the record has no
+    ``points`` yet), but it evaluates ``problem.density_errors(points)`` on each iterate
+    right before it builds that iterate's record; this wraps that method on this one
+    problem to remember its argument. Used only when the record has no ``points``.
+    """
+    seen = {"points": None}
+    original = problem.density_errors
+
+    def density_errors(points):
+        seen["points"] = points
+        return original(points)
+
+    problem.density_errors = density_errors
+    return lambda: seen["points"]
+
+
+# ------------------------------------------------------------------------------ batch
+
+
+def _substitute(template: str | None, stem: str) -> Path | None:
+    return None if template is None else Path(template.replace("{stem}", stem))
+
+
+def _error_text(error: BaseException, path: Path) -> str:
+    """The one-line error of ``error`` for mesh ``path`` (plus the expression caret)."""
+    message = str(error)
+    if not message.startswith(f"{path}:"):
+        message = f"{path}: {message}"
+    text = f"preshape: error: {message}"
+    caret = getattr(error, "caret", None)
+    if callable(caret) and caret():
+        text += "\n" + caret()
+    return text
+
+
+def _batch_one(task: dict) -> dict:
+    """Optimize one mesh of a batch; never raises: returns summary, code and error text."""
+    inputs, output = Path(task["input"]), Path(task["output"])
+    try:
+        try:
+            summary, code = _optimize_one(inputs, output, quiet=task["quiet"], announce=False,
+                                          log_path=task["log_path"],
+                                          series_dir=task["series_dir"], **task["job"])
+            return {"summary": summary, "code": code, "error": None}
+        except MemoryError as error:
+            raise InputError(f"out of memory ({error}), use a smaller mesh") from None
+    except PreshapeError as error:
+        code, text, caught = getattr(error, "exit_code", 1), _error_text(error, inputs), error
+    except Exception as error:  # a bug: report it for this mesh and go on with the others
+        code, caught = EXIT_INTERNAL, error
+        text = _error_text(PreshapeError(f"internal error: {type(error).__name__}: {error}"
+                                         " (rerun with --debug and report it)"), inputs)
+    if task["debug"]:
+        import traceback
+
+        traceback.print_exception(caught)
+    summary = {"input": str(inputs), "output": str(output), "stop_reason": "error",
+               "exit_code": code, "error": text.splitlines()[0][len("preshape: error: "):]}
+    return {"summary": summary, "code": code, "error": text}
+
+
+def _worker_init() -> None:
+    """Worker processes: one BLAS thread each, and no progress output."""
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["MKL_NUM_THREADS"] = "1"
+
+
+def _summary_line(summary: dict) -> str:
+    """input, status, iterations, J0->J, output, separated by tabs."""
+    if summary.get("stop_reason") == "error":
+        return "\t".join([summary["input"], f"error({summary['exit_code']})", "-", "-", "-"])
+    return "\t".join([summary["input"], summary["stop_reason"], str(summary["iterations"]),
+                      f"{summary['J0']:.4e}->{summary['J']:.4e}", summary["output"]])
+
+
+def _optimize_batch(ctx, paths, out_dir: Path, suffix: str, jobs: int, job: dict, *,
+                    log_path, series_dir, quiet, as_json, debug) -> int:
+    """Optimize each of ``paths`` into ``out_dir``; returns the worst exit code."""
+    from .mesh_io import check_output_path
+
+    if not paths:
+        raise click.UsageError("give at least one input mesh with --out-dir", ctx=ctx)
+    for option, value, example in (("--log", log_path, "logs/{stem}.jsonl"),
+                                   ("--series", series_dir, "series/{stem}")):
+        if value is not None and "{stem}" not in value:
+            raise click.UsageError(f"{option} in batch mode must contain {{stem}}, e.g."
+                                   f" {option} {example}", ctx=ctx)
+    if not suffix.startswith("."):
+        suffix = "." + suffix
+    stems: dict[str, Path] = {}
+    for path in paths:
+        if path.stem in stems and stems[path.stem] != path:
+            raise click.UsageError(f"{stems[path.stem]} and {path} would both write"
+                                   f" {out_dir / (path.stem + suffix)}, rename one", ctx=ctx)
+        stems[path.stem] = path
+    try:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise OutputError(f"{out_dir}: cannot create the output directory"
+                              f" ({error.strerror or error}), check the path") from None
+        check_output_path(out_dir / f"x{suffix}")
+        for template in (log_path, series_dir):  # their folders, like DIR, are created
+            if template is not None:
+                for path in paths:
+                    folder = _substitute(template, path.stem).parent
+                    try:
+                        folder.mkdir(parents=True, exist_ok=True)
+                    except OSError as error:
+                        raise OutputError(f"{folder}: cannot create the folder"
+                                          f" ({error.strerror or error}), check the path"
+                                          ) from None
+    except PreshapeError as error:
+        fail(error, debug)
+    tasks = [dict(input=str(path), output=str(out_dir / f"{path.stem}{suffix}"),
+                  log_path=_substitute(log_path, path.stem),
+                  series_dir=_substitute(series_dir, path.stem),
+                  job=job, quiet=quiet or jobs > 1, debug=debug) for path in paths]
+    worst = EXIT_OK
+
+    def report(outcome: dict) -> None:
+        nonlocal worst
+        worst = max(worst, outcome["code"])
+        if outcome["error"] is not None:
+            click.echo(outcome["error"], err=True)
+        summary = outcome["summary"]
+        click.echo(_json_line(summary) if as_json else _summary_line(summary))
+
+    if jobs == 1 or len(tasks) == 1:
+        for task in tasks:
+            outcome = _batch_one(task)
+            report(outcome)
+            if outcome["code"] == EXIT_INTERRUPTED:
+                break
+        return worst
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_worker_init,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        try:
+            for outcome in pool.map(_batch_one, tasks):
+                report(outcome)
+        except KeyboardInterrupt:
+            pool.shutdown(wait=True, cancel_futures=True)
+            click.echo("preshape: interrupted, the meshes not started were skipped", err=True)
+            return max(worst, EXIT_INTERRUPTED)
+    return worst
 
 
 # --------------------------------------------------------------------- inspecting meshes
@@ -356,7 +599,7 @@ def _print_rows(rows: list[tuple[str, str]], title: str | None = None) -> None:
         table.add_column()
         for label, text in rows:
             table.add_row(label, text)
-        Console().print(table)
+        Console(no_color=_no_color()).print(table)
     else:
         from .quality import aligned_text
 

@@ -330,7 +330,7 @@ def run(
     n, d = points.shape
     objective = Objective([(1.0, problem.density)])
     assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
-    solve = choose_solver(options.solver, len(assembler.free_dofs), d)
+    factor = choose_solver(options.solver, len(assembler.free_dofs), d)
 
     def admissible(candidate: np.ndarray) -> bool:
         return problem.count_bad_cells(candidate, options.volume_floor) == 0
@@ -347,11 +347,14 @@ def run(
     while True:
         if not np.isfinite(value):
             raise ConvergenceError(f"objective is not finite at iteration {iteration}")
-        t0 = time.perf_counter()
-        matrix, mass = assembler.assemble(points, problem.mu, options.alpha_le, options.alpha_l2)
-        t1 = time.perf_counter()
+        t0 = t1 = time.perf_counter()
+        if iteration == 0 or (options.metric_update and iteration % options.metric_update == 0):
+            matrix, mass = assembler.assemble(points, problem.mu, options.alpha_le,
+                                              options.alpha_l2)
+            t1 = time.perf_counter()
+            solve = factor(matrix)
         rhs = assembler.restrict(gradient)
-        reduced = solve(matrix, rhs, guess) if rhs.any() else np.zeros_like(rhs)
+        reduced = solve(rhs, guess) if rhs.any() else np.zeros_like(rhs)
         guess = reduced
         t2 = time.perf_counter()
         grad_norm = float(np.sqrt(max(reduced @ (mass @ reduced), 0.0)))

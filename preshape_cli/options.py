@@ -31,6 +31,7 @@ class Options:
     max_trials: int = 40
     volume_floor: float = 1e-3
     solver: str = "auto"
+    metric_update: int = 0
     method: str = "lbfgs"
     memory: int = 10
 

@@ -551,7 +551,8 @@ def test_target_not_finite_positive_on_mesh(tmp_path, source, message):
     (["--method", "newton"], None),
     (["--solver", "zz"], "Invalid value for '--solver': 'zz' is not one of 'auto', 'direct',"
                          " 'cg'."),
-    (["--bogus"], "No such option '--bogus'. Did you mean '--log'?"),
+    (["--bogus"], "No such option '--bogus'. (Did you mean one of: '--jobs', '--log',"
+                   " '--verbose'?)"),
     (["--max-iter", "ten"], "Invalid value for '--max-iter': 'ten' is not a valid integer"
                             " range."),
 ])

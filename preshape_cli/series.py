@@ -1,0 +1,116 @@
+"""Time series of the iterates: one mesh file per written iterate and a ParaView .pvd.
+
+``SeriesWriter(directory, mesh, every)`` writes ``step_0000.vtu``, ... (through
+:func:`preshape_cli.mesh_io.write_mesh`, each file atomically) for every ``every``-th
+iteration, remembers the latest iterate that was not written, and on :meth:`close`
+writes that one too (so the last iterate is always in the series) and the index
+``series.pvd`` (atomically) with ``timestep`` = iteration. Opening ``series.pvd`` in
+ParaView shows the iterates as an animation with all fields.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .errors import OutputError
+from .mesh_io import MeshFile, write_mesh
+
+#: The index file of a series, inside its directory.
+INDEX_NAME = "series.pvd"
+
+Fields = tuple[dict[str, np.ndarray], dict[str, list[np.ndarray]]]
+
+
+def step_name(iteration: int) -> str:
+    """File name of iterate ``iteration``: step_0000.vtu, step_0001.vtu, ..."""
+    return f"step_{iteration:04d}.vtu"
+
+
+def pvd_text(entries: list[tuple[int, str]]) -> str:
+    """The XML of a ParaView collection listing ``(timestep, file)`` entries."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <Collection>"]
+    lines += [f'    <DataSet timestep="{step}" group="" part="0" file={quoteattr(name)}/>'
+              for step, name in entries]
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    return "\n".join(lines)
+
+
+class SeriesWriter:
+    """Writes every ``every``-th iterate (plus the last) and a .pvd index on close.
+
+    ``add(iteration, points, fields)`` takes the (N, d) points of the iterate in the
+    computation's layout and its fields as ``(point_data, cell_data)`` or as a
+    zero-argument callable returning them (called only when the iterate is written).
+    """
+
+    def __init__(self, directory: str | os.PathLike, mesh: MeshFile, every: int = 1):
+        if every < 1:
+            raise ValueError("every must be >= 1")
+        self.directory = Path(directory)
+        self.mesh = mesh
+        self.every = int(every)
+        self.entries: list[tuple[int, str]] = []
+        self._pending: tuple[int, np.ndarray, object] | None = None
+        self.closed = False
+        if self.directory.exists() and not self.directory.is_dir():
+            raise OutputError(f"{self.directory}: exists and is not a directory,"
+                              " give a directory for --series")
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise OutputError(f"{self.directory}: cannot create the series directory"
+                              f" ({error.strerror or error}), check the path") from None
+
+    @property
+    def index_path(self) -> Path:
+        return self.directory / INDEX_NAME
+
+    def add(self, iteration: int, points: np.ndarray,
+            fields: Fields | Callable[[], Fields]) -> bool:
+        """Record iterate ``iteration``; returns True when it was written now."""
+        if iteration % self.every == 0:
+            self._write(iteration, points, fields)
+            self._pending = None
+            return True
+        self._pending = (iteration, np.array(points, copy=True), fields)
+        return False
+
+    def _write(self, iteration: int, points: np.ndarray, fields) -> None:
+        point_data, cell_data = fields() if callable(fields) else fields
+        layout = self.mesh.points.copy()
+        layout[:, : points.shape[1]] = points
+        name = step_name(iteration)
+        write_mesh(self.directory / name, self.mesh, layout, point_data, cell_data)
+        self.entries = [e for e in self.entries if e[0] != iteration] + [(iteration, name)]
+
+    def close(self) -> Path:
+        """Write the last iterate if it was not written yet, then the .pvd index."""
+        if self.closed:
+            return self.index_path
+        self.closed = True
+        if self._pending is not None:
+            self._write(*self._pending)
+            self._pending = None
+        path = self.index_path
+        tmp = self.directory / f".{INDEX_NAME}.preshape-{os.getpid()}.tmp"
+        try:
+            tmp.write_text(pvd_text(sorted(self.entries)))
+            os.replace(tmp, path)
+        except OSError as error:
+            tmp.unlink(missing_ok=True)
+            raise OutputError(f"{path}: cannot be written ({error.strerror or error}),"
+                              " check the folder's permissions and free space") from None
+        return path
+
+    def __enter__(self) -> SeriesWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,254 @@
+"""Boundary sliding: feature nodes, tangential projection, projection onto the input."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from preshape_cli.boundary import BoundarySlider, oriented_boundary_facets
+from preshape_cli.density import ExpressionTarget
+from preshape_cli.descent import TrackingProblem
+from preshape_cli.geometry import boundary_facets, cell_normals, signed_cell_volumes
+from preshape_cli.mesh_io import read_mesh, select_cells
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
+TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+
+
+@functools.cache
+def mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
+    selection = select_cells(read_mesh(SAMPLES / name))
+    points, cells = selection.points, selection.cells
+    points.setflags(write=False)
+    cells.setflags(write=False)
+    return points, cells
+
+
+@functools.cache
+def slider(name: str) -> BoundarySlider:
+    return BoundarySlider(*mesh(name))
+
+
+def h_min(points: np.ndarray, cells: np.ndarray) -> float:
+    e = np.concatenate([cells[:, [a, b]] for a in range(3) for b in range(a + 1, 3)])
+    return float(np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1).min())
+
+
+def random_field(points: np.ndarray, seed: int, size: float) -> np.ndarray:
+    v = np.random.default_rng(seed).standard_normal(points.shape)
+    return v * (size / np.abs(v).max())
+
+
+def on_box_boundary(x: np.ndarray) -> np.ndarray:
+    """Distance of points (n, d) inside [0,1]^d from the boundary of [0,1]^d."""
+    return np.minimum(x, 1.0 - x).min(axis=1)
+
+
+def box_corners(d: int) -> np.ndarray:
+    grid = np.stack(np.meshgrid(*[[0.0, 1.0]] * d, indexing="ij"), axis=-1)
+    return grid.reshape(-1, d)
+
+
+def assert_same_rows(a: np.ndarray, b: np.ndarray) -> None:
+    """Same set of points (rows), up to 1e-9 (gmsh places mid-side nodes to ~1e-12)."""
+    assert len(a) == len(b)
+    np.testing.assert_allclose(np.unique(np.round(a, 9), axis=0),
+                               np.unique(np.round(b, 9), axis=0), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["square.msh", "distorted_square.msh", "lshape.msh",
+                                  "cube.msh"])
+def test_facets_are_oriented_outwards(name):
+    points, cells = mesh(name)
+    oriented = oriented_boundary_facets(points, cells)
+    np.testing.assert_array_equal(np.sort(oriented, axis=1), boundary_facets(cells))
+    # outward = away from the cell's own opposite vertex: the cell with the facet's
+    # vertices in its order plus the opposite vertex has the orientation of that cell.
+    normal = cell_normals(points, oriented)
+    centre = points[oriented].mean(axis=1)
+    inside = points.mean(axis=0) if name != "lshape.msh" else np.array([0.25, 0.25])
+    assert (np.einsum("fd,fd->f", centre - inside, normal) > 0).all()
+
+
+def test_square_corners_are_the_features():
+    points, _ = mesh("square.msh")
+    s = slider("square.msh")
+    assert_same_rows(points[s.fixed_nodes], box_corners(2))
+    assert len(s.sliding_nodes) == len(s.boundary_nodes) - 4
+    assert s.n_patches == 4
+    assert np.intersect1d(s.fixed_nodes, s.sliding_nodes).size == 0
+
+
+def test_lshape_has_six_corners():
+    points, _ = mesh("lshape.msh")
+    s = slider("lshape.msh")
+    expected = np.array([[0, 0], [1, 0], [1, 0.5], [0.5, 0.5], [0.5, 1], [0, 1]])
+    assert_same_rows(points[s.fixed_nodes], expected)
+    assert s.n_patches == 6
+
+
+def test_square_tangential_step_and_projection_stay_on_the_boundary():
+    points, cells = mesh("square.msh")
+    s = slider("square.msh")
+    b = s.boundary_nodes
+    v = s.tangential(random_field(points, 0, 0.3 * h_min(points, cells)), points)
+    np.testing.assert_array_equal(v[s.fixed_nodes], 0.0)
+    side = np.isclose(np.minimum(points[b], 1 - points[b]), 0.0, atol=0)  # (B, 2)
+    # tangential: the normal coordinate of each side node does not move.
+    assert np.abs(v[b][side]).max() == 0.0
+    interior = np.setdiff1d(np.arange(len(points)), b)
+    raw = random_field(points, 0, 0.3 * h_min(points, cells))
+    np.testing.assert_array_equal(v[interior], raw[interior])
+    # a raw (non-tangential) displacement, then projection
+    moved = s.project(points + raw)
+    assert on_box_boundary(moved[b]).max() <= 1e-12
+    assert (moved[b] >= -1e-12).all() and (moved[b] <= 1 + 1e-12).all()
+    np.testing.assert_array_equal(moved[s.fixed_nodes], points[s.fixed_nodes])
+    # each node stays on its own side
+    assert np.abs(np.where(side, moved[b] - points[b], 0.0)).max() <= 1e-12
+    np.testing.assert_array_equal(moved[interior], (points + raw)[interior])
+    moved_t = s.project(points + v)
+    np.testing.assert_allclose(moved_t, points + v, rtol=0, atol=1e-15)
+
+
+def test_cube_edges_fixed_and_faces_slide_in_their_plane():
+    points, cells = mesh("cube.msh")
+    s = slider("cube.msh")
+    on_face = np.isclose(points, 0.0, atol=1e-12) | np.isclose(points, 1.0, atol=1e-12)
+    edge_nodes = np.flatnonzero(on_face.sum(axis=1) >= 2)
+    face_nodes = np.flatnonzero(on_face.sum(axis=1) == 1)
+    np.testing.assert_array_equal(s.fixed_nodes, edge_nodes)
+    np.testing.assert_array_equal(s.sliding_nodes, face_nodes)
+    assert len(edge_nodes) > 8 and s.n_patches == 6
+
+    raw = random_field(points, 1, 0.3 * h_min(points, cells))
+    v = s.tangential(raw, points)
+    np.testing.assert_array_equal(v[edge_nodes], 0.0)
+    assert np.abs(v[face_nodes][on_face[face_nodes]]).max() <= 1e-15
+    np.testing.assert_allclose(s.tangential(v, points), v, rtol=0, atol=1e-15)
+    for field in (raw, v):
+        moved = s.project(points + field)
+        np.testing.assert_array_equal(moved[edge_nodes], points[edge_nodes])
+        plane = on_face[face_nodes]
+        assert np.abs(moved[face_nodes][plane] - points[face_nodes][plane]).max() <= 1e-12
+        inside = moved[face_nodes][~plane]
+        assert (inside >= -1e-12).all() and (inside <= 1 + 1e-12).all()
+
+
+def test_groups_fix_the_interface_nodes():
+    """Splitting the bottom side into two tags at x = 0.5 fixes the node there."""
+    points, cells = mesh("square.msh")
+    facets = boundary_facets(cells)
+    centre = points[facets].mean(axis=1)
+    groups = np.where((centre[:, 1] < 1e-12) & (centre[:, 0] > 0.5), 7, 1)
+    s = BoundarySlider(points, cells, groups=groups)
+    expected = np.vstack([box_corners(2), [[0.5, 0.0]]])
+    assert_same_rows(points[s.fixed_nodes], expected)
+    assert s.n_patches == 5
+    # no patch mixes tags
+    for patch in range(s.n_patches):
+        assert len(np.unique(groups[s.patch == patch])) == 1
+    with pytest.raises(ValueError, match="tags"):
+        BoundarySlider(points, cells, groups=groups[:-1])
+
+
+def test_feature_angle_controls_corners():
+    """A huge feature angle leaves no corner of the square fixed; one patch."""
+    points, cells = mesh("square.msh")
+    s = BoundarySlider(points, cells, feature_angle=120.0)
+    assert len(s.fixed_nodes) == 0 and s.n_patches == 1
+
+
+def quarter_annulus() -> tuple[np.ndarray, np.ndarray]:
+    """The square mesh mapped to 1 <= r <= 2, 0 <= theta <= pi/2 (two curved sides)."""
+    points, cells = mesh("square.msh")
+    r, theta = 1.0 + points[:, 0], 0.5 * np.pi * points[:, 1]
+    return np.column_stack([r * np.cos(theta), r * np.sin(theta)]), cells
+
+
+def test_curved_boundary_projection_onto_the_input_polyline():
+    points, cells = quarter_annulus()
+    s = BoundarySlider(points, cells)
+    expected = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
+    assert_same_rows(points[s.fixed_nodes], expected)
+    v = s.tangential(random_field(points, 2, 0.3 * h_min(points, cells)), points)
+    moved = s.project(points + v)
+    assert s.distance(moved).max() <= 1e-12
+    # on the input chords of the arc each node started on: between the chord midpoints'
+    # radius (the smallest on a chord) and the arc's radius
+    radius = np.linalg.norm(moved[s.sliding_nodes], axis=1)
+    radius0 = np.linalg.norm(points[s.sliding_nodes], axis=1)
+    chord_radius = np.linalg.norm(points[s.facets].mean(axis=1), axis=1)
+    for arc in (1.0, 2.0):
+        on_arc = np.abs(radius0 - arc) < 1e-12
+        lowest = chord_radius[np.abs(chord_radius - arc) < 0.01].min()
+        assert on_arc.sum() > 10
+        assert ((radius[on_arc] >= lowest - 1e-12) & (radius[on_arc] <= arc + 1e-12)).all()
+
+
+def test_tangential_is_a_symmetric_projector_and_matches_the_matrix():
+    points, cells = mesh("cube.msh")
+    s = slider("cube.msh")
+    rng = np.random.default_rng(3)
+    a, b = rng.standard_normal((2, *points.shape))
+    pa, pb = s.tangential(a, points), s.tangential(b, points)
+    assert np.sum(pa * b) == pytest.approx(np.sum(a * pb), rel=1e-12)
+    np.testing.assert_allclose(s.tangential(pa, points), pa, rtol=0, atol=1e-14)
+    matrix = s.projection_matrix(points)
+    np.testing.assert_allclose((matrix @ a.ravel()).reshape(a.shape), pa, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["distorted_square.msh", "lshape.msh"])
+def test_sliding_descent_steps_keep_the_boundary(name):
+    """Emulated sliding steps X <- project(X - t P b) along the density derivative b."""
+    points0, cells = mesh(name)
+    s = slider(name)
+    problem = TrackingProblem.volume(points0, cells, ExpressionTarget.parse(TARGET_2D))
+    signs0 = np.sign(signed_cell_volumes(points0, cells))
+    step_size = 0.2 * h_min(points0, cells)
+    points = points0.copy()
+    j0 = problem.density.value(points)
+    moved_boundary = 0.0
+    for _ in range(5):
+        _, gradient = problem.density.value_and_gradient(points)
+        d = s.tangential(gradient, points)
+        t = step_size / np.abs(d).max()
+        points = s.project(points - t * d)
+        assert (np.sign(signed_cell_volumes(points, cells)) == signs0).all()
+        moved_boundary = max(moved_boundary, np.abs(points - points0)[s.sliding_nodes].max())
+    assert s.distance(points).max() <= 1e-12
+    np.testing.assert_array_equal(points[s.fixed_nodes], points0[s.fixed_nodes])
+    assert moved_boundary > 0.1 * step_size  # the boundary nodes did slide
+    assert problem.density.value(points) < j0
+
+
+def test_constrained_metric_system_gives_a_tangential_descent_direction():
+    """The wiring suggested for the optimizer: with P restricted to the free dofs, the
+    SPD system ``(P A P + I - P) U = P b`` has a tangential solution (P U = U) that is
+    the metric gradient on the sliding subspace, and a descent direction (b . U > 0)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from preshape_cli.assembly import MetricAssembler
+
+    points, cells = mesh("distorted_square.msh")
+    s = slider("distorted_square.msh")
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(TARGET_2D))
+    n, d = points.shape
+    assembler = MetricAssembler(cells, n, d, s.fixed_mask)
+    matrix, _ = assembler.assemble(points, np.ones(len(cells)), 0.02, 1.0)
+    free = assembler.free_dofs
+    p = s.projection_matrix(points)[free][:, free]
+    system = (p @ matrix @ p + sp.identity(len(free)) - p).tocsc()
+    _, gradient = problem.density.value_and_gradient(points)
+    b = assembler.restrict(gradient)
+    u = spla.spsolve(system, p @ b)
+    np.testing.assert_allclose(p @ u, u, rtol=0, atol=1e-12 * np.abs(u).max())
+    assert b @ u > 0
+    nodal = assembler.extend(u, n)
+    assert np.abs(nodal[s.sliding_nodes]).max() > 0  # the boundary does move
+    np.testing.assert_allclose(s.tangential(nodal, points), nodal, rtol=0,
+                               atol=1e-12 * np.abs(u).max())

@@ -1,0 +1,310 @@
+"""Properties of the descent on random small meshes: never an inverted cell in any output.
+
+Random structured triangle grids (random diagonals, jittered interior nodes, random
+aspect ratio) and Kuhn-split cube grids, random smooth positive targets and random
+options. Every iterate stays valid, J never increases, the boundary and the cells are
+untouched. ``HYPOTHESIS_PROFILE=fuzz`` raises the example counts (``make fuzz``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+from contextlib import contextmanager
+
+import meshio
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import strategies as st
+
+from preshape_cli.cli import main
+from preshape_cli.density import ExpressionTarget
+from preshape_cli.descent import Options, TrackingProblem, run
+from preshape_cli.errors import EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK
+from preshape_cli.geometry import signed_cell_volumes
+
+FUZZ_PROFILE = os.environ.get("HYPOTHESIS_PROFILE") == "fuzz"
+N_PROPERTY = 5000 if FUZZ_PROFILE else 200
+N_CLI = 200 if FUZZ_PROFILE else 20
+#: Wall-clock limit per example, seconds (deadline=None: hypothesis does not time them).
+WALL_LIMIT = 10.0
+
+PROPERTY = settings(max_examples=N_PROPERTY, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+CLI = settings(max_examples=N_CLI, deadline=None,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+                                      HealthCheck.function_scoped_fixture])
+
+
+class WallTimeout(BaseException):
+    """Raised by SIGALRM; a BaseException so that no ``except Exception`` swallows it."""
+
+
+@contextmanager
+def wall_limit(seconds: float, what: str):
+    """Fail the example (instead of hanging) when its body takes more than ``seconds``."""
+
+    def handler(signum, frame):
+        raise WallTimeout
+
+    previous = signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    except WallTimeout:
+        pytest.fail(f"example took more than {seconds:g} s: {what}")
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+# --------------------------------------------------------------------------- meshes
+
+
+@st.composite
+def square_grids(draw):
+    """(points (N, 2), triangles (M, 3), on_box (N,) bool): a jittered, valid n x n grid."""
+    n = draw(st.integers(3, 8), label="n")
+    height = draw(st.sampled_from([1.0, 0.25, 0.5, 2.0, 3.0]), label="height")
+    hx, hy = 1.0 / n, height / n
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    points = np.column_stack([i.ravel() * hx, j.ravel() * hy])
+    on_box = ((i == 0) | (i == n) | (j == 0) | (j == n)).ravel()
+
+    def node(a, b):
+        return a * (n + 1) + b
+
+    diagonals = draw(st.lists(st.booleans(), min_size=n * n, max_size=n * n), label="diagonals")
+    triangles = []
+    for (a, b), flip in zip(itertools.product(range(n), range(n)), diagonals):
+        p00, p10, p01, p11 = node(a, b), node(a + 1, b), node(a, b + 1), node(a + 1, b + 1)
+        if flip:
+            triangles += [(p00, p10, p11), (p00, p11, p01)]
+        else:
+            triangles += [(p00, p10, p01), (p10, p11, p01)]
+    cells = np.array(triangles, dtype=np.int64)
+    amount = draw(st.floats(0.0, 0.3), label="jitter")
+    seed = draw(st.integers(0, 2**32 - 1), label="jitter_seed")
+    rng = np.random.default_rng(seed)
+    jitter = rng.uniform(-1.0, 1.0, size=points.shape) * amount * np.array([hx, hy])
+    points = points + np.where(on_box[:, None], 0.0, jitter)
+    return _shuffle(draw, points, cells, on_box)
+
+
+#: The 6 tetrahedra of the Kuhn split of the unit cube: paths 000 -> 111 along the axes.
+KUHN = [np.cumsum([np.zeros(3, int), *np.eye(3, dtype=int)[list(order)]], axis=0)
+        for order in itertools.permutations(range(3))]
+
+
+@st.composite
+def cube_grids(draw):
+    """(points (N, 3), tetrahedra (M, 4), on_box (N,) bool): a jittered Kuhn cube grid."""
+    n = draw(st.integers(2, 4), label="n")
+    h = 1.0 / n
+    idx = np.stack(np.meshgrid(*[np.arange(n + 1)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = idx * h
+    on_box = ((idx == 0) | (idx == n)).any(axis=1)
+
+    def node(v):
+        return (v[..., 0] * (n + 1) + v[..., 1]) * (n + 1) + v[..., 2]
+
+    corners = np.array(list(itertools.product(range(n), repeat=3)))
+    cells = np.concatenate([node(corners[:, None, :] + path[None]) for path in KUHN])
+    amount = draw(st.floats(0.0, 0.2), label="jitter")
+    seed = draw(st.integers(0, 2**32 - 1), label="jitter_seed")
+    rng = np.random.default_rng(seed)
+    points = points + np.where(on_box[:, None], 0.0,
+                               rng.uniform(-1.0, 1.0, size=points.shape) * amount * h)
+    negative = signed_cell_volumes(points, cells) < 0  # odd permutations: swap two corners
+    cells[negative] = cells[negative][:, [1, 0, 2, 3]]
+    return _shuffle(draw, points, cells, on_box)
+
+
+def _shuffle(draw, points, cells, on_box):
+    """Random node numbering, cell order and (all cells at once) orientation."""
+    seed = draw(st.integers(0, 2**32 - 1), label="numbering_seed")
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(len(points))  # new node k is old node perm[k]
+    inverse = np.argsort(perm)
+    cells = inverse[cells][rng.permutation(len(cells))]
+    if draw(st.booleans(), label="clockwise"):
+        cells = cells[:, [1, 0, *range(2, cells.shape[1])]]
+    return np.ascontiguousarray(points[perm]), np.ascontiguousarray(cells), on_box[perm]
+
+
+def valid(points: np.ndarray, cells: np.ndarray) -> bool:
+    """All cells of one orientation, none degenerate."""
+    volumes = signed_cell_volumes(points, cells)
+    scale = np.abs(volumes).max()
+    return bool((volumes > 1e-6 * scale).all() or (volumes < -1e-6 * scale).all())
+
+
+# --------------------------------------------------------------------------- targets
+
+
+def _num(low: float, high: float) -> st.SearchStrategy[str]:
+    return st.floats(low, high, allow_nan=False, allow_infinity=False).map(lambda v: f"{v:.6g}")
+
+
+BOUNDED = ["sin", "cos", "tanh", "bump", "lorentz"]  # each in [-1, 1]
+
+
+@st.composite
+def targets(draw, dim: int):
+    """A smooth target a + sum_i b_i * phi_i(c.x + d) with a > sum |b_i| + 0.05."""
+    variables = "xyz"[:dim]
+    terms, total = [], 0.0
+    for _ in range(draw(st.integers(1, 3), label="terms")):
+        b = float(draw(_num(-2.0, 2.0)))
+        total += abs(b)
+        linear = " + ".join(f"{draw(_num(-8.0, 8.0))}*{v}" for v in variables)
+        linear = f"{linear} + {draw(_num(-3.0, 3.0))}"
+        kind = draw(st.sampled_from(BOUNDED))
+        if kind == "bump":
+            phi = f"exp(-({linear})**2)"
+        elif kind == "lorentz":
+            phi = f"1/(1 + ({linear})**2)"
+        else:
+            phi = f"{kind}({linear})"
+        terms.append(f"{b:.6g}*{phi}")
+    a = total + draw(st.floats(0.05, 3.0), label="margin") + 1e-6 * len(terms)
+    return f"{a:.8g} + " + " + ".join(terms)
+
+
+@st.composite
+def options(draw):
+    return Options(method=draw(st.sampled_from(["lbfgs", "gradient"])),
+                   step_rule=draw(st.sampled_from(["adaptive", "paper"])),
+                   max_iter=draw(st.integers(1, 8)),
+                   step=draw(st.sampled_from([0.01, 0.1, 1.0, 10.0])))
+
+
+# --------------------------------------------------------------------------- properties
+
+
+def check_run(points: np.ndarray, cells: np.ndarray, on_box: np.ndarray, expression: str,
+              opts: Options) -> None:
+    points_in, cells_in = points.copy(), cells.copy()
+    volumes_in = signed_cell_volumes(points, cells)
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expression))
+    assert problem.fixed[on_box].all(), "a node on the outer boundary is not fixed"
+    with wall_limit(WALL_LIMIT, f"run on {len(cells)} cells, {expression!r}, {opts}"):
+        result = run(problem, opts)
+    history = result.history
+    event(f"stop: {result.stop_reason}")
+    event(f"moved: {not np.array_equal(result.points, points_in)}")
+    assert history and len(history) <= opts.max_iter + 1
+    assert [r.inverted_cells for r in history] == [0] * len(history)
+    assert all(np.isfinite(r.J) and np.isfinite(r.grad_norm) for r in history)
+    J = np.array([r.J for r in history])
+    assert (np.diff(J) <= 1e-12 * np.abs(J[:-1])).all(), f"J increased: {J}"
+
+    volumes = signed_cell_volumes(result.points, cells)
+    assert (np.sign(volumes) == np.sign(volumes_in)).all(), "a cell is inverted"
+    assert (np.abs(volumes) > 0).all()
+    ratio = volumes / volumes_in
+    assert ratio.min() > opts.volume_floor, f"a cell shrank to {ratio.min():.3g} of its volume"
+
+    assert np.array_equal(result.points[problem.fixed], points_in[problem.fixed])
+    assert np.array_equal(cells, cells_in) and np.array_equal(problem.tracked_cells, cells_in)
+    assert np.array_equal(points, points_in) and np.array_equal(problem.points0, points_in)
+    assert result.points.shape == points_in.shape and np.isfinite(result.points).all()
+    assert np.isfinite(result.cell_fields()["density_ratio"]).all()
+
+
+@PROPERTY
+@given(mesh=square_grids(), expression=targets(2), opts=options())
+def test_triangle_grids_never_invert(mesh, expression, opts):
+    points, cells, on_box = mesh
+    assume(valid(points, cells))
+    check_run(points, cells, on_box, expression, opts)
+
+
+@PROPERTY
+@given(mesh=cube_grids(), expression=targets(3), opts=options())
+def test_tetrahedral_grids_never_invert(mesh, expression, opts):
+    points, cells, on_box = mesh
+    assume(valid(points, cells))
+    check_run(points, cells, on_box, expression, opts)
+
+
+def test_generators_make_what_they_claim():
+    """Sanity of the strategies: the meshes are valid, boundary = box nodes."""
+    from hypothesis import find
+
+    points, cells, on_box = find(square_grids(), lambda m: len(m[1]) == 2 * 3 * 3)
+    assert valid(points, cells) and on_box.sum() == 12
+    points, cells, on_box = find(cube_grids(), lambda m: len(m[1]) == 6 * 8)
+    assert valid(points, cells) and on_box.sum() == 27 - 1
+    np.testing.assert_allclose(np.abs(signed_cell_volumes(points, cells)).sum(), 1.0)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+@pytest.fixture(scope="module")
+def cli_folder(tmp_path_factory):
+    return tmp_path_factory.mktemp("properties_cli")
+
+
+@CLI
+@given(mesh=st.one_of(square_grids(), cube_grids()), data=st.data(),
+       method=st.sampled_from(["lbfgs", "gradient"]),
+       step_rule=st.sampled_from(["adaptive", "paper"]), max_iter=st.integers(1, 6))
+def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, step_rule,
+                                                 max_iter):
+    points, cells, on_box = mesh
+    assume(valid(points, cells))
+    dim = points.shape[1]
+    expression = data.draw(targets(dim), label="target")
+    kind = "triangle" if dim == 2 else "tetra"
+    path, out = cli_folder / "in.vtu", cli_folder / "out.vtu"
+    out.unlink(missing_ok=True)
+    meshio.write(path, meshio.Mesh(points, [(kind, cells)]))
+    args = ["optimize", str(path), str(out), "--target", expression, "--max-iter", str(max_iter),
+            "--method", method, "--step-rule", step_rule, "-q"]
+    with wall_limit(WALL_LIMIT, " ".join(args)):
+        result = CliRunner().invoke(main, args)
+    assert "Traceback" not in result.output
+    event(f"exit code {result.exit_code}")
+    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE), result.output
+    written = meshio.read(out)
+    blocks = [c for c in written.cells if c.type == kind]
+    assert len(blocks) == 1 and np.array_equal(blocks[0].data, cells)
+    new_points = written.points[:, :dim]
+    assert np.array_equal(new_points[on_box], points[on_box])
+    before = signed_cell_volumes(points, cells)
+    after = signed_cell_volumes(new_points, cells)
+    assert (np.sign(after) == np.sign(before)).all() and (np.abs(after) > 0).all()
+    assert np.isfinite(written.cell_data["density_ratio"][0]).all()
+
+
+# --------------------------------------------------------------------------- admissibility
+
+
+@PROPERTY
+@given(corners=st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9),
+       t=st.floats(-2.0, 2.0), collapse=st.sampled_from(["point", "line"]))
+def test_collapsed_surface_cells_are_never_admissible(corners, t, collapse):
+    """A surface triangle squashed to zero area must count as bad, like an inverted one.
+
+    The line search relies on ``orientation_changed`` to refuse degenerate cells; a
+    zero-area triangle has a 0/0 normal, and NaN <= floor is False.
+    """
+    from preshape_cli.geometry import cell_volumes, orientation_changed, reference_orientation
+
+    points0 = np.array(corners, float).reshape(3, 3)
+    cells = np.array([[0, 1, 2]])
+    assume(cell_volumes(points0, cells)[0] > 1e-3)
+    reference = reference_orientation(points0, cells)
+    squashed = points0.copy()
+    if collapse == "point":
+        squashed[:] = points0[0]
+    else:  # the third corner onto the line through the first two
+        squashed[2] = points0[0] + t * (points0[1] - points0[0])
+    with np.errstate(all="ignore"):
+        assert orientation_changed(squashed, cells, reference, 1e-3).all()
+        assert orientation_changed(squashed, cells, reference, 0.0).all()

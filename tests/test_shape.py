@@ -1,0 +1,216 @@
+"""The mean-ratio shape term: exact derivative (Taylor tests), invariances, regular = 1."""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from preshape_cli.density import ExpressionTarget
+from preshape_cli.descent import TrackingProblem
+from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
+from preshape_cli.mesh_io import read_mesh, select_cells
+from preshape_cli.objective import Objective
+from preshape_cli.shape import MeanRatioShape, reference_edges
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
+TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+TARGET_3D = "1+0.5*sin(2*pi*x)*cos(pi*y)+0.3*z"
+#: t = 10^-1 ... 10^-7 of the shortest edge (V is scaled to it).
+TAYLOR_T = 10.0 ** -np.arange(1, 8)
+
+EQUILATERAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3.0) / 2.0]])
+REGULAR_TET = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0],
+                        [-1.0, -1.0, 1.0]])
+
+
+@functools.cache
+def mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
+    selection = select_cells(read_mesh(SAMPLES / name))
+    points, cells = selection.points, selection.cells
+    points.setflags(write=False)
+    cells.setflags(write=False)
+    return points, cells
+
+
+def shortest_edge(points: np.ndarray, cells: np.ndarray) -> float:
+    k1 = cells.shape[1]
+    pairs = np.concatenate([cells[:, [a, b]] for a in range(k1) for b in range(a + 1, k1)])
+    return float(np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1).min())
+
+
+def direction(points: np.ndarray, cells: np.ndarray, seed: int,
+              fixed: np.ndarray | None = None) -> np.ndarray:
+    """A random V (zero on ``fixed``) with max |V_i| = the shortest edge."""
+    v = np.random.default_rng(seed).standard_normal(points.shape)
+    if fixed is not None:
+        v[fixed] = 0.0
+    return v * (shortest_edge(points, cells) / np.abs(v).max())
+
+
+def taylor_slope(value, gradient_fn, points, v, ts=TAYLOR_T) -> tuple[float, np.ndarray]:
+    """Least-squares slope of log |J(X+tV) - J(X) - t DJ[V]| over >= 4 decades of t."""
+    j, grad = gradient_fn(points)
+    assert grad.shape == points.shape
+    dj = float(np.sum(grad * v))
+    r = np.array([abs(value(points + t * v) - j - t * dj) for t in ts])
+    above = r > 1e-13 * abs(j)
+    assert above.sum() >= 5, f"too few residuals above roundoff: {r}"
+    assert np.log10(ts[above].max() / ts[above].min()) >= 4 - 1e-9
+    slope = np.polyfit(np.log(ts[above]), np.log(r[above]), 1)[0]
+    return float(slope), r
+
+
+MESHES = ["distorted_square.msh", "cube.msh", "sphere_surface.stl"]
+
+
+@pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_taylor_second_order(name, seed):
+    points, cells = mesh(name)
+    term = MeanRatioShape(points, cells)
+    v = direction(points, cells, seed)
+    if cells.shape[1] == points.shape[1] + 1:
+        after = signed_cell_volumes(points + TAYLOR_T.max() * v, cells)
+        assert np.all(after / signed_cell_volumes(points, cells) > 0.1)
+    slope, r = taylor_slope(term.value, term.value_and_gradient, points, v)
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
+@pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
+def test_taylor_second_order_away_from_the_input(name):
+    """At a perturbed iterate (weights still from X0) and with the count weighting."""
+    points0, cells = mesh(name)
+    points = points0 + 0.2 * direction(points0, cells, 7)
+    for weighting in ("volume", "count"):
+        term = MeanRatioShape(points0, cells, weighting=weighting)
+        v = direction(points, cells, 3)
+        slope, r = taylor_slope(term.value, term.value_and_gradient, points, v)
+        assert slope == pytest.approx(2.0, abs=0.1), (weighting, slope, r)
+
+
+def test_taylor_detects_a_wrong_gradient():
+    points, cells = mesh("distorted_square.msh")
+    term = MeanRatioShape(points, cells)
+
+    def wrong(x):
+        j, g = term.value_and_gradient(x)
+        return j, 1.01 * g
+
+    slope, _ = taylor_slope(term.value, wrong, points, direction(points, cells, 0))
+    assert slope < 1.5
+
+
+@pytest.mark.parametrize(("name", "expr", "beta"), [
+    ("distorted_square.msh", TARGET_2D, 0.05),
+    ("cube.msh", TARGET_3D, 0.1),
+], ids=["2d", "3d"])
+def test_taylor_sum_with_density_tracking(name, expr, beta):
+    """J + beta J_shape through Objective: order 2, and both terms matter in DJ[V]."""
+    points, cells = mesh(name)
+    density = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expr)).density
+    shape = MeanRatioShape(points, cells)
+    objective = Objective([(1.0, density), (beta, shape)])
+    fixed = boundary_point_mask(len(points), cells)
+    v = direction(points, cells, 5, fixed)
+    dj_density = np.sum(density.value_and_gradient(points)[1] * v)
+    dj_shape = beta * np.sum(shape.value_and_gradient(points)[1] * v)
+    assert min(abs(dj_density), abs(dj_shape)) > 1e-3 * max(abs(dj_density), abs(dj_shape))
+    slope, r = taylor_slope(objective.value, objective.value_and_gradient, points, v)
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+    j, _ = objective.value_and_gradient(points)
+    assert j == pytest.approx(density.value(points) + beta * shape.value(points), rel=1e-13)
+
+
+@pytest.mark.parametrize("name", MESHES)
+def test_value_matches_value_and_gradient(name):
+    points, cells = mesh(name)
+    term = MeanRatioShape(points, cells)
+    j, grad = term.value_and_gradient(points)
+    assert term.value(points) == pytest.approx(j, rel=1e-14)
+    assert j >= 0
+    assert np.isfinite(grad).all()
+    assert (term.eta(points) >= 1 - 1e-12).all()
+    # A rigid motion and a uniform scaling do not change J: its gradient is orthogonal to
+    # the translations.
+    np.testing.assert_allclose(grad.sum(axis=0), 0.0, atol=1e-10 * np.abs(grad).max())
+
+
+def test_reference_edges_are_unit_and_regular():
+    for k in (2, 3):
+        w = reference_edges(k)
+        vertices = np.vstack([np.zeros(k), w.T])
+        lengths = [np.linalg.norm(vertices[a] - vertices[b])
+                   for a in range(k + 1) for b in range(a + 1, k + 1)]
+        np.testing.assert_allclose(lengths, 1.0, rtol=0, atol=1e-15)
+
+
+def rotation_3d(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+@pytest.mark.parametrize("case", ["triangle-2d", "triangle-3d", "tetra"])
+def test_regular_is_one_and_invariant(case):
+    if case == "triangle-2d":
+        points, cells = EQUILATERAL, np.array([[0, 1, 2]])
+        angle = 0.7
+        rotation = np.array([[math.cos(angle), -math.sin(angle)],
+                             [math.sin(angle), math.cos(angle)]])
+    elif case == "triangle-3d":
+        points, cells = np.column_stack([EQUILATERAL, np.zeros(3)]), np.array([[0, 1, 2]])
+        rotation = rotation_3d(0)
+    else:
+        points, cells = REGULAR_TET, np.array([[0, 1, 2, 3]])
+        rotation = rotation_3d(1)
+    term = MeanRatioShape(points, cells)
+    assert term.eta(points)[0] == pytest.approx(1.0, abs=1e-14)
+    assert term.value(points) == pytest.approx(0.0, abs=1e-14)
+    _, grad = term.value_and_gradient(points)
+    assert np.abs(grad).max() < 1e-13  # the regular simplex is a minimiser
+
+    distorted = points.copy()
+    distorted[-1] += 0.3 * np.arange(1, points.shape[1] + 1)
+    base = MeanRatioShape(distorted, cells)
+    eta = base.eta(distorted)[0]
+    assert eta > 1.01
+    shift = np.arange(1.0, points.shape[1] + 1.0)
+    for moved in (3.7 * distorted, distorted @ rotation.T + shift, 1e-3 * distorted - shift):
+        # same weights (input = X0) and the moved cell evaluated: eta is unchanged.
+        assert base.eta(moved)[0] == pytest.approx(eta, rel=1e-12)
+        assert MeanRatioShape(moved, cells).value(moved) == pytest.approx(eta - 1, rel=1e-12)
+
+
+def test_scale_invariance_of_the_mesh_functional():
+    points, cells = mesh("cube.msh")
+    term = MeanRatioShape(points, cells)
+    moved = points + 0.2 * direction(points, cells, 4)
+    scaled = MeanRatioShape(2.5 * points, cells)
+    assert scaled.value(2.5 * moved) == pytest.approx(term.value(moved), rel=1e-12)
+    assert term.value(2.5 * moved) == pytest.approx(term.value(moved), rel=1e-12)
+
+
+def test_inverted_cell_gives_infinity():
+    points, cells = mesh("distorted_square.msh")
+    term = MeanRatioShape(points, cells)
+    flipped = points.copy()
+    a, b, c = cells[0]
+    flipped[a] = flipped[b] + flipped[c] - flipped[a]  # reflect vertex a across edge bc
+    assert term.value(flipped) == math.inf
+    with pytest.raises(ValueError, match="inverted"):
+        term.value_and_gradient(flipped)
+    # a consistently negatively oriented input is fine: orientation is relative to X0.
+    reversed_cells = cells[:, [0, 2, 1]]
+    assert MeanRatioShape(points, reversed_cells).value(points) == pytest.approx(
+        term.value(points), rel=1e-14)
+
+
+def test_rejects_unsupported_cells():
+    with pytest.raises(ValueError):
+        MeanRatioShape(np.zeros((2, 2)), np.array([[0, 1]]))
+    with pytest.raises(ValueError, match="weighting"):
+        MeanRatioShape(EQUILATERAL, np.array([[0, 1, 2]]), weighting="max")
