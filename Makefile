@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo test samples lint bench fuzz clean
+.PHONY: help venv demo test samples lint paper bench fuzz clean
 
 help: ## Show this help
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
@@ -32,6 +32,12 @@ samples: $(STAMP) ## Regenerate sample_meshes/ with gmsh
 
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check preshape_cli tests
+
+paper: $(STAMP) ## Reproduce the paper's examples into docs/paper/REPORT.md
+	$(BIN)/python docs/paper/make_report.py
+
+fuzz: $(STAMP) ## Long fuzzing and property runs (5000 property examples, 2000+ fuzz cases)
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_properties.py tests/test_fuzz.py tests/test_expression.py -q
 
 bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
 	$(BIN)/python bench/bench.py $(BENCH_ARGS)

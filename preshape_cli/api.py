@@ -54,8 +54,8 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None,
 def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None = None,
             surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
             mu_min: float = 5.0, component: str = "tangential",
-            projection: str | None = None, geometry: str | os.PathLike | None = None
-            ) -> Prepared:
+            projection: str | None = None, geometry: str | os.PathLike | None = None,
+            boundary: str = "fixed", feature_angle: float = 30.0) -> Prepared:
     """Select the tracked cells of ``mesh`` and build the tracking problem.
 
     ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
@@ -63,7 +63,8 @@ def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None 
     selection = select_cells(mesh, surface)
     q = make_target(mesh, selection, target, target_field)
     if not selection.is_surface:
-        problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu)
+        problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu,
+                                         boundary=boundary, feature_angle=feature_angle)
         return Prepared(mesh, selection, problem)
     if projection is None:
         projection = "cad" if geometry is not None else "mesh"
@@ -101,7 +102,8 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
              target_field: str | None = None, surface: str | None = None,
              component: str = "tangential", projection: str | None = None,
              geometry: str | os.PathLike | None = None, mu_max: float = 30.0,
-             mu_min: float = 5.0, callback=None, **options) -> OptimizeResult:
+             mu_min: float = 5.0, boundary: str = "fixed", feature_angle: float = 30.0,
+             callback=None, **options) -> OptimizeResult:
     """Optimize a mesh's node positions for the target density.
 
     Parameters
@@ -115,6 +117,8 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     projection : ``mesh``, ``cad`` or ``none``: where tracked nodes are put back.
     geometry : CAD file for ``projection="cad"``.
     mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
+    boundary : ``fixed`` (default) or ``slide`` (volume meshes: boundary nodes move
+        along the boundary; corners and feature edges beyond ``feature_angle`` stay).
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **options : fields of :class:`~preshape_cli.descent.Options`.
     """
@@ -122,7 +126,8 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     opts = Options(**options)
     prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
                        mu_max=mu_max, mu_min=mu_min, component=component,
-                       projection=projection, geometry=geometry)
+                       projection=projection, geometry=geometry, boundary=boundary,
+                       feature_angle=feature_angle)
     return run_prepared(prepared, opts, callback)
 
 

@@ -164,6 +164,10 @@ class Guarded(click.Group):
     """Turns any error a command lets through into one line and an exit code."""
 
     def invoke(self, ctx):
+        import warnings
+
+        # Non-finite intermediate values are detected and reported by preshape itself.
+        warnings.simplefilter("ignore", RuntimeWarning)
         try:
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit):
@@ -359,12 +363,11 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
             click.echo(f"note: tracking the {'tetrahedra' if kind == 'triangle' else 'triangles'}"
                        f"; tagged {'surfaces' if kind == 'triangle' else 'curves'} you can track"
                        f" with --surface: {', '.join(groups)}", err=True)
-    series = current_points = None
+    series = None
     if series_dir is not None:
         from .series import SeriesWriter
 
         series = SeriesWriter(series_dir, mesh, every)
-        current_points = _points_hook(prepared.problem)
 
         def iterate_fields(points):
             state = OptimizeResult(points, [], "running", prepared.problem)
@@ -378,9 +381,7 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
                 if log is not None:
                     log.write(record.as_dict())
                 if series is not None:
-                    points = getattr(record, "points", None)
-                    if points is None:
-                        points = current_points()
+                    points = record.points  # the iterate itself (not logged)
                     series.add(record.iteration, points,
                                lambda p=points: iterate_fields(p))
                 display.update(record)
@@ -426,28 +427,8 @@ def _optimize_one(inputs: Path, output: Path, *, problem, quiet, in_place, log_p
         click.echo(f"{STOP_TEXT[result.stop_reason]} after {result.iterations} iterations,"
                    f" J {result.J0:.4e} -> {result.J:.4e}; wrote {output}", err=True)
     if result.stop_reason == StopReason.INTERRUPTED:
-        click.echo(f"preshape: interrupted, wrote the last accepted iterate to {output}",
-                   err=True)
+        click.echo("preshape: interrupted, wrote the last accepted iterate", err=True)
     return summary, code
-
-
-def _points_hook(problem):
-    """A function returning the points of the iterate the descent last reported.
-
-    ``descent.run`` does not hand the points to its callback (the record has no
-    ``points`` yet), but it evaluates ``problem.density_errors(points)`` on each iterate
-    right before it builds that iterate's record; this wraps that method on this one
-    problem to remember its argument. Used only when the record has no ``points``.
-    """
-    seen = {"points": None}
-    original = problem.density_errors
-
-    def density_errors(points):
-        seen["points"] = points
-        return original(points)
-
-    problem.density_errors = density_errors
-    return lambda: seen["points"]
 
 
 # ------------------------------------------------------------------------------ batch

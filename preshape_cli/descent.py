@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .assembly import MetricAssembler, laplace_matrix
+from .boundary import BoundarySlider
 from .density import Target, check_target_on_mesh, initial_density
 from .errors import ConvergenceError, MeshError
 from .geometry import (
     boundary_point_mask,
+    cell_volumes,
     orientation_changed,
     radius_ratio,
     reference_orientation,
@@ -35,6 +37,7 @@ from .geometry import (
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
 from .options import FTOL_WINDOW, Options
+from .shape import MeanRatioShape
 from .solvers import choose_solver
 from .surface import (
     COMPONENTS,
@@ -94,6 +97,7 @@ LOG_FIELDS = tuple(name for name in IterationRecord.__dataclass_fields__ if name
 
 
 PROJECTIONS = ("mesh", "none", "cad")
+BOUNDARY_MODES = ("fixed", "slide")
 
 
 @dataclass
@@ -120,6 +124,7 @@ class TrackingProblem:
     target: Target
     component: str = "tangential"
     projector: object | None = None
+    slider: BoundarySlider | None = None
     density: DensityTracking = field(init=False)
 
     def __post_init__(self) -> None:
@@ -142,14 +147,29 @@ class TrackingProblem:
         return self.tracked_cells.shape[1] == self.points0.shape[1]
 
     @classmethod
-    def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0):
-        """A volume mesh (triangles in 2D, tetrahedra in 3D) with its boundary fixed."""
+    def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0,
+               boundary: str = "fixed", feature_angle: float = 30.0):
+        """A volume mesh (triangles in 2D, tetrahedra in 3D).
+
+        ``boundary="fixed"`` keeps every boundary node in place (the paper);
+        ``"slide"`` lets boundary nodes move along the boundary and puts them back onto
+        the input boundary after each step, with feature nodes (corners, and edges
+        where the boundary turns by more than ``feature_angle`` degrees) fixed.
+        """
+        if boundary not in BOUNDARY_MODES:
+            raise ValueError(f"boundary must be one of {BOUNDARY_MODES}, not {boundary!r}")
         check_input_cells(points0, cells)
         check_target_on_mesh(target, points0, cells)
         # Nodes no cell refers to are kept where they are (and out of the metric).
-        fixed = boundary_point_mask(len(points0), cells) | ~np.isin(np.arange(len(points0)),
-                                                                    cells)
-        return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target)
+        unused = ~np.isin(np.arange(len(points0)), cells)
+        slider = None
+        if boundary == "slide":
+            slider = BoundarySlider(points0, cells, feature_angle)
+            fixed = slider.fixed_mask | unused
+        else:
+            fixed = boundary_point_mask(len(points0), cells) | unused
+        return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
+                   slider=slider)
 
     @classmethod
     def surface(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
@@ -192,14 +212,26 @@ class TrackingProblem:
         return problem
 
     def split(self, gradient: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """The part of the nodal derivative that drives the descent."""
+        """The part of the nodal derivative that drives the descent: its tangential
+        (or normal) part on surfaces, its boundary-tangential part with sliding."""
+        if self.slider is not None:
+            return self.slider.tangential(gradient, points)
         if not self.is_surface or self.component == "full":
             return gradient
         return split_component(gradient, node_normals(points, self.tracked_cells),
                                self.component)
 
+    def constrain(self, direction: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """A step direction made admissible: tangential at sliding boundary nodes."""
+        if self.slider is None:
+            return direction
+        return self.slider.tangential(direction, points)
+
     def project(self, points: np.ndarray) -> np.ndarray:
-        """Put the tracked nodes back onto the shape (a copy; unchanged without projector)."""
+        """Put the tracked nodes back onto the shape and sliding boundary nodes back onto
+        the input boundary (a copy; unchanged when there is neither)."""
+        if self.slider is not None:
+            return self.slider.project(points)
         if self.projector is None:
             return points
         projected = points.copy()
@@ -211,6 +243,8 @@ class TrackingProblem:
         """Largest distance of a tracked node from the input shape (the CAD model with
         ``cad`` projection, else the input triangulation), and the relative change of
         the enclosed volume (area for curves; NaN if open or a volume mesh)."""
+        if self.slider is not None:
+            return float(self.slider.distance(points).max(initial=0.0)), float("nan")
         if not self.is_surface:
             return 0.0, float("nan")
         distance = float(self.shape_reference.project(points[self.surface_nodes])[1].max())
@@ -253,14 +287,15 @@ def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
         bad = int((~np.isfinite(points).all(axis=1)).sum())
         raise MeshError(f"mesh has {plural(bad, 'node')} with NaN or infinite coordinates,"
                         " fix the coordinates")
-    if cells.shape[1] - 1 != points.shape[1]:
-        from .geometry import cell_volumes
-
-        volumes = cell_volumes(points, cells)
-    else:
-        volumes = signed_cell_volumes(points, cells)
-    scale = np.max(np.abs(volumes)) if len(volumes) else 0.0
-    zero = np.abs(volumes) <= 1e-14 * scale
+    k = cells.shape[1] - 1
+    volumes = (signed_cell_volumes(points, cells) if k == points.shape[1]
+               else cell_volumes(points, cells))
+    # Degenerate relative to the cell's own size (longest edge^k), so that one huge or
+    # tiny cell does not hide collapsed ones: a regular simplex scores about 0.1-0.4.
+    corners = points[cells]
+    longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
+                      for i in range(k + 1) for j in range(i)], axis=0)
+    zero = ~(np.abs(volumes) > 1e-10 * longest**k)
     negative = (volumes < 0) & ~zero
     positive = (volumes > 0) & ~zero
     if zero.any():
@@ -328,7 +363,11 @@ def run(
     start = time.perf_counter()
     points = problem.points0.copy()
     n, d = points.shape
-    objective = Objective([(1.0, problem.density)])
+    terms = [(1.0, problem.density)]
+    if options.shape_weight > 0:
+        terms.append((options.shape_weight, MeanRatioShape(problem.points0,
+                                                           problem.tracked_cells)))
+    objective = Objective(terms)
     assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
     factor = choose_solver(options.solver, len(assembler.free_dofs), d)
 
@@ -400,21 +439,23 @@ def run(
             search = memory.direction(rhs, reduced)
         else:
             search = reduced
-        slope = float(rhs @ search)
         initial = 1.0 if options.method == "lbfgs" and memory.pairs else next_step
         t3 = time.perf_counter()
-        result = backtracking(points, assembler.extend(search, n), value, slope, initial,
+        direction = problem.constrain(assembler.extend(search, n), points)
+        slope = float(np.sum(gradient * direction))
+        result = backtracking(points, direction, value, slope, initial,
                               objective.value, admissible, retract=problem.project,
                               sigma=options.armijo, max_trials=options.max_trials)
         line_seconds = time.perf_counter() - t3
         if not result.accepted:
             return OptimizeResult(points, history, StopReason.LINE_SEARCH, problem)
+        displacement = assembler.restrict(result.points - points)
         points, step, trials = result.points, result.step, result.trials
         if options.step_rule == "adaptive":
             next_step = step * options.step_growth
         value, gradient = objective.value_and_gradient(points)
         gradient = problem.split(gradient, points)
-        memory.push(-step * search, assembler.restrict(gradient) - rhs)
+        memory.push(displacement, assembler.restrict(gradient) - rhs)
         iteration += 1
 
 

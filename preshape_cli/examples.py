@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import cell_volumes, quadrature_rule
-from .objective import scatter_to_nodes
+from .geometry import cell_volumes, quadrature_rule, scatter_to_nodes
 
 
 def example1_derivative(points: np.ndarray, cells: np.ndarray, target_map) -> np.ndarray:

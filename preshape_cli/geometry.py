@@ -197,11 +197,13 @@ def orientation_changed(
     """
     k = cells.shape[1] - 1
     if k == points.shape[1]:
-        return signed_cell_volumes(points, cells) / reference_volumes <= floor
-    normals = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
-    ref_measure = np.linalg.norm(reference_volumes, axis=1)
-    alignment = np.einsum("md,md->m", normals, reference_volumes) / ref_measure**2
-    return alignment <= floor
+        return ~(signed_cell_volumes(points, cells) / reference_volumes > floor)
+    # A collapsed cell has a 0/0 normal: NaN must count as bad, hence not (a > floor).
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normals = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
+        ref_measure = np.linalg.norm(reference_volumes, axis=1)
+        alignment = np.einsum("md,md->m", normals, reference_volumes) / ref_measure**2
+        return ~(alignment > floor)
 
 
 def quadrature_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -221,3 +223,13 @@ def quadrature_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
     else:
         raise ValueError(f"no quadrature rule for k = {k}")
     return bary, np.full(len(bary), 1.0 / len(bary))
+
+
+def scatter_to_nodes(cells: np.ndarray, local: np.ndarray, n_points: int) -> np.ndarray:
+    """Sum per-cell-vertex vectors (M, k+1, d) into nodal vectors (N, d)."""
+    flat = cells.ravel()
+    return np.stack(
+        [np.bincount(flat, weights=local[:, :, j].ravel(), minlength=n_points)
+         for j in range(local.shape[2])],
+        axis=1,
+    )

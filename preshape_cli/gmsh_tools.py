@@ -240,7 +240,7 @@ SAMPLES: dict[str, Sample] = {
             "unit cube [0,1]^3, tetrahedra",
             "cube.geo",
             "cube.msh",
-            0.1,
+            0.065,
             0.01,
             _mesh_geo(3),
         ),

@@ -22,6 +22,16 @@ SIMPLEX_TYPES = {"line": 1, "triangle": 2, "tetra": 3}
 HIGHER_ORDER_SIMPLICES = {"line3", "triangle6", "triangle10", "tetra10", "tetra20"}
 
 
+@contextlib.contextmanager
+def _silenced():
+    """meshio prints warnings and progress to stdout and stderr (through rich); preshape
+    keeps stdout for --json and stderr for its own one-line messages."""
+    with warnings.catch_warnings(), open(os.devnull, "w") as devnull, \
+            contextlib.redirect_stdout(devnull), contextlib.redirect_stderr(devnull):
+        warnings.simplefilter("ignore")
+        yield
+
+
 def supported_extensions() -> list[str]:
     """File extensions meshio can read, sorted."""
     import meshio
@@ -68,6 +78,49 @@ def _mesh_format(path: Path) -> str | None:
     return "gmsh" if "gmsh" in formats else formats[0]
 
 
+#: Largest node tag accepted per node of a gmsh file (meshio allocates max tag + 1).
+MAX_TAG_PER_NODE = 100
+
+
+def _gmsh_node_tags(path: Path) -> tuple[int, int] | None:
+    """(number of nodes, largest node tag) of an ASCII gmsh file, or None if unknown.
+
+    Reads only the $Nodes section; handles MSH 2.2 ("tag x y z" lines) and MSH 4.1
+    (entity blocks of tags then coordinates).
+    """
+    try:
+        with path.open("rb") as handle:
+            if handle.read(11) != b"$MeshFormat":
+                return None
+            version_line = handle.readline() and handle.readline().split()
+            if not version_line or version_line[1:2] != [b"0"]:  # binary: not checked
+                return None
+            version = version_line[0]
+            for line in handle:
+                if line.startswith(b"$Nodes"):
+                    break
+            else:
+                return None
+            header = handle.readline().split()
+            if version.startswith(b"2"):
+                count, largest = int(header[0]), 0
+                for _ in range(count):
+                    largest = max(largest, int(handle.readline().split()[0]))
+                return count, largest
+            blocks, count = int(header[0]), int(header[1])
+            largest = 0
+            for _ in range(blocks):
+                block = handle.readline().split()
+                in_block = int(block[3])
+                for _ in range(in_block):
+                    largest = max(largest, int(handle.readline()))
+                for _ in range(in_block):
+                    handle.readline()
+            return count, largest
+    except (ValueError, IndexError, OSError):
+        return None  # malformed: the reader will say so
+
+
 def read_mesh(path: str | os.PathLike) -> MeshFile:
     """Read any mesh meshio reads; raise InputError with a one-line reason otherwise."""
     import meshio
@@ -89,14 +142,17 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
     if empty:
         raise InputError(f"{path}: file is empty, give a mesh file")
     preferred = _mesh_format(path)
+    if preferred == "gmsh":
+        tags = _gmsh_node_tags(path)
+        if tags is not None and tags[1] > MAX_TAG_PER_NODE * max(tags[0], 1) + 1_000_000:
+            raise InputError(f"{path}: node tags go up to {tags[1]} for {tags[0]} nodes,"
+                             " renumber the nodes (e.g. gmsh -renumber) first")
     reason = None
     # Call the readers directly: meshio.read prints to stderr and calls sys.exit(1)
     # when every reader of an extension raises ReadError.
     for file_format in [preferred, *(f for f in _mesh_formats(path) if f != preferred)]:
         try:
-            with warnings.catch_warnings(), open(os.devnull, "w") as devnull, \
-                    contextlib.redirect_stdout(devnull):
-                warnings.simplefilter("ignore")
+            with _silenced():
                 mesh = meshio._helpers.reader_map[file_format](str(path))
             break
         except (Exception, SystemExit) as error:  # anything from ReadError to IndexError
@@ -172,8 +228,7 @@ def write_mesh(
     tmp = folder / f".{path.name}.preshape-{os.getpid()}.tmp{''.join(path.suffixes[-2:])}"
     kwargs = {"data_format": "XML"} if file_format == "xdmf" else {}
     try:
-        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")):
-            warnings.simplefilter("ignore")
+        with _silenced():
             meshio.write(tmp, out, file_format=file_format, **kwargs)
         os.replace(tmp, path)
     except OSError as error:

@@ -27,17 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .density import Target
-from .geometry import barycentric_gradients, cell_volumes, quadrature_rule
-
-
-def scatter_to_nodes(cells: np.ndarray, local: np.ndarray, n_points: int) -> np.ndarray:
-    """Sum per-cell-vertex vectors (M, k+1, d) into nodal vectors (N, d)."""
-    flat = cells.ravel()
-    return np.stack(
-        [np.bincount(flat, weights=local[:, :, j].ravel(), minlength=n_points)
-         for j in range(local.shape[2])],
-        axis=1,
-    )
+from .geometry import barycentric_gradients, cell_volumes, quadrature_rule, scatter_to_nodes
 
 
 @dataclass
@@ -48,8 +38,8 @@ class DensityState:
     rho: np.ndarray  # (M,) |C|(X0)/|C|(X)
     g_quad: np.ndarray  # (M, P) g at quadrature points
     x_quad: np.ndarray  # (M, P, d)
-    q_quad: np.ndarray  # (M, P)
-    scale: float  # s = int g / int q
+    q_quad: np.ndarray  # (M, P) q / Q at the quadrature points
+    scale: float  # int g, so that f = scale * q_quad
     q_integral: float  # Q = int q
 
     @property
@@ -91,13 +81,15 @@ class DensityTracking:
         x_quad = np.einsum("pa,mad->mpd", self.bary, points[self.cells])
         q_quad = self.target.value(x_quad.reshape(-1, points.shape[1])).reshape(x_quad.shape[:2])
         q_integral = float(np.sum(volumes * (q_quad @ self.weights)))
+        # Work with q / Q (so that f = G q/Q), which keeps every product of order one
+        # whatever the scale of the user's q (1e-200 and 1e200 alike).
         return DensityState(
             volumes=volumes,
             rho=self.volumes0 / volumes,
             g_quad=self.g_quad,
             x_quad=x_quad,
-            q_quad=q_quad,
-            scale=self.g_integral / q_integral,
+            q_quad=q_quad / q_integral,
+            scale=self.g_integral,
             q_integral=q_integral,
         )
 
@@ -115,9 +107,9 @@ class DensityTracking:
         value = 0.5 * float(np.sum(w_vol * residual**2))
 
         _, dq = self.target.value_and_gradient(st.x_quad.reshape(-1, d))
-        dq = dq.reshape(*st.x_quad.shape)  # (M, P, d)
+        dq = dq.reshape(*st.x_quad.shape) / st.q_integral  # (M, P, d), gradient of q/Q
         grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
-        s, big_q = st.scale, st.q_integral
+        s = st.scale  # with q/Q in place of q: s = int g and Q = 1 below
         g_rho = st.g_quad * st.rho[:, None]
         f = st.f_quad
 
@@ -125,9 +117,9 @@ class DensityTracking:
         div_coeff = -np.sum(w_vol * 0.5 * (g_rho**2 - f**2), axis=1)
         # dQ[V] = sum w|C| (grad q . V(x_p) + q div V); the normalisation's derivative.
         r_q = float(np.sum(w_vol * residual * st.q_quad))
-        div_coeff += (s / big_q) * r_q * np.sum(w_vol * st.q_quad, axis=1)
+        div_coeff += s * r_q * np.sum(w_vol * st.q_quad, axis=1)
         # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
-        point_coeff = (-s * residual + (s / big_q) * r_q) * w_vol  # (M, P)
+        point_coeff = (-s * residual + s * r_q) * w_vol  # (M, P)
         local = div_coeff[:, None, None] * grad_lambda
         local += np.einsum("mp,pa,mpd->mad", point_coeff, self.bary, dq)
         return value, scatter_to_nodes(self.cells, local, len(points))
@@ -148,7 +140,7 @@ class DensityTracking:
         k1 = self.cells.shape[1]
         used = np.bincount(self.cells.ravel(), minlength=n) > 0
         target = np.zeros(n)
-        target[used] = st.scale * self.target.value(points[used])
+        target[used] = st.scale * self.target.value(points[used]) / st.q_integral
         cell_density = (st.g_quad @ self.weights) * st.rho
         sums = np.bincount(self.cells.ravel(), weights=np.repeat(cell_density, k1), minlength=n)
         counts = np.bincount(self.cells.ravel(), minlength=n)

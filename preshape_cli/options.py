@@ -32,6 +32,7 @@ class Options:
     volume_floor: float = 1e-3
     solver: str = "auto"
     metric_update: int = 0
+    shape_weight: float = 0.0
     method: str = "lbfgs"
     memory: int = 10
 

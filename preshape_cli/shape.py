@@ -32,20 +32,9 @@ import math
 
 import numpy as np
 
-from .geometry import cell_volumes, edge_vectors
+from .geometry import cell_volumes, edge_vectors, scatter_to_nodes
 
 WEIGHTINGS = ("volume", "count")
-
-
-def _scatter(cells: np.ndarray, local: np.ndarray, n_points: int) -> np.ndarray:
-    """Sum per-cell-vertex vectors (M, k+1, d) into nodal vectors (N, d) with bincount.
-
-    (A copy of ``objective.scatter_to_nodes``, so that objective.py may import this
-    module without a cycle.)
-    """
-    flat = cells.ravel()
-    return np.stack([np.bincount(flat, weights=local[:, :, j].ravel(), minlength=n_points)
-                     for j in range(local.shape[2])], axis=1)
 
 
 def reference_edges(k: int) -> np.ndarray:
@@ -159,5 +148,5 @@ class MeanRatioShape:
         q = 2.0 * eta[:, None, None] * (f / norm2[:, None, None] - p / self.k)  # (M, d, k)
         d_edges = (self.weights[:, None, None] * q) @ self.w_inv.T  # (M, d, k)
         local = np.concatenate([-d_edges.sum(axis=2, keepdims=True), d_edges], axis=2)
-        gradient = _scatter(self.cells, np.swapaxes(local, 1, 2), len(points))
+        gradient = scatter_to_nodes(self.cells, np.swapaxes(local, 1, 2), len(points))
         return float(self.weights @ (eta - 1.0)), gradient

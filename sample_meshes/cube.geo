@@ -1,10 +1,10 @@
-// cube.geo -- unit cube [0,1]^3, unstructured tetrahedra (about 4600 at h = 0.1).
+// cube.geo -- unit cube [0,1]^3, unstructured tetrahedra (about 19000 at h = 0.065).
 // Regenerate:  python -m preshape_cli.gmsh_tools      (all samples)
 //      or by hand:  gmsh cube.geo -3 -format msh41 -o cube.msh
 // Override the element size: -setnumber h VALUE (ONELAB parameter "Parameters/h").
 
 SetFactory("OpenCASCADE");
-DefineConstant[ h = {0.1, Name "Parameters/h"} ];
+DefineConstant[ h = {0.065, Name "Parameters/h"} ];
 
 Box(1) = {0, 0, 0, 1, 1, 1};
 MeshSize{ PointsOf{ Volume{1}; } } = h;

@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import signal
+import time
 import traceback
 import warnings
 from contextlib import contextmanager
@@ -327,3 +328,38 @@ def test_random_targets_exit_with_target_codes(fuzz_folder, target):
     assert result.exit_code in TARGET_EXITS, f"--target {target!r}: {output}"
     if result.exit_code == EXIT_EXPRESSION:
         assert result.stderr.startswith("preshape: error: "), output
+
+
+# --------------------------------------------------------------------------- found by fuzzing
+
+
+@pytest.mark.parametrize("section", ["MeshFormat", "PhysicalNames"])
+def test_meshio_warnings_do_not_reach_stderr(fuzz_folder, section):
+    """An unclosed gmsh section: meshio prints 'Warning: ...' on stderr before failing;
+    the error must still be the only line (read_mesh silences stdout, not stderr)."""
+    path = fuzz_folder / f"unclosed_{section}.msh"
+    path.write_bytes(SQUARE.read_bytes().replace(f"$End{section}".encode(),
+                                                 f"$End{section[:-1]}X".encode(), 1))
+    result, output = invoke(["optimize", str(path), str(fuzz_folder / "unclosed.vtu"),
+                             "--max-iter", "1", "-q"], str(path))
+    assert result.exit_code == EXIT_INPUT
+    assert result.stderr.splitlines() == [
+        f"preshape: error: {path}: not a readable gmsh mesh ($Element section not found.),"
+        " check that the file is complete"]
+
+
+def test_huge_node_tag_is_refused_quickly(fuzz_folder):
+    """One node tag of an 11 kB .msh set to 999999999: meshio's gmsh reader allocates a
+    dense tag lookup of max(tag) + 1 entries (8 GB, seconds; a larger tag exhausts
+    memory), found by the fuzzer. preshape should refuse such a file at once."""
+    data = (SAMPLES / "circle.msh").read_bytes()
+    assert b"\n62\n" in data
+    path = fuzz_folder / "huge_tag.msh"
+    path.write_bytes(data.replace(b"\n62\n", b"\n999999999\n", 1))
+    start = time.perf_counter()
+    try:
+        with wall_limit(WALL_LIMIT), pytest.raises(PreshapeError):
+            read_mesh(path)
+    except WallTimeout:
+        pytest.fail(f"read_mesh took more than {WALL_LIMIT:g} s on {path}")
+    assert time.perf_counter() - start < 2.0

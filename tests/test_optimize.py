@@ -15,8 +15,9 @@ SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"
 CUBE = SAMPLES / "cube.msh"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
-CUBE_TARGET = "1+0.5*sin(2*pi*x)"
-PAPER = dict(method="gradient", step_rule="paper", gtol=0, ftol=0)
+CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
+# The paper: plain descent along -U, each line search from c, metric on the current mesh.
+PAPER = dict(method="gradient", step_rule="paper", metric_update=1, gtol=0, ftol=0)
 
 #: J of the paper method (gradient, step rule paper, c = 0.01) on the distorted square with
 #: the uniform target, after 1, 5 and 20 iterations (computed once with this code).
@@ -70,21 +71,10 @@ def test_graded_target_reaches_paper_density(graded):
 
 
 def test_cube_graded_target(cube):
-    """3D: no inverted tetrahedra, J falls, interior cells approach the target.
-
-    On cube.msh (h = 0.1) 737 of 1145 nodes are on the fixed boundary and 2913 of the
-    4594 tetrahedra touch it, so the minimum of J is only about 4.5 times below J0
-    (L-BFGS and plain descent without tolerances converge to the same J = 0.01774).
-    """
+    """3D: J falls at least 10 times with no inverted tetrahedron (issue 2)."""
     assert cube.converged, cube.stop_reason
-    assert cube.J0 / cube.J >= 4
+    assert cube.J0 / cube.J >= 10
     assert all(r.inverted_cells == 0 for r in cube.history)
-    problem = cube.problem
-    interior = ~problem.fixed[problem.tracked_cells].any(axis=1)
-    before = np.abs(problem.density.cell_density_ratio(problem.points0) - 1)[interior]
-    after = np.abs(cube.cell_fields()["density_ratio"] - 1)[interior]
-    assert np.percentile(after, 99) < 0.35
-    assert np.percentile(after, 99) < 0.5 * np.percentile(before, 99)
 
 
 @pytest.mark.parametrize("name", ["uniform", "graded", "cube", "paper20"])

@@ -307,4 +307,35 @@ def test_collapsed_surface_cells_are_never_admissible(corners, t, collapse):
         squashed[2] = points0[0] + t * (points0[1] - points0[0])
     with np.errstate(all="ignore"):
         assert orientation_changed(squashed, cells, reference, 1e-3).all()
-        assert orientation_changed(squashed, cells, reference, 0.0).all()
+        if collapse == "point":  # exactly zero area (a collinear one may round to > 0)
+            assert orientation_changed(squashed, cells, reference, 0.0).all()
+
+
+# --------------------------------------------------------------------------- target scale
+
+N_SCALE = 1000 if FUZZ_PROFILE else 60
+
+
+@settings(max_examples=N_SCALE, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(mesh=square_grids(), expression=targets(2), exponent=st.integers(-300, 300),
+       opts=options())
+def test_target_scale_does_not_matter(mesh, expression, exponent, opts):
+    """f = (int g / int q) q: a positive constant factor on q changes nothing (any factor
+    the target check accepts as finite and > 0)."""
+    points, cells, _ = mesh
+    assume(valid(points, cells))
+    runs = []
+    for source in (expression, f"1e{exponent}*({expression})"):
+        problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(source))
+        with wall_limit(WALL_LIMIT, source), np.errstate(all="ignore"):
+            runs.append(run(problem, opts))
+    plain, scaled = runs
+    assume(plain.history[0].grad_norm > 1e-8)  # not stationary up to roundoff
+    assert np.isfinite([r.grad_norm for r in scaled.history]).all(), \
+        f"1e{exponent}: non-finite ||U||, stop {scaled.stop_reason}"
+    first, first_scaled = plain.history[0], scaled.history[0]
+    np.testing.assert_allclose([first_scaled.J, first_scaled.grad_norm],
+                               [first.J, first.grad_norm], rtol=1e-6)
+    if plain.stop_reason != "line_search_failed":
+        assert scaled.stop_reason != "line_search_failed", f"1e{exponent}"

@@ -84,8 +84,8 @@ EXPECTED = {
         {"domain": 2, "boundary": 1},
     ),
     "cube.msh": (
-        (800, 1600),
-        {"tetra": (3000, 6000), "triangle": (1000, 2000)},
+        (3500, 4500),
+        {"tetra": (17000, 21000), "triangle": (2500, 4500)},
         {"domain": 3, "boundary": 2},
     ),
     "sphere_in_cube.msh": (
