@@ -245,6 +245,21 @@ D = _options_defaults()
               help="Iteration cap (exit code 6 when reached).")
 @click.option("--solver", type=click.Choice(SOLVER_CHOICES), default=D.solver,
               show_default=True, help="Linear solver for the metric system.")
+@click.option("--metric-update", type=click.IntRange(min=0), default=D.metric_update,
+              show_default=True,
+              help="Re-assemble the metric on the current mesh every N iterations (1: every"
+                   " iteration, as in the paper; 0: the input mesh's metric, factorised once).")
+@click.option("--shape-weight", type=click.FloatRange(min=0.0), default=D.shape_weight,
+              show_default=True,
+              help="Weight beta of a mean-ratio cell-shape term added to J (0: the paper's J).")
+@click.option("--boundary", type=click.Choice(["fixed", "slide"]), default="fixed",
+              show_default=True,
+              help="Volume meshes: keep boundary nodes fixed, or let them slide along the"
+                   " boundary (corners and feature edges stay fixed).")
+@click.option("--feature-angle", type=click.FloatRange(min=0.0, max=180.0), default=30.0,
+              show_default=True,
+              help="With --boundary slide: boundary turning by more than this (degrees) is a"
+                   " feature that stays fixed.")
 @click.option("--log", "log_path", metavar="FILE",
               help="Per-iteration log, JSON Lines (.jsonl) or CSV (.csv). With --out-dir it"
                    " must contain {stem}, e.g. logs/{stem}.jsonl.")
@@ -270,7 +285,8 @@ D = _options_defaults()
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
 def optimize(paths, target, target_field, surface, component, projection, geometry,
              mu_max, mu_min, alpha_le, alpha_l2, mu, step, step_rule,
-             method, gtol, ftol, max_iter, solver, log_path, series_dir, every, out_dir,
+             method, gtol, ftol, max_iter, solver, metric_update, shape_weight, boundary,
+             feature_angle, log_path, series_dir, every, out_dir,
              suffix, jobs, as_json, quiet, verbose, in_place, debug):
     """Relocate the nodes of IN to the target density and write OUT.
 
@@ -287,7 +303,8 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
     ctx = click.get_current_context()
     for name, value in (("--mu-max", mu_max), ("--mu-min", mu_min), ("--alpha-le", alpha_le),
                         ("--alpha-l2", alpha_l2), ("--mu", mu), ("--step", step),
-                        ("--gtol", gtol), ("--ftol", ftol)):
+                        ("--gtol", gtol), ("--ftol", ftol), ("--shape-weight", shape_weight),
+                        ("--feature-angle", feature_angle)):
         if not math.isfinite(value):  # click's FloatRange lets nan and inf through
             raise click.BadParameter(f"{value} is not a finite number.", param_hint=f"'{name}'")
     if quiet and verbose:
@@ -297,10 +314,12 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
     job = dict(
         problem=dict(target=target, target_field=target_field, surface=surface,
                      component=component, projection=projection, geometry=geometry,
-                     mu_max=mu_max, mu_min=mu_min),
+                     mu_max=mu_max, mu_min=mu_min, boundary=boundary,
+                     feature_angle=feature_angle),
         options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
                      step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
-                     max_iter=max_iter, solver=solver),
+                     max_iter=max_iter, solver=solver, metric_update=metric_update,
+                     shape_weight=shape_weight),
         in_place=in_place, every=every or 1, verbose=verbose)
     if out_dir is None:
         if suffix is not None or jobs is not None:
