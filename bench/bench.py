@@ -117,7 +117,8 @@ def cube_mesh(n: int, seed: int = 0):
 # ---------------------------------------------------------------- one case (child process)
 
 def time_one_solve(problem) -> float:
-    """Best of 3 seconds of one metric solve on the input points (choose_solver 'auto')."""
+    """Best of 3 seconds of one solve of a new metric system on the input points:
+    factorisation (or preconditioner set-up) plus one solve, with the 'auto' solver."""
     import numpy as np
 
     from preshape_cli.assembly import MetricAssembler
@@ -132,11 +133,11 @@ def time_one_solve(problem) -> float:
     assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
     matrix, _ = assembler.assemble(points, problem.mu, opts.alpha_le, opts.alpha_l2)
     rhs = assembler.restrict(gradient)
-    solve = choose_solver("auto", matrix.shape[0], d)
+    factor = choose_solver("auto", matrix.shape[0], d)
     best = float("inf")
     for _ in range(3):
         t0 = time.perf_counter()
-        solution = solve(matrix, rhs, None)
+        solution = factor(matrix)(rhs, None)
         best = min(best, time.perf_counter() - t0)
     assert np.isfinite(solution).all()
     return best

@@ -38,7 +38,7 @@ from .linesearch import backtracking
 from .objective import DensityTracking, Objective
 from .options import FTOL_WINDOW, Options
 from .shape import MeanRatioShape
-from .solvers import choose_solver
+from .solvers import choose_solver, rigid_motions
 from .surface import (
     COMPONENTS,
     SurfaceProjector,
@@ -391,7 +391,7 @@ def run(
             matrix, mass = assembler.assemble(points, problem.mu, options.alpha_le,
                                               options.alpha_l2)
             t1 = time.perf_counter()
-            solve = factor(matrix)
+            solve = factor(matrix, rigid_motions(points, assembler.free_dofs))
         rhs = assembler.restrict(gradient)
         reduced = solve(rhs, guess) if rhs.any() else np.zeros_like(rhs)
         guess = reduced

@@ -1,9 +1,12 @@
 """Linear solvers for the SPD metric system, in a registry that drives the CLI choices.
 
-``direct`` factorises with SuperLU; ``cg`` is conjugate gradients with a Jacobi
-preconditioner, warm-started from the previous solution (DESIGN §7: the L2 term keeps
-the system well conditioned, so CG at a modest tolerance beats factorisation,
-in 3D by far). ``auto`` picks by problem size and dimension.
+Each entry is a factory ``factor(matrix, near_null) -> solve(rhs, guess)``: the work
+that depends on the matrix alone (LU factors, AMG hierarchy) is done once and reused
+while the metric is unchanged. ``direct`` factorises with SuperLU; ``cg`` is conjugate
+gradients with a Jacobi preconditioner; ``amg`` is CG preconditioned by smoothed
+aggregation with the rigid motions as near-null space, for large meshes where direct
+fill-in explodes. Iterative solves are warm-started from the previous solution.
+``auto`` picks by problem size and dimension.
 """
 
 from __future__ import annotations
@@ -17,9 +20,10 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
 
 CG_RTOL = 1e-6
+AMG_RTOL = 1e-8
 
 
-def factor_direct(matrix: sp.csr_matrix):
+def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
     """Sparse LU factors of the SPD ``matrix``; returns ``solve(rhs, guess)``.
 
     Minimum degree on A^T + A with symmetric pivoting: on the sphere's hold-all metric
@@ -32,7 +36,7 @@ def factor_direct(matrix: sp.csr_matrix):
     return lambda rhs, guess=None: factors.solve(rhs)
 
 
-def factor_cg(matrix: sp.csr_matrix):
+def factor_cg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
     """Jacobi-preconditioned CG to relative residual ``CG_RTOL``, warm-started from
     ``guess``; returns ``solve(rhs, guess)``."""
     import scipy.sparse.linalg as spla
@@ -51,7 +55,47 @@ def factor_cg(matrix: sp.csr_matrix):
     return solve
 
 
-SOLVERS = {"direct": factor_direct, "cg": factor_cg}
+def factor_amg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
+    """Smoothed-aggregation AMG (pyamg) as a CG preconditioner; ``near_null`` (n, m) are
+    the rigid motions of the free degrees of freedom (translations and rotations), the
+    near-null space of vector elasticity. Set up once per metric; returns
+    ``solve(rhs, guess)`` to relative residual ``AMG_RTOL``."""
+    import numpy as np
+    import pyamg
+
+    hierarchy = pyamg.smoothed_aggregation_solver(matrix, B=near_null, max_coarse=500)
+
+    def solve(rhs: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        residuals: list[float] = []
+        solution = hierarchy.solve(rhs, x0=guess, tol=AMG_RTOL, accel="cg", maxiter=200,
+                                   residuals=residuals)
+        if residuals and residuals[-1] > 10 * AMG_RTOL * max(np.linalg.norm(rhs), 1e-300):
+            raise ConvergenceError("AMG-preconditioned CG did not converge in 200 iterations,"
+                                   " try --solver direct")
+        return solution
+
+    return solve
+
+
+def rigid_motions(points: np.ndarray, free_dofs: np.ndarray) -> np.ndarray:
+    """Rigid motions (n_free, 3 or 6) of node-major displacement vectors at ``points``."""
+    import numpy as np
+
+    n, d = points.shape
+    if d == 2:
+        x, y = points[:, 0], points[:, 1]
+        one, zero = np.ones(n), np.zeros(n)
+        modes = [np.column_stack(m) for m in ((one, zero), (zero, one), (-y, x))]
+    else:
+        x, y, z = points.T
+        one, zero = np.ones(n), np.zeros(n)
+        modes = [np.column_stack(m) for m in ((one, zero, zero), (zero, one, zero),
+                                              (zero, zero, one), (zero, -z, y), (z, zero, -x),
+                                              (-y, x, zero))]
+    return np.column_stack([m.reshape(-1)[free_dofs] for m in modes])
+
+
+SOLVERS = {"direct": factor_direct, "cg": factor_cg, "amg": factor_amg}
 SOLVER_CHOICES = ("auto", *SOLVERS)
 
 
@@ -59,8 +103,8 @@ def choose_solver(name: str, n_unknowns: int, dim: int):
     """The factory ``matrix -> solve(rhs, guess)`` for ``name``.
 
     ``auto`` means direct up to 4e5 unknowns in 2D and 6e4 in 3D (fill-in grows
-    faster in 3D), CG beyond.
+    faster in 3D), AMG-preconditioned CG beyond.
     """
     if name == "auto":
-        name = "direct" if n_unknowns <= (400_000 if dim == 2 else 60_000) else "cg"
+        name = "direct" if n_unknowns <= (400_000 if dim == 2 else 60_000) else "amg"
     return SOLVERS[name]
