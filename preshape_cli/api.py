@@ -13,7 +13,7 @@ import numpy as np
 
 from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
 from .descent import OptimizeResult, Options, TrackingProblem, run
-from .errors import InputError, MeshError
+from .errors import ConvergenceError, InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
 
 
@@ -51,6 +51,37 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None,
     return FieldTarget(target_field, values, selection.points, selection.cells)
 
 
+def available_memory() -> int | None:
+    """Bytes of memory available to this process (MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def working_set_estimate(n_points: int, n_cells: int, k1: int, dim: int) -> int:
+    """Bytes the descent needs at its peak, roughly: the element matrices of the metric
+    ((k+1) d)^2 per cell, a few times over in assembly, and its sparse factors."""
+    local = n_cells * (k1 * dim) ** 2 * 8
+    return int(6 * local + 400 * n_points * dim * 8)
+
+
+def check_memory(selection: Selection) -> None:
+    """Refuse up front a mesh whose working set would not fit in available memory."""
+    cells = selection.holdall if selection.holdall is not None else selection.cells
+    need = working_set_estimate(len(selection.points), len(cells), cells.shape[1],
+                                selection.points.shape[1])
+    have = available_memory()
+    if have is not None and need > have:
+        raise InputError(f"mesh needs about {need / 2**30:.1f} GiB of memory, only"
+                         f" {have / 2**30:.1f} GiB are available; use a coarser mesh or a"
+                         " machine with more memory")
+
+
 def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None = None,
             surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
             mu_min: float = 5.0, component: str = "tangential",
@@ -61,6 +92,7 @@ def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None 
     ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
     """
     selection = select_cells(mesh, surface)
+    check_memory(selection)
     q = make_target(mesh, selection, target, target_field)
     if not selection.is_surface:
         problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu,
@@ -135,6 +167,9 @@ def run_prepared(prepared: Prepared, options: Options, callback=None) -> Optimiz
     """Run the descent on a prepared problem; the result remembers ``prepared``."""
     try:
         result = run(prepared.problem, options, callback)
+    except np.linalg.LinAlgError as error:
+        raise ConvergenceError(f"a cell became numerically degenerate ({error}),"
+                               " check the mesh for slivers or far-away nodes") from None
     finally:
         close = getattr(prepared.problem.projector, "close", None)
         if close is not None:  # a CAD projector holds the process-wide gmsh session

@@ -291,11 +291,13 @@ def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
     volumes = (signed_cell_volumes(points, cells) if k == points.shape[1]
                else cell_volumes(points, cells))
     # Degenerate relative to the cell's own size (longest edge^k), so that one huge or
-    # tiny cell does not hide collapsed ones: a regular simplex scores about 0.1-0.4.
+    # tiny cell does not hide collapsed ones: a regular simplex scores about 0.1-0.4, a
+    # sliver of aspect ratio 1e8 scores 1e-8 (and its Gram matrix is no longer
+    # invertible in floating point).
     corners = points[cells]
     longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
                       for i in range(k + 1) for j in range(i)], axis=0)
-    zero = ~(np.abs(volumes) > 1e-10 * longest**k)
+    zero = ~(np.abs(volumes) > 1e-8 * longest**k)
     negative = (volumes < 0) & ~zero
     positive = (volumes > 0) & ~zero
     if zero.any():

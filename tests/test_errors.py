@@ -550,7 +550,7 @@ def test_target_not_finite_positive_on_mesh(tmp_path, source, message):
     (["--alpha-l2", "-inf"], "Invalid value for '--alpha-l2': -inf is not in the range x>0.0."),
     (["--method", "newton"], None),
     (["--solver", "zz"], "Invalid value for '--solver': 'zz' is not one of 'auto', 'direct',"
-                         " 'cg'."),
+                         " 'cg', 'amg'."),
     (["--bogus"], "No such option '--bogus'. (Did you mean one of: '--jobs', '--log',"
                    " '--verbose'?)"),
     (["--max-iter", "ten"], "Invalid value for '--max-iter': 'ten' is not a valid integer"
@@ -802,3 +802,26 @@ def test_in_place_failure_keeps_input(tmp_path):
     assert result.exit_code == EXIT_EXPRESSION
     assert stamp(path) == before
     assert leftovers(tmp_path) == []
+
+
+def test_size_guard_refuses_a_mesh_that_does_not_fit(monkeypatch, tmp_path):
+    """A mesh whose estimated working set exceeds available memory is refused up front,
+    with the estimate, before any work (issue: a size guard)."""
+    import preshape_cli.api as api
+
+    monkeypatch.setattr(api, "available_memory", lambda: 2**20)  # 1 MiB
+    result = invoke(SQUARE, tmp_path / "out.vtu", "-q")
+    assert result.exit_code == EXIT_INPUT
+    line = error_line(result)
+    assert line.startswith("preshape: error: mesh needs about ")
+    assert line.endswith(" GiB of memory, only 0.0 GiB are available; use a coarser mesh or a"
+                         " machine with more memory")
+    assert not (tmp_path / "out.vtu").exists()
+
+
+def test_size_estimate_is_modest_for_the_samples():
+    import preshape_cli.api as api
+
+    # The paper's square: well under 100 MiB; 1e6 tetrahedra: under 12 GiB.
+    assert api.working_set_estimate(2211, 4260, 3, 2) < 100 * 2**20
+    assert api.working_set_estimate(170_000, 1_000_000, 4, 3) < 12 * 2**30

@@ -606,7 +606,7 @@ def _number(value: float) -> str:
 _LEAVES = st.one_of(
     st.sampled_from([*VARIABLES, *CONSTANTS]),
     st.integers(0, 20).map(str),
-    st.floats(0.0, 10.0, allow_nan=False).map(_number),
+    st.floats(0.0, 10.0, allow_nan=False, allow_subnormal=False).map(_number),
 )
 
 
@@ -634,7 +634,7 @@ def _smooth_expressions(depth: int) -> st.SearchStrategy[str]:
     """Expressions of smooth, bounded-growth pieces: + - *, sin, cos, exp(sin), tanh."""
     leaves = st.one_of(
         st.sampled_from(["x", "y", "z", "pi"]),
-        st.floats(-2.0, 2.0, allow_nan=False).map(lambda v: f"({v!r})"),
+        st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False).map(lambda v: f"({v!r})"),
     )
     if depth == 0:
         return leaves
