@@ -2,44 +2,42 @@
 
 Public API::
 
-    from preshape_cli import optimize, read_mesh, write_result
+    from preshape_cli import optimize, read_mesh, write_result, quality
     result = optimize("in.msh", target="2 + cos(5*x)")
     write_result("out.vtu", result)
+    report = quality(result.points, result.problem.tracked_cells)
 """
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "ExpressionTarget",
-    "OptimizeResult",
-    "Options",
-    "PreshapeError",
-    "optimize",
-    "read_mesh",
-    "write_result",
-]
+#: Public name -> (module, attribute), imported on first use so that
+#: ``preshape --help`` does not load numpy, scipy or meshio.
+_EXPORTS = {
+    "optimize": ("api", "optimize"),
+    "derivative": ("api", "derivative"),
+    "prepare": ("api", "prepare"),
+    "write_result": ("api", "write_result"),
+    "read_mesh": ("mesh_io", "read_mesh"),
+    "MeshFile": ("mesh_io", "MeshFile"),
+    "Options": ("options", "Options"),
+    "OptimizeResult": ("descent", "OptimizeResult"),
+    "IterationRecord": ("descent", "IterationRecord"),
+    "TrackingProblem": ("descent", "TrackingProblem"),
+    "Target": ("density", "Target"),
+    "ExpressionTarget": ("density", "ExpressionTarget"),
+    "FieldTarget": ("density", "FieldTarget"),
+    "quality": ("mesh_quality", "quality_report"),
+    "mesh_info": ("mesh_quality", "mesh_info"),
+    "PreshapeError": ("errors", "PreshapeError"),
+}
+
+__all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name):
-    # Lazy imports keep `preshape --help` from loading numpy/scipy/meshio.
-    if name in ("optimize", "write_result"):
-        from . import api
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'preshape_cli' has no attribute {name!r}")
+    import importlib
 
-        return getattr(api, name)
-    if name == "read_mesh":
-        from .mesh_io import read_mesh
-
-        return read_mesh
-    if name in ("Options", "OptimizeResult"):
-        from . import descent as module
-
-        return getattr(module, name)
-    if name == "ExpressionTarget":
-        from .density import ExpressionTarget
-
-        return ExpressionTarget
-    if name == "PreshapeError":
-        from .errors import PreshapeError
-
-        return PreshapeError
-    raise AttributeError(name)
+    module, attribute = _EXPORTS[name]
+    return getattr(importlib.import_module(f".{module}", __name__), attribute)

@@ -601,7 +601,7 @@ def _print_rows(rows: list[tuple[str, str]], title: str | None = None) -> None:
             table.add_row(label, text)
         Console(no_color=_no_color()).print(table)
     else:
-        from .quality import aligned_text
+        from .mesh_quality import aligned_text
 
         if title:
             click.echo(title)
@@ -615,7 +615,7 @@ def _print_rows(rows: list[tuple[str, str]], title: str | None = None) -> None:
 def info(mesh_path, as_json, debug):
     """Show what MESH holds: points, cells, bounding box, physical groups, fields, quality."""
     from .mesh_io import read_mesh
-    from .quality import info_rows, mesh_info
+    from .mesh_quality import info_rows, mesh_info
 
     try:
         summary = mesh_info(read_mesh(mesh_path))
@@ -652,7 +652,7 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
     """
     from .errors import EXIT_QUALITY_FAILED, MeshError
     from .mesh_io import read_mesh
-    from .quality import (
+    from .mesh_quality import (
         check_thresholds,
         density_error,
         quality_cells,

@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InputError, MeshError, OutputError
 from .mesh_io import MeshFile
-from .quality import top_simplices
+from .mesh_quality import top_simplices
 
 #: Image formats pyvista's screenshot writes.
 IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")

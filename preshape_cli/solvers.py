@@ -102,9 +102,9 @@ SOLVER_CHOICES = ("auto", *SOLVERS)
 def choose_solver(name: str, n_unknowns: int, dim: int):
     """The factory ``matrix -> solve(rhs, guess)`` for ``name``.
 
-    ``auto`` means direct up to 4e5 unknowns in 2D and 6e4 in 3D (fill-in grows
+    ``auto`` means direct up to 4e5 unknowns in 2D and 3e4 in 3D (fill-in grows
     faster in 3D), AMG-preconditioned CG beyond.
     """
     if name == "auto":
-        name = "direct" if n_unknowns <= (400_000 if dim == 2 else 60_000) else "amg"
+        name = "direct" if n_unknowns <= (400_000 if dim == 2 else 30_000) else "amg"
     return SOLVERS[name]

@@ -1,4 +1,4 @@
-"""Tests of preshape info / quality / sample and of preshape_cli.quality."""
+"""Tests of preshape info / quality / sample and of preshape_cli.mesh_quality."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from preshape_cli.cli import main
 from preshape_cli.errors import EXIT_INPUT, EXIT_MESH, EXIT_QUALITY_FAILED, EXIT_USAGE
 from preshape_cli.mesh_io import MeshFile, read_mesh, write_mesh
-from preshape_cli.quality import (
+from preshape_cli.mesh_quality import (
     check_thresholds,
     density_error,
     histogram,

@@ -32,7 +32,7 @@ from preshape_cli.descent import LOG_FIELDS
 from preshape_cli.examples import example1_derivative, riesz_density
 from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
 from preshape_cli.mesh_io import MeshFile, read_mesh, select_cells
-from preshape_cli.quality import quality_report
+from preshape_cli.mesh_quality import quality_report
 from preshape_cli.records import LogWriter
 from preshape_cli.surface import node_normals
 
@@ -533,7 +533,7 @@ def render(r: dict) -> str:
       "are wall-clock seconds of `api.optimize` on the machine above.\n")
     w("Density ratio = achieved / target density per cell (1 is perfect); p1/p50/p99 are "
       "its percentiles over the tracked cells. Angles and radius ratios are those of "
-      "`preshape_cli.quality.quality_report` on the tracked cells.\n")
+      "`preshape_cli.mesh_quality.quality_report` on the tracked cells.\n")
 
     w("## 1. The distorted unit square (2D)\n")
     w("`sample_meshes/distorted_square.msh`: 2211 nodes, 4260 triangles (paper: 2212 / "
