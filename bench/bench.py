@@ -253,10 +253,10 @@ def row(r: dict) -> tuple:
             f"{r['solves_per_iteration']:.1f}", f"{r['peak_rss_mb']:.0f}")
 
 
-def format_table(rows: list[tuple]) -> str:
-    widths = [max(len(str(x[i])) for x in [HEADER, *rows]) for i in range(len(HEADER))]
+def format_table(rows: list[tuple], header: tuple = HEADER) -> str:
+    widths = [max(len(str(x[i])) for x in [header, *rows]) for i in range(len(header))]
     lines = []
-    for values in [HEADER, *rows]:
+    for values in [header, *rows]:
         cells = [str(v).ljust(w) if i == 0 else str(v).rjust(w)
                  for i, (v, w) in enumerate(zip(values, widths))]
         lines.append("  ".join(cells))
@@ -274,6 +274,36 @@ def growth_exponent(results: list[dict]) -> float | None:
     cells = np.log([r["cells"] for r in usable])
     seconds = np.log([r["seconds_per_iteration"] for r in usable])
     return float(np.polyfit(cells, seconds, 1)[0])
+
+
+FRONT_BETAS = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1)
+
+
+def shape_front() -> list[dict]:
+    """Density against shape on the paper's two 2D examples: the shape weight beta
+    swept with sliding boundary nodes, and the paper's fixed boundary at beta = 0."""
+    import numpy as np
+
+    from preshape_cli.api import optimize
+    from preshape_cli.geometry import triangle_angles
+
+    rows = []
+    for name, target in (("uniform", "1"), ("graded", GRADED)):
+        for boundary, betas in (("fixed", (0.0,)), ("slide", FRONT_BETAS)):
+            for beta in betas:
+                r = optimize(SAMPLES / "distorted_square.msh", target=target,
+                             boundary=boundary, shape_weight=beta)
+                ratio = r.cell_fields()["density_ratio"]
+                angles = triangle_angles(r.points, r.problem.tracked_cells).min(axis=1)
+                rows.append({
+                    "target": name, "boundary": boundary, "beta": beta,
+                    "iterations": r.iterations,
+                    "ratio_p01": float(np.percentile(ratio, 1)),
+                    "ratio_p99": float(np.percentile(ratio, 99)),
+                    "min_angle": float(angles.min()),
+                    "angle_p01": float(np.percentile(angles, 1)),
+                })
+    return rows
 
 
 def main(argv=None) -> int:
@@ -341,6 +371,17 @@ def main(argv=None) -> int:
         f" {optimize_seconds:.2f} s (exit {optimize_code})")
     say(f"cpu_count: {os.cpu_count()}")
 
+    front = shape_front()
+    say()
+    say("shape front on distorted_square.msh (defaults otherwise); bounds: density ratio"
+        " p1..p99 within [0.93, 1.07] uniform, [0.90, 1.15] graded; angle p1 = 1st"
+        " percentile of each cell's smallest angle")
+    say(format_table([(f["target"], f["boundary"], f"{f['beta']:g}", f["iterations"],
+                       f"{f['ratio_p01']:.3f}", f"{f['ratio_p99']:.3f}",
+                       f"{f['min_angle']:.1f}", f"{f['angle_p01']:.1f}") for f in front],
+                     header=("target", "boundary", "beta", "iter", "ratio p1", "ratio p99",
+                             "min angle", "angle p1")))
+
     report = {
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "python": platform.python_version(),
@@ -349,6 +390,7 @@ def main(argv=None) -> int:
         "args": {"large": args.large, "quick": args.quick, "series_iter": args.series_iter},
         "series_mesh": f"structured numpy grid, interior jitter {JITTER} h, seed 0",
         "cases": results,
+        "shape_front": front,
         "growth_exponent": exponents,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
                 "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code},
