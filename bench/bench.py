@@ -123,7 +123,7 @@ def time_one_solve(problem) -> float:
 
     from preshape_cli.assembly import MetricAssembler
     from preshape_cli.options import Options
-    from preshape_cli.solvers import choose_solver
+    from preshape_cli.solvers import choose_solver, rigid_motions
 
     opts = Options()
     points = problem.points0
@@ -137,7 +137,7 @@ def time_one_solve(problem) -> float:
     best = float("inf")
     for _ in range(3):
         t0 = time.perf_counter()
-        solution = factor(matrix)(rhs, None)
+        solution = factor(matrix, rigid_motions(points, assembler.free_dofs))(rhs, None)
         best = min(best, time.perf_counter() - t0)
     assert np.isfinite(solution).all()
     return best

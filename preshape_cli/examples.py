@@ -41,3 +41,56 @@ def riesz_density(points: np.ndarray, cells: np.ndarray, load: np.ndarray) -> np
     data = (volumes[:, None, None] * local).ravel()
     mass = sp.csc_matrix((data, (rows, cols)), shape=(len(points), len(points)))
     return spla.splu(mass).solve(load)
+
+
+#: Parameters of the three targets of Example 1: rescaling/rotation by ALPHA,
+#: translation by Z.
+ALPHA = 0.7
+Z = np.array([0.3, -0.2])
+
+
+def jittered_circle(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit circle polyline: n nodes at angles jittered by 30% of the spacing, (n, 2),
+    and its counter-clockwise segments (n, 2)."""
+    rng = np.random.default_rng(seed)
+    angles = (np.arange(n) + 0.3 * rng.uniform(-1, 1, n)) * 2 * np.pi / n
+    points = np.column_stack([np.cos(angles), np.sin(angles)])
+    cells = np.column_stack([np.arange(n), (np.arange(n) + 1) % n])
+    return points, cells
+
+
+def _rotation(x: np.ndarray) -> np.ndarray:
+    c, s = np.cos(ALPHA), np.sin(ALPHA)
+    return x @ np.array([[c, -s], [s, c]]).T
+
+
+#: name -> (phi~, closed-form normal part g.n, closed-form tangential part g.tau), as
+#: functions of the exact normals n and tangents tau (n, 2) at the nodes. They follow
+#: from ``Eq_ExamplePreShapeGeneral``, g = x - phi~(x) with n = x on the unit circle;
+#: the paper prints +sin(alpha) for the rotation and +<n, z>, +<tau, z> for the
+#: translation, the signs of phi~ - phi. The rescaling agrees with it.
+EXAMPLE1_CASES = {
+    "rescaling": (lambda x: ALPHA * x, lambda n, t: 1 - ALPHA + 0 * n[:, 0],
+                  lambda n, t: 0.0 * n[:, 0]),
+    "rotation": (_rotation, lambda n, t: 1 - np.cos(ALPHA) + 0 * n[:, 0],
+                 lambda n, t: -np.sin(ALPHA) + 0 * n[:, 0]),
+    "translation": (lambda x: x + Z, lambda n, t: -(n @ Z), lambda n, t: -(t @ Z)),
+}
+
+
+def example1_parts(n: int, case: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Normal and tangential parts (n,) of the L2 density of Example 1's derivative on a
+    jittered n-gon, and their largest deviation from the closed forms."""
+    from .surface import node_normals
+
+    points, cells = jittered_circle(n, seed)
+    target_map, normal_exact, tangential_exact = EXAMPLE1_CASES[case]
+    density = riesz_density(points, cells, example1_derivative(points, cells, target_map))
+    normals = node_normals(points, cells)
+    tangents = np.column_stack([-normals[:, 1], normals[:, 0]])
+    exact_tangents = np.column_stack([-points[:, 1], points[:, 0]])
+    normal_part = np.einsum("nd,nd->n", density, normals)
+    tangential_part = np.einsum("nd,nd->n", density, tangents)
+    error = max(np.abs(normal_part - normal_exact(points, exact_tangents)).max(),
+                np.abs(tangential_part - tangential_exact(points, exact_tangents)).max())
+    return normal_part, tangential_part, float(error)

@@ -29,7 +29,7 @@ import numpy as np
 from preshape_cli import plotting
 from preshape_cli.api import derivative, optimize, output_fields
 from preshape_cli.descent import LOG_FIELDS
-from preshape_cli.examples import example1_derivative, riesz_density
+from preshape_cli.examples import ALPHA, Z, example1_parts
 from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
 from preshape_cli.mesh_io import MeshFile, read_mesh, select_cells
 from preshape_cli.mesh_quality import quality_report
@@ -92,8 +92,6 @@ DISTORTIONS = {
 TIGHT = dict(gtol=1e-8, ftol=1e-7, max_iter=400)
 
 #: Example 1 (tests/test_example1.py): alpha and translation z.
-ALPHA = 0.7
-Z = np.array([0.3, -0.2])
 CIRCLE_SIZES = (50, 100, 200, 400, 800)
 
 T_START = time.perf_counter()
@@ -222,48 +220,21 @@ def figure(path: Path) -> str:
 
 # --- example 1 ------------------------------------------------------------------------
 
-def circle(n: int, seed: int = 0):
-    """Unit circle with n nodes at jittered angles (as tests/test_example1.py)."""
-    rng = np.random.default_rng(seed)
-    angles = (np.arange(n) + 0.3 * rng.uniform(-1, 1, n)) * 2 * np.pi / n
-    points = np.column_stack([np.cos(angles), np.sin(angles)])
-    cells = np.column_stack([np.arange(n), (np.arange(n) + 1) % n])
-    return points, cells
-
-
-def rotation(x):
-    c, s = np.cos(ALPHA), np.sin(ALPHA)
-    return x @ np.array([[c, -s], [s, c]]).T
-
-
-# target map, normal part g.n and tangential part g.tau of g = phi - phi~ (preshape,
-# Eq_ExamplePreShapeGeneral), and the paper's printed forms as text.
-EXAMPLE1 = {
-    "rescaling": (lambda x: ALPHA * x, lambda n, t: 1 - ALPHA + 0 * n[:, 0],
-                  lambda n, t: 0.0 * n[:, 0], "(1-a) <n,V>", "(1-a) <n,V>, tangential 0"),
-    "rotation": (rotation, lambda n, t: 1 - np.cos(ALPHA) + 0 * n[:, 0],
-                 lambda n, t: -np.sin(ALPHA) + 0 * n[:, 0],
-                 "(1-cos a) <n,V> + sin a <tau,V>", "(1-cos a) <n,V> - sin a <tau,V>"),
-    "translation": (lambda x: x + Z, lambda n, t: -(n @ Z), lambda n, t: -(t @ Z),
-                    "<n,z><n,V> + <tau,z><tau,V>", "-<n,z><n,V> - <tau,z><tau,V>"),
+# The paper's printed form and preshape's, per case (see EXAMPLE1_CASES for the signs).
+EXAMPLE1_FORMS = {
+    "rescaling": ("(1-a) <n,V>", "(1-a) <n,V>, tangential 0"),
+    "rotation": ("(1-cos a) <n,V> + sin a <tau,V>", "(1-cos a) <n,V> - sin a <tau,V>"),
+    "translation": ("<n,z><n,V> + <tau,z><tau,V>", "-<n,z><n,V> - <tau,z><tau,V>"),
 }
 
 
 def example1() -> dict:
     out = {}
-    for case, (target_map, normal_exact, tangential_exact, paper, ours) in EXAMPLE1.items():
+    for case, (paper, ours) in EXAMPLE1_FORMS.items():
         errors, normal_means, tangential_means = [], [], []
         for n in CIRCLE_SIZES:
-            points, cells = circle(n)
-            density = riesz_density(points, cells, example1_derivative(points, cells,
-                                                                       target_map))
-            normals = node_normals(points, cells)
-            tangents = np.column_stack([-normals[:, 1], normals[:, 0]])
-            exact_t = np.column_stack([-points[:, 1], points[:, 0]])
-            normal_part = np.einsum("nd,nd->n", density, normals)
-            tangential_part = np.einsum("nd,nd->n", density, tangents)
-            errors.append(max(np.abs(normal_part - normal_exact(points, exact_t)).max(),
-                              np.abs(tangential_part - tangential_exact(points, exact_t)).max()))
+            normal_part, tangential_part, error = example1_parts(n, case)
+            errors.append(error)
             normal_means.append(float(normal_part.mean()))
             tangential_means.append(float(tangential_part.mean()))
         rate = -np.polyfit(np.log(CIRCLE_SIZES), np.log(errors), 1)[0]
@@ -616,7 +587,7 @@ def render(r: dict) -> str:
                        ("fitted rate", "rate"), ("mean normal part, n = 800", "normal_mean_n800"),
                        ("mean tangential part, n = 800", "tangential_mean_n800")):
         lines.append(f"| {label} `{key}` | "
-                     + " | ".join(fmt(ex1[c][key]) for c in EXAMPLE1) + " |\n")
+                     + " | ".join(fmt(ex1[c][key]) for c in EXAMPLE1_FORMS) + " |\n")
     w("".join(lines))
     w("\nThe derivative of Eq_ExamplePreShapeGeneral is ∫⟨φ − φ̃, V∘φ⟩, so at φ = id the "
       "density is g = x − φ̃(x). For the rotation this gives a tangential part "
