@@ -376,7 +376,3 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
         return Selection(points, holdall, None, _blocks_of(mesh, volume_type))
     index = _blocks_of(mesh, surface_type)
     return Selection(points, _gather(mesh, index), None, index)
-
-
-#: The selection without a surface: volume cells, or a standalone surface or curve.
-select_volume_cells = select_cells

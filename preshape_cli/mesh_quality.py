@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import MeshError
 from .geometry import cell_angles, cell_volumes, radius_ratio, signed_cell_volumes
-from .mesh_io import SIMPLEX_TYPES, MeshFile, select_volume_cells
+from .mesh_io import SIMPLEX_TYPES, MeshFile, select_cells
 
 #: Bins of the histograms in a quality report: (number of bins, range).
 RADIUS_RATIO_BINS = (10, (0.0, 1.0))
@@ -179,7 +179,7 @@ def quality_cells(mesh: MeshFile) -> tuple[np.ndarray, np.ndarray] | None:
     if top is None or top[0] == "line":
         return None
     try:
-        selection = select_volume_cells(mesh)
+        selection = select_cells(mesh)
         if selection.cells.shape[1] in (3, 4):
             return selection.points, selection.cells
         return None

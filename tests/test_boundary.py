@@ -7,24 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import sample_mesh
 
 from preshape_cli.boundary import BoundarySlider, oriented_boundary_facets
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import TrackingProblem
 from preshape_cli.geometry import boundary_facets, cell_normals, signed_cell_volumes
-from preshape_cli.mesh_io import read_mesh, select_cells
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 
 
-@functools.cache
-def mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
-    selection = select_cells(read_mesh(SAMPLES / name))
-    points, cells = selection.points, selection.cells
-    points.setflags(write=False)
-    cells.setflags(write=False)
-    return points, cells
+mesh = sample_mesh
 
 
 @functools.cache

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 import preshape_cli
 from preshape_cli.cli import main
 from preshape_cli.descent import LOG_FIELDS
-from preshape_cli.mesh_io import read_mesh, select_volume_cells, supported_extensions
+from preshape_cli.mesh_io import read_mesh, select_cells, supported_extensions
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"
@@ -340,7 +340,7 @@ def test_forbidden_expression(tmp_path, monkeypatch, command):
 
 
 def test_non_positive_target(tmp_path):
-    selection = select_volume_cells(read_mesh(SQUARE))
+    selection = select_cells(read_mesh(SQUARE))
     used = np.unique(selection.cells)
     bad = used[selection.points[used, 0] - 0.5 <= 0]
     first = ", ".join(f"{c:.6g}" for c in selection.points[bad[0]])

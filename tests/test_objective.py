@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import sample_mesh
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
 from preshape_cli.descent import Options, TrackingProblem, run
 from preshape_cli.geometry import cell_volumes, signed_cell_volumes
-from preshape_cli.mesh_io import read_mesh, select_volume_cells
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE_2D = "distorted_square.msh"
@@ -24,13 +24,7 @@ TARGET_3D = "1+0.5*sin(2*pi*x)*cos(pi*y)+0.3*z"
 TAYLOR_T = 10.0 ** -np.arange(1, 8)
 
 
-@functools.cache
-def mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
-    selection = select_volume_cells(read_mesh(SAMPLES / name))
-    points, cells = selection.points, selection.cells
-    points.setflags(write=False)
-    cells.setflags(write=False)
-    return points, cells
+mesh = sample_mesh
 
 
 def problem_for(name: str, expr: str) -> TrackingProblem:

@@ -9,7 +9,7 @@ import pytest
 
 from preshape_cli.api import optimize
 from preshape_cli.descent import StopReason
-from preshape_cli.mesh_io import read_mesh, select_volume_cells
+from preshape_cli.mesh_io import read_mesh, select_cells
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"
@@ -46,7 +46,7 @@ def paper20():
 
 
 def input_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    selection = select_volume_cells(read_mesh(path))
+    selection = select_cells(read_mesh(path))
     return selection.points, selection.cells
 
 

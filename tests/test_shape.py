@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import functools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import sample_mesh
 
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import TrackingProblem
 from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
-from preshape_cli.mesh_io import read_mesh, select_cells
 from preshape_cli.objective import Objective
 from preshape_cli.shape import MeanRatioShape, reference_edges
 
@@ -27,13 +26,7 @@ REGULAR_TET = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0],
                         [-1.0, -1.0, 1.0]])
 
 
-@functools.cache
-def mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
-    selection = select_cells(read_mesh(SAMPLES / name))
-    points, cells = selection.points, selection.cells
-    points.setflags(write=False)
-    cells.setflags(write=False)
-    return points, cells
+mesh = sample_mesh
 
 
 def shortest_edge(points: np.ndarray, cells: np.ndarray) -> float:
