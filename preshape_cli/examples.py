@@ -20,7 +20,7 @@ def example1_derivative(points: np.ndarray, cells: np.ndarray, target_map) -> np
     ``target_map`` maps points (n, d) to phi~ of them (n, d).
     """
     bary, weights = quadrature_rule(cells.shape[1] - 1)
-    x_quad = np.einsum("pa,mad->mpd", bary, points[cells])
+    x_quad = (bary @ points[cells])
     shape = x_quad.shape
     difference = x_quad - target_map(x_quad.reshape(-1, shape[2])).reshape(shape)
     w_vol = cell_volumes(points, cells)[:, None] * weights[None, :]

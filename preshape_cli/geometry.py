@@ -56,8 +56,8 @@ def barycentric_gradients(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     ``d|C|/dX_a = |C| grad lambda_a`` (the exact first variation of the measure).
     """
     edges = edge_vectors(points, cells)
-    gram = np.einsum("mdi,mdj->mij", edges, edges)
-    grads = np.einsum("mdi,mij->mjd", edges, np.linalg.inv(gram))  # (M, k, d)
+    gram = np.swapaxes(edges, 1, 2) @ edges
+    grads = np.swapaxes(edges @ np.linalg.inv(gram), 1, 2)  # (M, k, d)
     return np.concatenate([-grads.sum(axis=1, keepdims=True), grads], axis=1)
 
 

@@ -77,13 +77,19 @@ class DensityTracking:
         self.g_integral = float(np.sum(self.volumes0 * (self.g_quad @ self.weights)))
 
     def state(self, points: np.ndarray) -> DensityState:
+        """Per-cell quantities at ``points``; the last one is kept, since the optimizer
+        asks for J, DJ and the log's density errors at the same iterate (iterates are
+        new arrays, never modified in place)."""
+        cached = getattr(self, "_last", None)
+        if cached is not None and cached[0] is points:
+            return cached[1]
         volumes = cell_volumes(points, self.cells)
-        x_quad = np.einsum("pa,mad->mpd", self.bary, points[self.cells])
+        x_quad = self.bary @ points[self.cells]  # (M, P, d)
         q_quad = self.target.value(x_quad.reshape(-1, points.shape[1])).reshape(x_quad.shape[:2])
         q_integral = float(np.sum(volumes * (q_quad @ self.weights)))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
         # whatever the scale of the user's q (1e-200 and 1e200 alike).
-        return DensityState(
+        state = DensityState(
             volumes=volumes,
             rho=self.volumes0 / volumes,
             g_quad=self.g_quad,
@@ -92,6 +98,8 @@ class DensityTracking:
             scale=self.g_integral,
             q_integral=q_integral,
         )
+        self._last = (points, state)
+        return state
 
     def value(self, points: np.ndarray) -> float:
         """J(X) for points (N, d)."""
@@ -121,7 +129,7 @@ class DensityTracking:
         # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
         point_coeff = (-s * residual + s * r_q) * w_vol  # (M, P)
         local = div_coeff[:, None, None] * grad_lambda
-        local += np.einsum("mp,pa,mpd->mad", point_coeff, self.bary, dq)
+        local += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
         return value, scatter_to_nodes(self.cells, local, len(points))
 
     def cell_density_ratio(self, points: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
 
 CG_RTOL = 1e-6
-AMG_RTOL = 1e-8
+AMG_RTOL = 1e-6
 
 
 def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
