@@ -48,8 +48,10 @@ CENTRE, RADIUS = np.array([0.5, 0.5, 0.5]), 0.3
 FIG_SIZE = (480, 480)
 
 #: The paper's parameters: plain descent along -U, each line search starting at c.
-PAPER_2D = dict(method="gradient", step_rule="paper", step=0.01, max_iter=300)
-PAPER_SPHERE = dict(method="gradient", step_rule="paper", step=0.001, max_iter=150)
+PAPER_2D = dict(method="gradient", step_rule="paper", step=0.01, max_iter=300,
+                metric_update=1)
+PAPER_SPHERE = dict(method="gradient", step_rule="paper", step=0.001, max_iter=150,
+                    metric_update=1)
 
 #: The paper's reported numbers (FEniCS, one core at 800 MHz).
 PAPER = {
@@ -494,9 +496,11 @@ def render(r: dict) -> str:
       f"- whole script: {r['total_seconds']:.0f} s\n")
     w("Two settings for every case: **paper parameters** — `method=\"gradient\"` (descent "
       "along −U), `step_rule=\"paper\"` (each line search starts at c = 0.01 in 2D, 0.001 "
-      f"on the sphere), capped at {PAPER_2D['max_iter']} iterations in 2D and "
+      f"on the sphere), the metric re-assembled on the current mesh every iteration "
+      "(`metric_update=1`), capped at {PAPER_2D['max_iter']} iterations in 2D and "
       f"{PAPER_SPHERE['max_iter']} on the sphere — and **preshape defaults** (L-BFGS with "
-      "the same metric, adaptive initial step). Both use α_LE = 0.02, α_L2 = 1, μ = 1 in 2D "
+      "the same metric, assembled on the input mesh and factorised once, adaptive initial "
+      "step). Both use α_LE = 0.02, α_L2 = 1, μ = 1 in 2D "
       "and μ_max = 30, μ_min = 5 on the sphere, as in the paper, and stop on preshape's "
       "`gtol = 1e-3` (‖U_i‖/‖U_0‖) or `ftol = 2e-3` (mean relative decrease of J over 5 "
       "iterations). The paper does not state its stopping rule, so **iteration counts are "
