@@ -651,8 +651,9 @@ def _smooth_expressions(depth: int) -> st.SearchStrategy[str]:
 def _well_conditioned_differences(expression: Expression, points: np.ndarray):
     """Finite-difference gradient and a mask of where it can be trusted.
 
-    Trusted: the value is moderate and three central differences with step ratios
-    that are not powers of two (so that rounding does not repeat itself) agree.
+    Trusted: the value is moderate, the difference is not exactly zero, and three central
+    differences with step ratios that are not powers of two (so that rounding does not
+    repeat itself) agree.
     """
     estimates = [central_differences(expression, points, h) for h in (1e-5, 1.7e-5, 3.1e-5)]
     ref = estimates[0]
@@ -662,6 +663,9 @@ def _well_conditioned_differences(expression: Expression, points: np.ndarray):
         ok = (np.abs(value) < 1e3)[:, None] & np.isfinite(ref) & (np.abs(ref) < 1e6)
         for other in estimates[1:]:
             ok &= np.isfinite(other) & (np.abs(other - ref) <= 1e-6 * scale)
+        # A step lost to rounding (x + 7**16 + 1e-5 == x + 7**16) makes every difference
+        # exactly 0 whatever the derivative; exact zeros are not trusted.
+        ok &= ref != 0
     return ref, ok
 
 
