@@ -33,13 +33,16 @@ def check_surface(cells: np.ndarray, what: str = "surface") -> None:
         _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True,
                                        return_counts=True)
         if (counts > 2).any():
-            raise MeshError(f"{what} is non-manifold: {int((counts > 2).sum())} edges belong to"
-                            " more than two triangles, split it into manifold pieces")
+            bad = int((counts > 2).sum())
+            raise MeshError(f"{what} is non-manifold: {bad} edge{'s' if bad != 1 else ''}"
+                            f" belong{'' if bad != 1 else 's'} to more than two triangles,"
+                            " split it into manifold pieces")
         _, directed_counts = np.unique(directed, axis=0, return_counts=True)
         if (directed_counts > 1).any():
-            raise MeshError(f"{what} is inconsistently oriented:"
-                            f" {int((directed_counts > 1).sum())} edges are traversed twice in"
-                            " the same direction, orient its triangles consistently")
+            bad = int((directed_counts > 1).sum())
+            raise MeshError(f"{what} is inconsistently oriented: {bad}"
+                            f" edge{'s are' if bad != 1 else ' is'} traversed twice in the"
+                            " same direction, orient its triangles consistently")
     else:
         starts = np.bincount(directed[:, 0], minlength=directed.max() + 1)
         ends = np.bincount(directed[:, 1], minlength=directed.max() + 1)

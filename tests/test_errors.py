@@ -825,3 +825,42 @@ def test_size_estimate_is_modest_for_the_samples():
     # The paper's square: well under 100 MiB; 1e6 tetrahedra: under 12 GiB.
     assert api.working_set_estimate(2211, 4260, 3, 2) < 100 * 2**20
     assert api.working_set_estimate(170_000, 1_000_000, 4, 3) < 12 * 2**30
+
+
+# A closed tetrahedron surface (4 triangles, outward), and its two defects.
+TET_POINTS = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+TET_SURFACE = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+
+
+def test_inconsistently_oriented_surface(tmp_path):
+    flipped = TET_SURFACE.copy()
+    flipped[2] = flipped[2, [0, 2, 1]]
+    path = write(tmp_path / "flipped.vtu", TET_POINTS, [("triangle", flipped)])
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == EXIT_MESH
+    assert error_line(result) == (
+        "preshape: error: surface is inconsistently oriented: 3 edges are traversed twice in"
+        " the same direction, orient its triangles consistently")
+
+
+def test_non_manifold_surface(tmp_path):
+    points = np.vstack([TET_POINTS, [[1, 1, 1]]])
+    fin = np.vstack([TET_SURFACE, [[1, 2, 4]]])  # a fin on edge 1-2: three triangles
+    path = write(tmp_path / "fin.vtu", points, [("triangle", fin)])
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == EXIT_MESH
+    assert error_line(result) == (
+        "preshape: error: surface is non-manifold: 1 edge belongs to more than two triangles,"
+        " split it into manifold pieces")
+
+
+def test_tetrahedra_with_a_tagged_surface_track_the_volume_and_say_which_surfaces(tmp_path):
+    """Mixed dimensions without --surface: the top dimension is tracked, and the tagged
+    surfaces one could choose are named (a note, not an error)."""
+    out = tmp_path / "out.vtu"
+    result = CliRunner().invoke(main, ["optimize", str(SAMPLES / "sphere_in_cube.msh"),
+                                       str(out), "--max-iter", "1"])
+    assert result.exit_code in (0, 6)
+    assert result.stderr.splitlines()[0] == (
+        "note: tracking the tetrahedra; tagged surfaces you can track with --surface:"
+        " boundary, sphere")
