@@ -317,12 +317,17 @@ def plural(count: int, noun: str) -> str:
 
 @dataclass
 class OptimizeResult:
-    """The outcome of a descent: final points, the per-iteration history, why it stopped."""
+    """The outcome of a descent: final points, the per-iteration history, why it stopped.
+
+    ``prepared`` is set by :func:`preshape_cli.api.run_prepared`: the mesh file and
+    selection the problem came from, which ``write_result`` needs.
+    """
 
     points: np.ndarray
     history: list[IterationRecord]
     stop_reason: str
     problem: TrackingProblem
+    prepared: object | None = None
 
     @property
     def converged(self) -> bool:
