@@ -252,6 +252,10 @@ D = _options_defaults()
 @click.option("--shape-weight", type=click.FloatRange(min=0.0), default=D.shape_weight,
               show_default=True,
               help="Weight beta of a mean-ratio cell-shape term added to J (0: the paper's J).")
+@click.option("--holdall-shape-weight", type=click.FloatRange(min=0.0),
+              default=D.holdall_shape_weight, show_default=True,
+              help="Surfaces in a hold-all: weight of a mean-ratio shape term on the hold-all"
+                   " cells, which keeps them from collapsing next to the surface.")
 @click.option("--boundary", type=click.Choice(["fixed", "slide"]), default="fixed",
               show_default=True,
               help="Volume meshes: keep boundary nodes fixed, or let them slide along the"
@@ -285,7 +289,8 @@ D = _options_defaults()
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
 def optimize(paths, target, target_field, surface, component, projection, geometry,
              mu_max, mu_min, alpha_le, alpha_l2, mu, step, step_rule,
-             method, gtol, ftol, max_iter, solver, metric_update, shape_weight, boundary,
+             method, gtol, ftol, max_iter, solver, metric_update, shape_weight,
+             holdall_shape_weight, boundary,
              feature_angle, log_path, series_dir, every, out_dir,
              suffix, jobs, as_json, quiet, verbose, in_place, debug):
     """Relocate the nodes of IN to the target density and write OUT.
@@ -304,6 +309,7 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
     for name, value in (("--mu-max", mu_max), ("--mu-min", mu_min), ("--alpha-le", alpha_le),
                         ("--alpha-l2", alpha_l2), ("--mu", mu), ("--step", step),
                         ("--gtol", gtol), ("--ftol", ftol), ("--shape-weight", shape_weight),
+                        ("--holdall-shape-weight", holdall_shape_weight),
                         ("--feature-angle", feature_angle)):
         if not math.isfinite(value):  # click's FloatRange lets nan and inf through
             raise click.BadParameter(f"{value} is not a finite number.", param_hint=f"'{name}'")
@@ -319,7 +325,7 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
         options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
                      step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
                      max_iter=max_iter, solver=solver, metric_update=metric_update,
-                     shape_weight=shape_weight),
+                     shape_weight=shape_weight, holdall_shape_weight=holdall_shape_weight),
         in_place=in_place, every=every or 1, verbose=verbose)
     if out_dir is None:
         if suffix is not None or jobs is not None:

@@ -374,6 +374,12 @@ def run(
     if options.shape_weight > 0:
         terms.append((options.shape_weight, MeanRatioShape(problem.points0,
                                                            problem.tracked_cells)))
+    if problem.metric_cells is not problem.tracked_cells and options.holdall_shape_weight > 0:
+        # The hold-all only carries the surface's motion, but its cells next to the
+        # surface can collapse onto the volume floor and block the descent (a tagged
+        # circle in a square stalled at J0/J = 1.9 without this term, 2400 with it).
+        terms.append((options.holdall_shape_weight, MeanRatioShape(problem.points0,
+                                                                   problem.metric_cells)))
     objective = Objective(terms)
     assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
     factor = choose_solver(options.solver, len(assembler.free_dofs), d)

@@ -33,6 +33,7 @@ class Options:
     solver: str = "auto"
     metric_update: int = 0
     shape_weight: float = 0.0
+    holdall_shape_weight: float = 1e-3
     method: str = "lbfgs"
     memory: int = 10
 

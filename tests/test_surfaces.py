@@ -171,12 +171,11 @@ def test_unknown_surface_lists_groups(tmp_path):
         result.output)
 
 
-def test_tagged_curve_inside_triangle_holdall(tmp_path):
-    """(c) a closed curve tagged inside a triangle hold-all: density tracked on it, the
-    curve stays on its input polyline and no triangle of the hold-all inverts."""
+def embedded_circle(folder: Path) -> Path:
+    """A unit square of triangles with the circle r = 0.3 at its centre as a tagged curve."""
     from preshape_cli.gmsh_tools import gmsh_session
 
-    path = tmp_path / "embedded.msh"
+    path = folder / "embedded.msh"
     with gmsh_session() as gmsh:
         occ = gmsh.model.occ
         square = occ.addRectangle(0, 0, 0, 1, 1)
@@ -190,15 +189,34 @@ def test_tagged_curve_inside_triangle_holdall(tmp_path):
         gmsh.option.setNumber("Mesh.MeshSizeMax", 0.02)
         gmsh.model.mesh.generate(2)
         gmsh.write(str(path))
+    return path
+
+
+def test_tagged_curve_inside_triangle_holdall(tmp_path):
+    """(c) a closed curve tagged inside a triangle hold-all: density tracked on it, the
+    curve stays on its input polyline and no triangle of the hold-all inverts."""
+    path = embedded_circle(tmp_path)
     out = tmp_path / "out.vtu"
     log = tmp_path / "log.jsonl"
-    # With --projection mesh this case stalls at J0/J ~ 1.9 (steps collapse); see the
-    # closing note of the surfaces issue. Without projection it converges.
     result = run_cli(["optimize", str(path), str(out), "--surface", "circle", "--target",
-                      "1+2*x", "--json", "-q", "--log", str(log), "--projection", "none"])
+                      "1+2*x", "--json", "-q", "--log", str(log)])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["J0"] / summary["J"] >= 5
     records = [json.loads(line) for line in log.read_text().splitlines()]
     assert all(r["inverted_cells"] == 0 for r in records)
-    assert summary["shape_deviation"] == records[-1]["shape_deviation"] > 0
+    assert summary["shape_deviation"] <= 1e-10
+
+
+def test_holdall_shape_term_keeps_the_descent_going(tmp_path):
+    """Without the hold-all shape term the tagged circle stalls (hold-all triangles next
+    to it reach the volume floor): the regression this term fixes."""
+    path = embedded_circle(tmp_path)
+    runs = {}
+    for weight in ("0", "1e-3"):
+        result = run_cli(["optimize", str(path), str(tmp_path / f"o{weight}.vtu"), "--surface",
+                          "circle", "--target", "1+2*x", "--json", "-q",
+                          "--holdall-shape-weight", weight])
+        runs[weight] = json.loads(result.stdout)
+    assert runs["0"]["J0"] / runs["0"]["J"] < 3
+    assert runs["1e-3"]["J0"] / runs["1e-3"]["J"] > 100
