@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import signal
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -20,3 +22,42 @@ def sample_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
     points.setflags(write=False)
     cells.setflags(write=False)
     return points, cells
+
+
+class WallTimeout(BaseException):
+    """Raised by SIGALRM; a BaseException so that no ``except Exception`` swallows it."""
+
+
+@contextmanager
+def wall_limit(seconds: float):
+    """Raise WallTimeout in the body when it takes more than ``seconds``."""
+
+    def handler(signum, frame):
+        raise WallTimeout
+
+    previous = signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+#: t = 10^-1 ... 10^-7 (directions are scaled to a fraction of the shortest edge).
+TAYLOR_T = 10.0 ** -np.arange(1, 8)
+
+
+def taylor_slope(value, gradient_fn, points, v, ts=TAYLOR_T) -> tuple[float, np.ndarray]:
+    """Least-squares slope of log |J(X+tV) - J(X) - t DJ[V]| against log t, over the t
+    whose residual is above roundoff (at least 5 of them, spanning >= 4 decades), and
+    the residuals."""
+    j, grad = gradient_fn(points)
+    assert grad.shape == points.shape
+    dj = float(np.sum(grad * v))
+    r = np.array([abs(value(points + t * v) - j - t * dj) for t in ts])
+    above = r > 1e-13 * abs(j)
+    assert above.sum() >= 5, f"too few residuals above roundoff: {r}"
+    assert np.log10(ts[above].max() / ts[above].min()) >= 4 - 1e-9
+    slope = np.polyfit(np.log(ts[above]), np.log(r[above]), 1)[0]
+    return float(slope), r

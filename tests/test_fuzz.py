@@ -14,17 +14,16 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import time
 import traceback
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
 
 import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import WallTimeout, wall_limit
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -65,26 +64,6 @@ assert OPTIMIZE_EXITS == {EXIT_OK, EXIT_INPUT, EXIT_MESH, EXIT_EXPRESSION, EXIT_
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                       HealthCheck.data_too_large])
-
-
-class WallTimeout(BaseException):
-    """Raised by SIGALRM; a BaseException so that no ``except Exception`` swallows it."""
-
-
-@contextmanager
-def wall_limit(seconds: float):
-    """Raise WallTimeout in the body when it takes more than ``seconds``."""
-
-    def handler(signum, frame):
-        raise WallTimeout
-
-    previous = signal.signal(signal.SIGALRM, handler)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 # --------------------------------------------------------------------------- inputs

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import sample_mesh
+from helpers import sample_mesh, taylor_slope
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
@@ -55,18 +55,6 @@ def _edges(problem: TrackingProblem) -> np.ndarray:
     k1 = cells.shape[1]
     pairs = [(a, b) for a in range(k1) for b in range(a + 1, k1)]
     return np.concatenate([cells[:, [a, b]] for a, b in pairs])
-
-
-def taylor_slope(value, gradient_fn, points, v, ts) -> tuple[float, np.ndarray]:
-    """Least-squares slope of log r(t) over the t with r above roundoff, and r."""
-    j, grad = gradient_fn(points)
-    dj = float(np.sum(grad * v))
-    r = np.array([abs(value(points + t * v) - j - t * dj) for t in ts])
-    above = r > 1e-13 * abs(j)
-    assert above.sum() >= 5, f"too few residuals above roundoff: {r}"
-    assert np.log10(ts[above].max() / ts[above].min()) >= 4 - 1e-9
-    slope = np.polyfit(np.log(ts[above]), np.log(r[above]), 1)[0]
-    return float(slope), r
 
 
 def assert_valid_along(problem: TrackingProblem, points: np.ndarray, v: np.ndarray,

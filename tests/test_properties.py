@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 from contextlib import contextmanager
 
 import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import WallTimeout, wall_limit
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
@@ -39,26 +39,14 @@ CLI = settings(max_examples=N_CLI, deadline=None,
                                       HealthCheck.function_scoped_fixture])
 
 
-class WallTimeout(BaseException):
-    """Raised by SIGALRM; a BaseException so that no ``except Exception`` swallows it."""
-
-
 @contextmanager
-def wall_limit(seconds: float, what: str):
+def time_limited(seconds: float, what: str):
     """Fail the example (instead of hanging) when its body takes more than ``seconds``."""
-
-    def handler(signum, frame):
-        raise WallTimeout
-
-    previous = signal.signal(signal.SIGALRM, handler)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
-        yield
+        with wall_limit(seconds):
+            yield
     except WallTimeout:
         pytest.fail(f"example took more than {seconds:g} s: {what}")
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 # --------------------------------------------------------------------------- meshes
@@ -191,7 +179,7 @@ def check_run(points: np.ndarray, cells: np.ndarray, on_box: np.ndarray, express
     volumes_in = signed_cell_volumes(points, cells)
     problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expression))
     assert problem.fixed[on_box].all(), "a node on the outer boundary is not fixed"
-    with wall_limit(WALL_LIMIT, f"run on {len(cells)} cells, {expression!r}, {opts}"):
+    with time_limited(WALL_LIMIT, f"run on {len(cells)} cells, {expression!r}, {opts}"):
         result = run(problem, opts)
     history = result.history
     event(f"stop: {result.stop_reason}")
@@ -266,7 +254,7 @@ def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, 
     meshio.write(path, meshio.Mesh(points, [(kind, cells)]))
     args = ["optimize", str(path), str(out), "--target", expression, "--max-iter", str(max_iter),
             "--method", method, "--step-rule", step_rule, "-q"]
-    with wall_limit(WALL_LIMIT, " ".join(args)):
+    with time_limited(WALL_LIMIT, " ".join(args)):
         result = CliRunner().invoke(main, args)
     assert "Traceback" not in result.output
     event(f"exit code {result.exit_code}")
@@ -328,7 +316,7 @@ def test_target_scale_does_not_matter(mesh, expression, exponent, opts):
     runs = []
     for source in (expression, f"1e{exponent}*({expression})"):
         problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(source))
-        with wall_limit(WALL_LIMIT, source), np.errstate(all="ignore"):
+        with time_limited(WALL_LIMIT, source), np.errstate(all="ignore"):
             runs.append(run(problem, opts))
     plain, scaled = runs
     assume(plain.history[0].grad_norm > 1e-8)  # not stationary up to roundoff

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import sample_mesh
+from helpers import sample_mesh, taylor_slope
 
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import TrackingProblem
@@ -42,19 +42,6 @@ def direction(points: np.ndarray, cells: np.ndarray, seed: int,
     if fixed is not None:
         v[fixed] = 0.0
     return v * (shortest_edge(points, cells) / np.abs(v).max())
-
-
-def taylor_slope(value, gradient_fn, points, v, ts=TAYLOR_T) -> tuple[float, np.ndarray]:
-    """Least-squares slope of log |J(X+tV) - J(X) - t DJ[V]| over >= 4 decades of t."""
-    j, grad = gradient_fn(points)
-    assert grad.shape == points.shape
-    dj = float(np.sum(grad * v))
-    r = np.array([abs(value(points + t * v) - j - t * dj) for t in ts])
-    above = r > 1e-13 * abs(j)
-    assert above.sum() >= 5, f"too few residuals above roundoff: {r}"
-    assert np.log10(ts[above].max() / ts[above].min()) >= 4 - 1e-9
-    slope = np.polyfit(np.log(ts[above]), np.log(r[above]), 1)[0]
-    return float(slope), r
 
 
 MESHES = ["distorted_square.msh", "cube.msh", "sphere_surface.stl"]
