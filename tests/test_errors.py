@@ -381,16 +381,19 @@ def test_non_finite_coordinates(tmp_path, value):
                              " fix the coordinates\n")
 
 
+def optimized(path: Path, out: Path, max_iter: int):
+    """Run ``optimize`` on a mesh that must be accepted, and read OUT back."""
+    result = invoke(path, out, "--max-iter", str(max_iter))
+    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER), result.stderr
+    return meshio.read(out)
+
+
 def test_unreferenced_nodes_kept_and_numbering_preserved(tmp_path):
     # Unreferenced nodes in the middle of the numbering (2: far away; 3: a duplicate of 6).
     points = np.array([[0, 0, 0], [1, 0, 0], [5, 5, 0], [0.3, 0.3, 0], [0, 1, 0], [1, 1, 0],
                        [0.3, 0.3, 0]], float)
     cells = np.array([[0, 1, 6], [1, 5, 6], [5, 4, 6], [4, 0, 6]])
-    path = fan(tmp_path, points=points, cells=cells)
-    out = tmp_path / "out.vtu"
-    result = invoke(path, out, "--max-iter", "20")
-    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER), result.stderr
-    mesh = meshio.read(out)
+    mesh = optimized(fan(tmp_path, points=points, cells=cells), tmp_path / "out.vtu", 20)
     assert len(mesh.points) == len(points)
     assert np.array_equal(mesh.cells[0].data, cells)
     assert np.array_equal(mesh.points[[0, 1, 2, 3, 4, 5]], points[[0, 1, 2, 3, 4, 5]])
@@ -403,10 +406,7 @@ def test_mixed_cells_track_triangles_keep_the_rest(tmp_path):
     points = np.vstack([FAN_POINTS, [[2, 0, 0], [2, 1, 0]]])
     path = write(tmp_path / "m.vtu", points,
                  [("triangle", FAN_CELLS), ("quad", np.array([[1, 5, 6, 3]]))])
-    out = tmp_path / "out.vtu"
-    result = invoke(path, out, "--max-iter", "20")
-    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER), result.stderr
-    mesh = meshio.read(out)
+    mesh = optimized(path, tmp_path / "out.vtu", 20)
     assert [c.type for c in mesh.cells] == ["triangle", "quad"]
     assert np.isnan(mesh.cell_data["density_ratio"][1]).all()
     assert np.allclose(mesh.points[5:], points[5:])  # quad-only nodes stay put
@@ -416,11 +416,7 @@ def test_duplicate_referenced_nodes(tmp_path):
     """Two coincident nodes both used (a crack along 4-5): a valid output, cracks kept."""
     points = np.vstack([FAN_POINTS, [FAN_POINTS[4]]])
     cells = np.array([[0, 1, 4], [1, 3, 4], [3, 2, 5], [2, 0, 5]])
-    path = fan(tmp_path, points=points, cells=cells)
-    out = tmp_path / "out.vtu"
-    result = invoke(path, out, "--max-iter", "5")
-    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER), result.stderr
-    mesh = meshio.read(out)
+    mesh = optimized(fan(tmp_path, points=points, cells=cells), tmp_path / "out.vtu", 5)
     assert len(mesh.points) == len(points)
     assert np.array_equal(mesh.cells[0].data, cells)
     areas = signed_areas(mesh.points, cells)
@@ -832,26 +828,29 @@ TET_POINTS = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
 TET_SURFACE = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
 
 
-def test_inconsistently_oriented_surface(tmp_path):
-    flipped = TET_SURFACE.copy()
-    flipped[2] = flipped[2, [0, 2, 1]]
-    path = write(tmp_path / "flipped.vtu", TET_POINTS, [("triangle", flipped)])
-    result = invoke(path, tmp_path / "out.vtu")
-    assert result.exit_code == EXIT_MESH
-    assert error_line(result) == (
-        "preshape: error: surface is inconsistently oriented: 3 edges are traversed twice in"
-        " the same direction, orient its triangles consistently")
+def _flipped_face():
+    cells = TET_SURFACE.copy()
+    cells[2] = cells[2, [0, 2, 1]]
+    return TET_POINTS, cells
 
 
-def test_non_manifold_surface(tmp_path):
-    points = np.vstack([TET_POINTS, [[1, 1, 1]]])
-    fin = np.vstack([TET_SURFACE, [[1, 2, 4]]])  # a fin on edge 1-2: three triangles
-    path = write(tmp_path / "fin.vtu", points, [("triangle", fin)])
+def _fin():
+    # a fin on edge 1-2: three triangles share it
+    return np.vstack([TET_POINTS, [[1, 1, 1]]]), np.vstack([TET_SURFACE, [[1, 2, 4]]])
+
+
+@pytest.mark.parametrize("surface,message", [
+    (_flipped_face, "surface is inconsistently oriented: 3 edges are traversed twice in the"
+                    " same direction, orient its triangles consistently"),
+    (_fin, "surface is non-manifold: 1 edge belongs to more than two triangles, split it into"
+           " manifold pieces"),
+])
+def test_defective_surface(tmp_path, surface, message):
+    points, cells = surface()
+    path = write(tmp_path / "surface.vtu", points, [("triangle", cells)])
     result = invoke(path, tmp_path / "out.vtu")
     assert result.exit_code == EXIT_MESH
-    assert error_line(result) == (
-        "preshape: error: surface is non-manifold: 1 edge belongs to more than two triangles,"
-        " split it into manifold pieces")
+    assert error_line(result) == f"preshape: error: {message}"
 
 
 def test_tetrahedra_with_a_tagged_surface_track_the_volume_and_say_which_surfaces(tmp_path):

@@ -173,8 +173,11 @@ def options(draw):
 # --------------------------------------------------------------------------- properties
 
 
-def check_run(points: np.ndarray, cells: np.ndarray, on_box: np.ndarray, expression: str,
+def check_run(mesh: tuple[np.ndarray, np.ndarray, np.ndarray], expression: str,
               opts: Options) -> None:
+    """The invariants of one run on a generated (points, cells, on_box) grid."""
+    points, cells, on_box = mesh
+    assume(valid(points, cells))
     points_in, cells_in = points.copy(), cells.copy()
     volumes_in = signed_cell_volumes(points, cells)
     problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expression))
@@ -206,17 +209,13 @@ def check_run(points: np.ndarray, cells: np.ndarray, on_box: np.ndarray, express
 @PROPERTY
 @given(mesh=square_grids(), expression=targets(2), opts=options())
 def test_triangle_grids_never_invert(mesh, expression, opts):
-    points, cells, on_box = mesh
-    assume(valid(points, cells))
-    check_run(points, cells, on_box, expression, opts)
+    check_run(mesh, expression, opts)
 
 
 @PROPERTY
 @given(mesh=cube_grids(), expression=targets(3), opts=options())
 def test_tetrahedral_grids_never_invert(mesh, expression, opts):
-    points, cells, on_box = mesh
-    assume(valid(points, cells))
-    check_run(points, cells, on_box, expression, opts)
+    check_run(mesh, expression, opts)
 
 
 def test_generators_make_what_they_claim():

@@ -78,11 +78,6 @@ EXPECTED = {
         {"triangle": (4000, 4500), "line": (150, 170)},
         {"domain": 2, "boundary": 1},
     ),
-    "distorted_square.msh": (
-        (2100, 2350),
-        {"triangle": (4000, 4500), "line": (150, 170)},
-        {"domain": 2, "boundary": 1},
-    ),
     "cube.msh": (
         (3500, 4500),
         {"tetra": (17000, 21000), "triangle": (2500, 4500)},
@@ -101,6 +96,8 @@ EXPECTED = {
         {"domain": 2, "boundary": 1},
     ),
 }
+# The distorted square is the square with moved interior nodes: same counts and groups.
+EXPECTED["distorted_square.msh"] = EXPECTED["square.msh"]
 
 
 def test_every_sample_has_its_files():
