@@ -10,9 +10,13 @@ construct and its column.
 
 The accepted tree is compiled into numpy closures; no user text is ever passed to
 ``eval`` or ``exec``. Each closure computes forward-mode dual numbers: the value
-``v`` of shape ``(n,)`` and, when asked, its exact gradient ``dv`` of shape
-``(n, 3)`` with respect to ``(x, y, z)`` by the chain rule. Floating-point warnings
-are silenced during evaluation; callers check finiteness and positivity.
+``v`` of shape ``(n,)`` and, when asked, its exact gradient ``dv`` with respect to
+``(x, y, z)`` by the chain rule. Inside the tree a gradient is a triple of components,
+each an array ``(n,)``, a float (a constant component, e.g. ``d x/d x = 1``) or
+``None`` (structurally zero): a target in ``x`` and ``y`` never computes a ``z``
+column, and constants allocate nothing. That halves the work on the ~3e6 quadrature
+points of a 1e6-cell mesh compared with dense ``(n, 3)`` gradients. Floating-point
+warnings are silenced during evaluation; callers check finiteness and positivity.
 """
 
 from __future__ import annotations
@@ -50,11 +54,44 @@ VARIABLES = ("x", "y", "z")
 _LN10 = math.log(10.0)
 
 Array = np.ndarray
-#: ``forward(values, gradients)``: argument values ``(n,)`` and gradients ``(n, 3)``
-#: (``None`` when only values are wanted) -> result value and gradient (or ``None``).
-Forward = Callable[[Sequence[Array], Sequence[Array] | None], tuple[Array, Array | None]]
+#: One gradient component: an array (n,), a constant, or None for zero.
+Component = Array | float | None
+#: The gradient of a node: its components along x, y, z.
+Gradient = tuple[Component, Component, Component]
+#: ``forward(values, gradients)``: argument values ``(n,)`` and gradients (``None``
+#: when only values are wanted) -> result value and gradient (or ``None``).
+Forward = Callable[[Sequence[Array], Sequence[Gradient] | None], tuple[Array, Gradient | None]]
 #: A compiled node: ``evaluate((x, y, z), with_gradient)`` -> ``(v, dv or None)``.
-Evaluator = Callable[[tuple[Array, Array, Array], bool], tuple[Array, Array | None]]
+Evaluator = Callable[[tuple[Array, Array, Array], bool], tuple[Array, Gradient | None]]
+
+
+def _combine(*terms: tuple[Array | float, Gradient]) -> Gradient:
+    """sum_t coefficient_t * gradient_t, component by component, skipping zeros."""
+    out = []
+    for axis in range(3):
+        total = None
+        for coefficient, gradient in terms:
+            component = gradient[axis]
+            if component is None:
+                continue
+            part = coefficient * component
+            total = part if total is None else total + part
+        out.append(total)
+    return tuple(out)
+
+
+def _map(gradient: Gradient, function: Callable[[Array | float], Array]) -> Gradient:
+    """``function`` applied to each non-zero component."""
+    return tuple(None if c is None else function(c) for c in gradient)
+
+
+def dense_gradient(gradient: Gradient, n: int) -> Array:
+    """The (n, 3) array of a gradient triple."""
+    out = np.zeros((n, 3))
+    for axis, component in enumerate(gradient):
+        if component is not None:
+            out[:, axis] = component
+    return out
 
 
 @dataclass(frozen=True)
@@ -81,25 +118,27 @@ def _unary(name: str, f: Callable[[Array], Array], df: Callable[[Array, Array], 
     """Build a one-argument function from its value ``f(u)`` and derivative ``df(u, f(u))``."""
 
     def forward(
-        values: Sequence[Array], grads: Sequence[Array] | None
-    ) -> tuple[Array, Array | None]:
+        values: Sequence[Array], grads: Sequence[Gradient] | None
+    ) -> tuple[Array, Gradient | None]:
         u = values[0]
         v = f(u)
         if grads is None:
             return v, None
-        return v, df(u, v)[:, None] * grads[0]
+        return v, _combine((df(u, v), grads[0]))
 
     return Function(name, 1, forward)
 
 
-def _arctan2(values: Sequence[Array], grads: Sequence[Array] | None) -> tuple[Array, Array | None]:
+def _arctan2(
+    values: Sequence[Array], grads: Sequence[Gradient] | None
+) -> tuple[Array, Gradient | None]:
     a, b = values
     v = np.arctan2(a, b)
     if grads is None:
         return v, None
     da, db = grads
-    r2 = (a * a + b * b)[:, None]
-    return v, (b[:, None] * da - a[:, None] * db) / r2
+    r2 = a * a + b * b
+    return v, _combine((b / r2, da), (-a / r2, db))
 
 
 def _select(
@@ -108,13 +147,16 @@ def _select(
     """Forward rule of minimum/maximum: the gradient of the chosen argument."""
 
     def forward(
-        values: Sequence[Array], grads: Sequence[Array] | None
-    ) -> tuple[Array, Array | None]:
+        values: Sequence[Array], grads: Sequence[Gradient] | None
+    ) -> tuple[Array, Gradient | None]:
         a, b = values
         v = pick(a, b)
         if grads is None:
             return v, None
-        return v, np.where(first(a, b)[:, None], grads[0], grads[1])
+        chosen = first(a, b)
+        return v, tuple(None if ga is None and gb is None
+                        else np.where(chosen, 0.0 if ga is None else ga, 0.0 if gb is None else gb)
+                        for ga, gb in zip(*grads))
 
     return forward
 
@@ -283,55 +325,54 @@ def _depth(tree: ast.Expression) -> tuple[int, ast.AST | None]:
 
 
 def _constant(c: float) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
-        n = xyz[0].shape[0]
-        return np.full(n, c), (np.zeros((n, 3)) if grad else None)
+    # A numpy scalar, not a float: 1/0 must give inf under np.errstate, not raise.
+    value = np.float64(c)
+
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
+        return value, ((None, None, None) if grad else None)
 
     return evaluate
 
 
 def _variable(index: int) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         v = xyz[index]
         if not grad:
             return v, None
-        dv = np.zeros((v.shape[0], 3))
-        dv[:, index] = 1.0
-        return v, dv
+        return v, tuple(1.0 if axis == index else None for axis in range(3))
 
     return evaluate
 
 
 def _add(a: Evaluator, b: Evaluator, sign: float) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
         w, dw = b(xyz, grad)
-        if sign > 0:
-            return u + w, (du + dw if grad else None)
-        return u - w, (du - dw if grad else None)
+        v = u + w if sign > 0 else u - w
+        return v, (_combine((1.0, du), (sign, dw)) if grad else None)
 
     return evaluate
 
 
 def _multiply(a: Evaluator, b: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
         w, dw = b(xyz, grad)
         if not grad:
             return u * w, None
-        return u * w, w[:, None] * du + u[:, None] * dw
+        return u * w, _combine((w, du), (u, dw))
 
     return evaluate
 
 
 def _divide(a: Evaluator, b: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
         w, dw = b(xyz, grad)
         v = u / w
         if not grad:
             return v, None
-        return v, (du - v[:, None] * dw) / w[:, None]
+        return v, _combine((1.0 / w, du), (-v / w, dw))
 
     return evaluate
 
@@ -339,14 +380,14 @@ def _divide(a: Evaluator, b: Evaluator) -> Evaluator:
 def _power_constant(a: Evaluator, c: float) -> Evaluator:
     """``a ** c`` for a constant exponent: no log term, so negative bases work."""
 
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
         v = np.power(u, c)
         if not grad:
             return v, None
         if c == 0.0:
-            return v, np.zeros_like(du)
-        return v, (c * np.power(u, c - 1.0))[:, None] * du
+            return v, (None, None, None)
+        return v, _combine((c * np.power(u, c - 1.0), du))
 
     return evaluate
 
@@ -354,7 +395,7 @@ def _power_constant(a: Evaluator, c: float) -> Evaluator:
 def _power(a: Evaluator, b: Evaluator) -> Evaluator:
     """General ``a ** b``: ``d(u**w) = w u**(w-1) du + log(u) u**w dw``."""
 
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
         w, dw = b(xyz, grad)
         v = np.power(u, w)
@@ -362,25 +403,26 @@ def _power(a: Evaluator, b: Evaluator) -> Evaluator:
             return v, None
         # Each term only where its operand varies: u**(w-1) or log(u) may be inf/nan
         # where the term does not matter (e.g. 0**x, (-2)**x).
-        base = np.where(du != 0.0, (w * np.power(u, w - 1.0))[:, None] * du, 0.0)
+        factor = w * np.power(u, w - 1.0)
+        base = _map(du, lambda c: np.where(c != 0.0, factor * c, 0.0))
         # d(u**w)/dw = u**w log(u) tends to 0 where u**w == 0 (u -> 0+, w > 0).
         log_term = np.where(v == 0.0, 0.0, np.log(u) * v)
-        exponent = np.where(dw != 0.0, log_term[:, None] * dw, 0.0)
-        return v, base + exponent
+        exponent = _map(dw, lambda c: np.where(c != 0.0, log_term * c, 0.0))
+        return v, _combine((1.0, base), (1.0, exponent))
 
     return evaluate
 
 
 def _negate(a: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         u, du = a(xyz, grad)
-        return -u, (-du if grad else None)
+        return -u, (_combine((-1.0, du)) if grad else None)
 
     return evaluate
 
 
 def _call(function: Function, arguments: list[Evaluator]) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Array | None]:
+    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
         pairs = [argument(xyz, grad) for argument in arguments]
         values = [v for v, _ in pairs]
         grads = [dv for _, dv in pairs] if grad else None
@@ -406,7 +448,7 @@ class _Compiler:
         """Fold the node into a constant when all its operands are constants."""
         if all(c is not None for _, c in parts):
             with np.errstate(all="ignore"):
-                value = float(evaluator((np.zeros(1), np.zeros(1), np.zeros(1)), False)[0][0])
+                value = float(np.ravel(evaluator((np.zeros(1),) * 3, False)[0])[0])
             return _constant(value), value
         return evaluator, None
 
@@ -616,7 +658,7 @@ class Expression:
         xyz = self._columns(points)
         with np.errstate(all="ignore"):
             v, _ = self._evaluator(xyz, False)
-        return np.array(v, dtype=np.float64)
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(xyz[0]),)).copy()
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Values and exact gradients (forward mode) of the expression at ``points``.
@@ -635,9 +677,11 @@ class Expression:
             three columns, also for 2-column points).
         """
         xyz = self._columns(points)
+        n = len(xyz[0])
         with np.errstate(all="ignore"):
             v, dv = self._evaluator(xyz, True)
-        return np.array(v, dtype=np.float64), np.array(dv, dtype=np.float64)
+            value = np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
+            return value, dense_gradient(dv, n)
 
     def __repr__(self) -> str:
         return self.source
