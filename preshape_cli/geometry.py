@@ -24,13 +24,17 @@ def signed_cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     k = edges.shape[2]
     if edges.shape[1] != k:
         raise ValueError("signed volumes need full-dimensional cells (k = d)")
+    return _determinant(edges) / math.factorial(k)
+
+
+def _determinant(edges: np.ndarray) -> np.ndarray:
+    """det E (M,) of square edge matrices (M, k, k), in closed form for k = 2, 3."""
+    k = edges.shape[2]
     if k == 2:
-        det = edges[:, 0, 0] * edges[:, 1, 1] - edges[:, 0, 1] * edges[:, 1, 0]
-    elif k == 3:
-        det = np.einsum("mi,mi->m", edges[:, :, 0], np.cross(edges[:, :, 1], edges[:, :, 2]))
-    else:
-        det = np.linalg.det(edges)
-    return det / math.factorial(k)
+        return edges[:, 0, 0] * edges[:, 1, 1] - edges[:, 0, 1] * edges[:, 1, 0]
+    if k == 3:
+        return np.einsum("mi,mi->m", edges[:, :, 0], np.cross(edges[:, :, 1], edges[:, :, 2]))
+    return np.linalg.det(edges)
 
 
 def cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -38,7 +42,7 @@ def cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     edges = edge_vectors(points, cells)
     d, k = edges.shape[1:]
     if d == k:
-        return np.abs(signed_cell_volumes(points, cells))
+        return np.abs(_determinant(edges)) / math.factorial(k)
     if k == 1:
         return np.linalg.norm(edges[:, :, 0], axis=1)
     if k == 2 and d == 3:
@@ -50,15 +54,37 @@ def cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 def barycentric_gradients(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Gradients of the barycentric coordinates, (M, k+1, d).
 
-    For k < d these are the tangential gradients on the cell's affine hull:
-    ``grad lambda_{1..k} = E (E^T E)^{-1}`` and ``grad lambda_0 = -sum`` of the others.
-    With them, ``div_Gamma V = sum_a grad lambda_a . V_a`` for a P1 field V, and
-    ``d|C|/dX_a = |C| grad lambda_a`` (the exact first variation of the measure).
+    ``grad lambda_{1..k}`` are the rows of ``E^{-1}`` for volume cells (k = d, in
+    closed form: adjugate over determinant, several times faster than a batched LAPACK
+    inverse) and of the pseudo-inverse ``(E^T E)^{-1} E^T`` for k < d, i.e. the
+    tangential gradients on the cell's affine hull; ``grad lambda_0 = -sum`` of the
+    others. With them, ``div_Gamma V = sum_a grad lambda_a . V_a`` for a P1 field V,
+    and ``d|C|/dX_a = |C| grad lambda_a`` (the exact first variation of the measure).
     """
     edges = edge_vectors(points, cells)
-    gram = np.swapaxes(edges, 1, 2) @ edges
-    grads = np.swapaxes(edges @ np.linalg.inv(gram), 1, 2)  # (M, k, d)
+    d, k = edges.shape[1:]
+    if d == k:
+        grads = _inverse(edges)  # (M, k, d)
+    else:
+        gram = np.swapaxes(edges, 1, 2) @ edges
+        grads = np.swapaxes(edges @ np.linalg.inv(gram), 1, 2)
     return np.concatenate([-grads.sum(axis=1, keepdims=True), grads], axis=1)
+
+
+def _inverse(edges: np.ndarray) -> np.ndarray:
+    """Inverses (M, k, k) of square edge matrices E (M, k, k), k = 2 or 3: the rows of
+    E^{-1} are the adjugate rows over det E (for k = 3, e_j x e_l / det)."""
+    k = edges.shape[1]
+    if k == 2:
+        (a, b), (c, d) = edges[:, 0, :].T, edges[:, 1, :].T
+        adjugate = np.stack([np.stack([d, -b], axis=1), np.stack([-c, a], axis=1)], axis=1)
+        return adjugate / (a * d - b * c)[:, None, None]
+    if k == 3:
+        e1, e2, e3 = edges[:, :, 0], edges[:, :, 1], edges[:, :, 2]
+        adjugate = np.stack([np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)], axis=1)
+        det = np.einsum("mi,mi->m", e1, adjugate[:, 0])
+        return adjugate / det[:, None, None]
+    return np.linalg.inv(edges)
 
 
 def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
