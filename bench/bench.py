@@ -48,6 +48,10 @@ import tempfile
 import time
 from pathlib import Path
 
+# Measure what the CLI process does: preshape_cli.cli sets these before numpy loads.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "sample_meshes"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"

@@ -102,9 +102,11 @@ SOLVER_CHOICES = ("auto", *SOLVERS)
 def choose_solver(name: str, n_unknowns: int, dim: int):
     """The factory ``matrix -> solve(rhs, guess)`` for ``name``.
 
-    ``auto`` means direct up to 4e5 unknowns in 2D and 3e4 in 3D (fill-in grows
-    faster in 3D), AMG-preconditioned CG beyond.
+    ``auto`` means direct up to 1.2e6 unknowns in 2D and 3e4 in 3D (fill-in grows
+    faster in 3D), AMG-preconditioned CG beyond. In 2D the factors are paid once per
+    metric and each solve is cheap: at 1e6 unknowns (1e6 triangles) SuperLU factors in
+    ~20 s into 2.4 GB and solves in 0.3 s, where AMG-CG takes 2-5 s per solve.
     """
     if name == "auto":
-        name = "direct" if n_unknowns <= (400_000 if dim == 2 else 30_000) else "amg"
+        name = "direct" if n_unknowns <= (1_200_000 if dim == 2 else 30_000) else "amg"
     return SOLVERS[name]
