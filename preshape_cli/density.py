@@ -98,7 +98,7 @@ def check_target_on_mesh(
     check_target_values(np.where(np.isfinite(dq).all(axis=1), q, np.nan), nodes, "nodes",
                         target.description)
     bary, _ = quadrature_rule(cells.shape[1] - 1)
-    xq = (bary @ points[cells]).reshape(-1, points.shape[1])
+    xq = (bary @ np.take(points, cells, axis=0)).reshape(-1, points.shape[1])
     q, dq = target.value_and_gradient(xq)
     check_target_values(np.where(np.isfinite(dq).all(axis=1), q, np.nan), xq,
                         "quadrature points", target.description)

@@ -294,7 +294,7 @@ def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
     # tiny cell does not hide collapsed ones: a regular simplex scores about 0.1-0.4, a
     # sliver of aspect ratio 1e8 scores 1e-8 (and its Gram matrix is no longer
     # invertible in floating point).
-    corners = points[cells]
+    corners = np.take(points, cells, axis=0)
     longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
                       for i in range(k + 1) for j in range(i)], axis=0)
     zero = ~(np.abs(volumes) > 1e-8 * longest**k)

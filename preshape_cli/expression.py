@@ -86,12 +86,13 @@ def _map(gradient: Gradient, function: Callable[[Array | float], Array]) -> Grad
 
 
 def dense_gradient(gradient: Gradient, n: int) -> Array:
-    """The (n, 3) array of a gradient triple."""
-    out = np.zeros((n, 3))
+    """The (n, 3) array of a gradient triple (a transposed view of (3, n): each
+    component is written contiguously)."""
+    out = np.zeros((3, n))
     for axis, component in enumerate(gradient):
         if component is not None:
-            out[:, axis] = component
-    return out
+            out[axis] = component
+    return out.T
 
 
 @dataclass(frozen=True)
@@ -681,7 +682,7 @@ class Expression:
         with np.errstate(all="ignore"):
             v, dv = self._evaluator(xyz, True)
             value = np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
-            return value, dense_gradient(dv, n)
+        return value, dense_gradient(dv, n)
 
     def __repr__(self) -> str:
         return self.source

@@ -14,7 +14,7 @@ import numpy as np
 
 def edge_vectors(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Edge vectors from vertex 0 of each cell: (M, d, k), column j = x_{j+1} - x_0."""
-    corners = points[cells]  # (M, k+1, d)
+    corners = np.take(points, cells, axis=0)  # (M, k+1, d)
     return np.swapaxes(corners[:, 1:, :] - corners[:, :1, :], 1, 2)
 
 
@@ -130,13 +130,13 @@ def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     Triangles (in 2D or 3D) and tetrahedra; segments get 1.
     """
     k = cells.shape[1] - 1
-    corners = points[cells]
+    corners = np.take(points, cells, axis=0)
     if k == 1:
         return np.ones(len(cells))
     if k == 2:
-        a = np.linalg.norm(corners[:, 1] - corners[:, 2], axis=1)
-        b = np.linalg.norm(corners[:, 2] - corners[:, 0], axis=1)
-        c = np.linalg.norm(corners[:, 0] - corners[:, 1], axis=1)
+        a, b, c = (np.sqrt(np.einsum("md,md->m", e, e)) for e in
+                   (corners[:, 1] - corners[:, 2], corners[:, 2] - corners[:, 0],
+                    corners[:, 0] - corners[:, 1]))
         # 2 r / R = 16 A^2 / (a b c (a + b + c)) with 16 A^2 from Heron's formula.
         sixteen_area2 = (a + b + c) * (-a + b + c) * (a - b + c) * (a + b - c)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -162,7 +162,7 @@ def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 def triangle_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Interior angles in degrees of triangles (in 2D or 3D), (M, 3)."""
-    corners = points[cells]
+    corners = np.take(points, cells, axis=0)
     angles = []
     for i in range(3):
         u = corners[:, (i + 1) % 3] - corners[:, i]
@@ -176,7 +176,7 @@ def triangle_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 def tetra_dihedral_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Dihedral angles in degrees of tetrahedra, (M, 6)."""
-    corners = points[cells]
+    corners = np.take(points, cells, axis=0)
     angles = []
     for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):
         k, m = (v for v in range(4) if v not in (i, j))

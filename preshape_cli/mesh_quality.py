@@ -90,7 +90,7 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     k = cells.shape[1] - 1
     if k not in _JACOBIAN_REGULAR:
         raise ValueError("the scaled Jacobian is defined for triangles and tetrahedra")
-    corners = points[cells]  # (M, k+1, d)
+    corners = np.take(points, cells, axis=0)  # (M, k+1, d)
     lengths = np.linalg.norm(corners[:, :, None, :] - corners[:, None, :, :], axis=3)
     lengths += np.eye(k + 1)[None]  # the diagonal does not count in the product
     products = lengths.prod(axis=2)  # (M, k+1): product of the edges at each corner

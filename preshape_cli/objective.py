@@ -84,7 +84,7 @@ class DensityTracking:
         if cached is not None and cached[0] is points:
             return cached[1]
         volumes = cell_volumes(points, self.cells)
-        x_quad = self.bary @ points[self.cells]  # (M, P, d)
+        x_quad = self.bary @ np.take(points, self.cells, axis=0)  # (M, P, d)
         q_quad = self.target.value(x_quad.reshape(-1, points.shape[1])).reshape(x_quad.shape[:2])
         q_integral = float(np.sum(volumes * (q_quad @ self.weights)))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
@@ -104,30 +104,33 @@ class DensityTracking:
     def value(self, points: np.ndarray) -> float:
         """J(X) for points (N, d)."""
         st = self.state(points)
-        return 0.5 * float(np.sum(st.volumes * ((st.residual**2) @ self.weights)))
+        residual = st.residual
+        return 0.5 * float(st.volumes @ ((residual * residual) @ self.weights))
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J(X) and the nodal derivative (N, d) with DJ[V] = sum_i grad_i . V_i."""
         st = self.state(points)
         d = points.shape[1]
-        residual = st.residual
-        w_vol = st.volumes[:, None] * self.weights[None, :]  # (M, P)
-        value = 0.5 * float(np.sum(w_vol * residual**2))
+        w = self.weights
+        g_rho = st.g_quad * st.rho[:, None]  # (M, P)
+        f = st.f_quad
+        residual = g_rho - f
+        # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w): no (M, P) weight array.
+        value = 0.5 * float(st.volumes @ ((residual * residual) @ w))
 
         _, dq = self.target.value_and_gradient(st.x_quad.reshape(-1, d))
         dq = dq.reshape(*st.x_quad.shape) / st.q_integral  # (M, P, d), gradient of q/Q
         grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
         s = st.scale  # with q/Q in place of q: s = int g and Q = 1 below
-        g_rho = st.g_quad * st.rho[:, None]
-        f = st.f_quad
 
-        # div_Gamma V terms: coefficient per cell times grad lambda_a.
-        div_coeff = -np.sum(w_vol * 0.5 * (g_rho**2 - f**2), axis=1)
-        # dQ[V] = sum w|C| (grad q . V(x_p) + q div V); the normalisation's derivative.
-        r_q = float(np.sum(w_vol * residual * st.q_quad))
-        div_coeff += s * r_q * np.sum(w_vol * st.q_quad, axis=1)
+        # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2) ...
+        div_coeff = -0.5 * st.volumes * ((residual * (g_rho + f)) @ w)
+        # ... and the normalisation's derivative through dQ[V] = sum w|C| (grad q . V(x_p)
+        # + q div V), with r_q = sum w|C| (g rho - f) q.
+        r_q = float(st.volumes @ ((residual * st.q_quad) @ w))
+        div_coeff += s * r_q * st.volumes * (st.q_quad @ w)
         # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
-        point_coeff = (-s * residual + s * r_q) * w_vol  # (M, P)
+        point_coeff = (s * (r_q - residual)) * (st.volumes[:, None] * w)  # (M, P)
         local = div_coeff[:, None, None] * grad_lambda
         local += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
         return value, scatter_to_nodes(self.cells, local, len(points))

@@ -76,7 +76,7 @@ def split_component(gradient: np.ndarray, normals: np.ndarray, component: str) -
 
 def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
     """Signed volume enclosed by a closed triangle surface, or area by a closed curve."""
-    corners = points[cells]
+    corners = np.take(points, cells, axis=0)
     if cells.shape[1] == 3:
         return float(np.einsum("md,md->m", corners[:, 0],
                                np.cross(corners[:, 1], corners[:, 2])).sum() / 6.0)
@@ -131,7 +131,7 @@ class SurfaceProjector:
     def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 10):
         from scipy.spatial import cKDTree
 
-        self.corners = points[cells]  # (M, k+1, d)
+        self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
         self.tree = cKDTree(self.corners.mean(axis=1))
         self.candidates = min(candidates, len(cells))
 
