@@ -17,23 +17,33 @@ from .geometry import barycentric_gradients, cell_volumes
 
 
 def element_stiffness(grad_lambda: np.ndarray, volumes: np.ndarray, mu: np.ndarray) -> np.ndarray:
-    """Element matrices of ``int mu eps(U):eps(V)``, (M, (k+1)d, (k+1)d).
+    """Element matrices of ``int mu eps(U):eps(V)`` by displacement component,
+    (d, d, M, k+1, k+1): block [i, j] couples component i of the test function with
+    component j of the trial function.
 
     For basis functions ``phi_a e_i`` and ``phi_b e_j`` the entry is
     ``|C| mu 1/2 (delta_ij grad phi_a . grad phi_b + d_j phi_a d_i phi_b)``.
     """
     m, k1, d = grad_lambda.shape
-    dots = np.einsum("mai,mbi->mab", grad_lambda, grad_lambda)
-    term = np.einsum("mab,ij->maibj", dots, np.eye(d))
-    term += np.einsum("maj,mbi->maibj", grad_lambda, grad_lambda)
-    return (0.5 * volumes * mu)[:, None, None] * term.reshape(m, k1 * d, k1 * d)
+    scale = (0.5 * volumes * mu)[:, None, None]
+    dots = scale * np.einsum("mai,mbi->mab", grad_lambda, grad_lambda)
+    blocks = np.empty((d, d, m, k1, k1))
+    for i in range(d):
+        for j in range(d):
+            blocks[i, j] = scale * grad_lambda[:, :, j, None] * grad_lambda[:, None, :, i]
+            if i == j:
+                blocks[i, j] += dots
+    return blocks
 
 
 def element_mass(volumes: np.ndarray, k1: int, d: int) -> np.ndarray:
-    """Element matrices of the vector P1 mass ``int U.V``, (M, k1 d, k1 d)."""
+    """Element matrices of the vector P1 mass ``int U.V`` by component, (d, d, M, k1, k1):
+    ``|C| (1 + delta_ab) / (k1 (k1 + 1))`` on the diagonal blocks, zero off them."""
     scalar = (np.ones((k1, k1)) + np.eye(k1)) / (k1 * (k1 + 1))
-    local = np.kron(scalar, np.eye(d))
-    return volumes[:, None, None] * local[None, :, :]
+    blocks = np.zeros((d, d, len(volumes), k1, k1))
+    for i in range(d):
+        blocks[i, i] = volumes[:, None, None] * scalar
+    return blocks
 
 
 class MetricAssembler:
@@ -50,25 +60,52 @@ class MetricAssembler:
     def __init__(self, cells: np.ndarray, n_points: int, dim: int, fixed: np.ndarray):
         self.cells = cells
         self.dim = dim
-        k1 = cells.shape[1]
-        dofs = (cells[:, :, None] * dim + np.arange(dim)).reshape(len(cells), k1 * dim)
-        free_dofs = np.repeat(~fixed, dim)
-        self.free_dofs = np.flatnonzero(free_dofs)
-        reduced = np.full(n_points * dim, -1)
-        reduced[self.free_dofs] = np.arange(len(self.free_dofs))
-        rows = np.repeat(reduced[dofs], k1 * dim, axis=1).ravel()
-        cols = np.tile(reduced[dofs], (1, k1 * dim)).ravel()
-        self.keep = (rows >= 0) & (cols >= 0)
+        d, k1 = dim, cells.shape[1]
+        self.free_dofs = np.flatnonzero(np.repeat(~fixed, d))
+        # The pattern is built on node pairs and every node pair is a full d x d block:
+        # d^2 times fewer keys to sort than dof pairs (1e6 tetrahedra: 1.6e7, not 1.4e8).
+        reduced = np.full(n_points, -1, dtype=np.int64)
+        reduced[~fixed] = np.arange(int(np.count_nonzero(~fixed)))
+        cell_nodes = reduced[cells]  # (M, k1)
+        rows = np.repeat(cell_nodes, k1, axis=1).ravel()  # pair (alpha, beta) at alpha*k1+beta
+        cols = np.tile(cell_nodes, (1, k1)).ravel()
+        keep = (rows >= 0) & (cols >= 0)
+        n_nodes = int(reduced.max(initial=-1)) + 1
+        unique, pair_slot = np.unique(rows[keep] * n_nodes + cols[keep], return_inverse=True)
+        del rows, cols
+        self.n_pairs = len(unique)
+        # Entries touching a fixed node go to one extra slot, dropped after summing.
+        self.pair_slot = np.full(len(keep), self.n_pairs,
+                                 dtype=np.int32 if self.n_pairs < 2**31 - 1 else np.int64)
+        self.pair_slot[keep] = pair_slot
+        pair_row, pair_col = unique // n_nodes, unique % n_nodes
+        node_indptr = np.searchsorted(pair_row, np.arange(n_nodes + 1))
+        row_length = np.diff(node_indptr)
+        # Dof row i*d + a holds, for each node pair (i, j) in order, columns j*d + b:
+        # entry (i, a; j, b) sits at d^2 ptr[i] + a d len[i] + position(j in row i) d + b.
+        position = np.arange(self.n_pairs) - node_indptr[pair_row]
+        self.pair_start = d * d * node_indptr[pair_row] + d * position  # (pairs,)
+        self.pair_stride = d * row_length[pair_row]  # offset of component a: a * stride
+        self.indptr = np.append(
+            (d * d * node_indptr[:-1, None] + np.arange(d) * (d * row_length)[:, None]).ravel(),
+            d * d * self.n_pairs).astype(np.int32)
+        self.indices = np.empty(d * d * self.n_pairs, dtype=np.int32)
+        for a in range(d):
+            for b in range(d):
+                self.indices[self.pair_start + a * self.pair_stride + b] = pair_col * d + b
         n = len(self.free_dofs)
-        keys = rows[self.keep].astype(np.int64) * n + cols[self.keep]
-        unique, self.slot = np.unique(keys, return_inverse=True)
-        self.indices = (unique % n).astype(np.int32)
-        self.indptr = np.searchsorted(unique // n, np.arange(n + 1)).astype(np.int32)
         self.shape = (n, n)
 
-    def _scatter(self, local: np.ndarray) -> sp.csr_matrix:
-        data = np.bincount(self.slot, weights=local.reshape(-1)[self.keep],
-                           minlength=len(self.indices))
+    def _scatter(self, blocks: np.ndarray) -> sp.csr_matrix:
+        """CSR matrix of element matrices by component (d, d, M, k1, k1) summed on the
+        fixed pattern."""
+        d = self.dim
+        data = np.empty(len(self.indices))
+        for a in range(d):
+            for b in range(d):
+                sums = np.bincount(self.pair_slot, weights=blocks[a, b].reshape(-1),
+                                   minlength=self.n_pairs + 1)
+                data[self.pair_start + a * self.pair_stride + b] = sums[:-1]
         return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
     def assemble(
