@@ -8,6 +8,7 @@ the target only when complete, so an output is either the old file or the new on
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -85,8 +86,9 @@ MAX_TAG_PER_NODE = 100
 def _gmsh_node_tags(path: Path) -> tuple[int, int] | None:
     """(number of nodes, largest node tag) of an ASCII gmsh file, or None if unknown.
 
-    Reads only the $Nodes section; handles MSH 2.2 ("tag x y z" lines) and MSH 4.1
-    (entity blocks of tags then coordinates).
+    Reads only the $Nodes section, as whitespace-separated tokens like meshio does (a
+    blank or split line must not hide a tag from this check); handles MSH 2.2 ("tag x
+    y z" per node) and MSH 4.1 (entity blocks of tags, then coordinates).
     """
     try:
         with path.open("rb") as handle:
@@ -101,24 +103,38 @@ def _gmsh_node_tags(path: Path) -> tuple[int, int] | None:
                     break
             else:
                 return None
-            header = handle.readline().split()
-            if version.startswith(b"2"):
-                count, largest = int(header[0]), 0
-                for _ in range(count):
-                    largest = max(largest, int(handle.readline().split()[0]))
-                return count, largest
-            blocks, count = int(header[0]), int(header[1])
-            largest = 0
+            section = []
+            for line in handle:
+                if line.startswith(b"$EndNodes"):
+                    break
+                section.append(line)
+        tokens = b" ".join(section).split()
+        if version.startswith(b"2"):
+            count = int(tokens[0])
+            tags = tokens[1:1 + 4 * count:4]
+        else:
+            blocks, count = int(tokens[0]), int(tokens[1])
+            tags, at = tokens[3:4], 4  # the header's largest tag, then each block's tags
             for _ in range(blocks):
-                block = handle.readline().split()
-                in_block = int(block[3])
-                for _ in range(in_block):
-                    largest = max(largest, int(handle.readline()))
-                for _ in range(in_block):
-                    handle.readline()
-            return count, largest
+                dim, _, parametric, in_block = (int(t) for t in tokens[at:at + 4])
+                at += 4
+                tags += tokens[at:at + in_block]
+                at += in_block * (4 + (dim if parametric else 0))  # tag, x, y, z[, u, v]
+        return count, int(max(_numbers(tags), default=0))
     except (ValueError, IndexError, OSError):
         return None  # malformed: the reader will say so
+
+
+def _numbers(tokens: list[bytes]):
+    """The tokens that parse as finite numbers, as floats. Lenient on purpose: a
+    damaged file can shift a coordinate into the tags, and meshio still reads it."""
+    for token in tokens:
+        try:
+            value = float(token)
+        except ValueError:
+            continue
+        if math.isfinite(value):
+            yield value
 
 
 def read_mesh(path: str | os.PathLike) -> MeshFile:

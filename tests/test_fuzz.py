@@ -327,14 +327,21 @@ def test_meshio_warnings_do_not_reach_stderr(fuzz_folder, section):
         " check that the file is complete"]
 
 
-def test_huge_node_tag_is_refused_quickly(fuzz_folder):
+@pytest.mark.parametrize("blank_tag", [None, b"58"], ids=["huge tag", "blank line too"])
+def test_huge_node_tag_is_refused_quickly(fuzz_folder, blank_tag):
     """One node tag of an 11 kB .msh set to 999999999: meshio's gmsh reader allocates a
     dense tag lookup of max(tag) + 1 entries (8 GB, seconds; a larger tag exhausts
-    memory), found by the fuzzer. preshape should refuse such a file at once."""
+    memory), found by the fuzzer. preshape should refuse such a file at once. The
+    fuzzer found it again with another tag blanked out (seed 95980661): meshio reads
+    whitespace-separated tokens, so the guard must too, and must not give up on the
+    coordinate that the blank shifts into the tags."""
     data = (SAMPLES / "circle.msh").read_bytes()
     assert b"\n62\n" in data
     path = fuzz_folder / "huge_tag.msh"
-    path.write_bytes(data.replace(b"\n62\n", b"\n999999999\n", 1))
+    data = data.replace(b"\n62\n", b"\n999999999\n", 1)
+    if blank_tag is not None:
+        data = data.replace(b"\n" + blank_tag + b"\n", b"\n\n", 1)
+    path.write_bytes(data)
     start = time.perf_counter()
     try:
         with wall_limit(WALL_LIMIT), pytest.raises(PreshapeError):
