@@ -317,6 +317,10 @@ def main(argv=None) -> int:
                         help="cap the sphere at max_iter=20 and the series at 5 iterations")
     parser.add_argument("--series-iter", type=int, default=None,
                         help="max_iter of the scaling series (default 10, 5 with --quick)")
+    parser.add_argument("--only", metavar="PREFIX", action="append", default=None,
+                        help="run only the cases whose name starts with PREFIX (repeatable,"
+                             " e.g. --only tri --only sphere); skips the CLI timings and"
+                             " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
                              " also goes to the same name with .txt")
@@ -338,8 +342,10 @@ def main(argv=None) -> int:
     say(f"series: structured numpy meshes, interior jitter {JITTER:.0%} of h,"
         f" target {SERIES_TARGET}, max_iter={args.series_iter}, gtol=ftol=0")
 
+    specs = [spec for spec in cases(args)
+             if args.only is None or any(spec["case"].startswith(p) for p in args.only)]
     results = []
-    for spec in cases(args):
+    for spec in specs:
         print(f"  running {spec['case']} ...", file=sys.stderr, flush=True)
         result = run_in_fresh_process(spec)
         result["series"] = spec.get("series")
@@ -363,6 +369,13 @@ def main(argv=None) -> int:
         exponents[series] = exponent
         text = "n/a" if exponent is None else f"{exponent:.2f}"
         say(f"growth exponent of s/iter vs cells, {series} series: {text}")
+
+    if args.only is not None:
+        report = {"date": datetime.datetime.now().isoformat(timespec="seconds"),
+                  "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents}
+        out.write_text(json.dumps(report, indent=2) + "\n")
+        out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
+        return 0
 
     preshape = str(Path(sys.executable).parent / "preshape")
     help_seconds, help_code = wall([preshape, "--help"], 5)

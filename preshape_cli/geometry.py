@@ -143,18 +143,22 @@ def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
             ratio = np.maximum(sixteen_area2, 0.0) / (a * b * c * (a + b + c))
         return np.nan_to_num(ratio)
     if k == 3:
-        volume = np.abs(signed_cell_volumes(points, cells))
-        face_area = cell_volumes(points, facets(cells)).reshape(-1, 4).sum(axis=1)
+        e1, e2, e3 = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
+        c23, c31, c12 = np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)
+
+        def norm(v):
+            return np.sqrt(np.einsum("md,md->m", v, v))
+
+        volume = np.abs(np.einsum("md,md->m", e1, c23)) / 6.0
+        # Twice the face areas: the three faces at vertex 0, and (e2-e1) x (e3-e1).
+        face_area = 0.5 * (norm(c23) + norm(c31) + norm(c12) + norm(c23 + c31 + c12))
         r_in = 3.0 * volume / face_area
         # Circumradius: R = |a^2 (b x c) + b^2 (c x a) + c^2 (a x b)| / (12 V).
-        e1, e2, e3 = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
-        num = (
-            np.sum(e1**2, axis=1)[:, None] * np.cross(e2, e3)
-            + np.sum(e2**2, axis=1)[:, None] * np.cross(e3, e1)
-            + np.sum(e3**2, axis=1)[:, None] * np.cross(e1, e2)
-        )
+        num = (np.einsum("md,md->m", e1, e1)[:, None] * c23
+               + np.einsum("md,md->m", e2, e2)[:, None] * c31
+               + np.einsum("md,md->m", e3, e3)[:, None] * c12)
         with np.errstate(divide="ignore", invalid="ignore"):
-            r_circ = np.linalg.norm(num, axis=1) / (12.0 * volume)
+            r_circ = norm(num) / (12.0 * volume)
             ratio = 3.0 * r_in / r_circ
         return np.nan_to_num(ratio)
     raise ValueError(f"radius ratio is defined for k = 1, 2, 3, not {k}")
