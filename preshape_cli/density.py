@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import ExpressionError
 from .expression import Expression
-from .geometry import cell_volumes, quadrature_rule
+from .geometry import cell_blocks, cell_volumes, quadrature_rule
 
 
 def initial_density(points0: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -126,7 +126,15 @@ class FieldTarget:
         self.cell_gradient = np.einsum("ma,mad->md", self.values[cells], self.grad_lambda)
 
     def _locate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cell index (n,) and barycentric coordinates (n, k+1) of points x (n, d)."""
+        """Cell index (n,) and barycentric coordinates (n, k+1) of points x (n, d), in
+        blocks of points (each point holds 12 candidate cells while it is located)."""
+        cell = np.empty(len(x), dtype=np.intp)
+        lam = np.empty((len(x), self.cells.shape[1]))
+        for block in cell_blocks(len(x)):
+            cell[block], lam[block] = self._locate_block(x[block])
+        return cell, lam
+
+    def _locate_block(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         k = min(12, len(self.cells))
         _, candidates = self.tree.query(x, k=k)
         candidates = candidates.reshape(len(x), k)
@@ -144,4 +152,5 @@ class FieldTarget:
 
     def value_and_gradient(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cell, lam = self._locate(x)
-        return np.einsum("na,na->n", self.values[self.cells[cell]], lam), self.cell_gradient[cell]
+        value = np.einsum("na,na->n", self.values[self.cells[cell]], lam)
+        return value, self.cell_gradient[cell]

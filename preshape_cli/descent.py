@@ -29,6 +29,7 @@ from .errors import ConvergenceError, MeshError
 from .geometry import (
     boundary_point_mask,
     cell_volumes,
+    map_cells,
     orientation_changed,
     radius_ratio,
     reference_orientation,
@@ -255,7 +256,10 @@ class TrackingProblem:
 
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
         """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure."""
-        return int(sum(orientation_changed(points, c, r, floor).sum()
+        def bad(cells: np.ndarray, references: np.ndarray) -> np.ndarray:
+            return orientation_changed(points, cells, references, floor)
+
+        return int(sum(map_cells(bad, c, r).sum()
                        for c, r in zip(self.check_cells, self.references)))
 
     def density_errors(self, points: np.ndarray) -> np.ndarray:
@@ -420,7 +424,8 @@ def run(
             line_search_trials=trials,
             density_error_max=float(errors.max()),
             density_error_p99=float(np.percentile(errors, 99)),
-            min_quality=float(radius_ratio(points, problem.tracked_cells).min()),
+            min_quality=float(map_cells(lambda c: radius_ratio(points, c),
+                                        problem.tracked_cells).min()),
             inverted_cells=problem.count_bad_cells(points, 0.0),
             shape_deviation=deviation,
             volume_change=volume_change,

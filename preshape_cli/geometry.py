@@ -12,6 +12,32 @@ import math
 import numpy as np
 
 
+#: Cells per block of the per-cell computations (:func:`map_cells`). Whole-array
+#: temporaries of a 1e6-cell mesh run 5-8x slower per element than ones that stay in
+#: cache (page faults of fresh allocations, cache misses); blocks of this size keep
+#: the time per cell flat from 1e4 to 1e6 cells.
+CHUNK = 16384
+
+
+def cell_blocks(n_cells: int) -> list[slice]:
+    """Consecutive slices of at most ``CHUNK`` cells covering range(n_cells)."""
+    return [slice(start, min(start + CHUNK, n_cells)) for start in range(0, n_cells, CHUNK)]
+
+
+def map_cells(function, cells: np.ndarray, *per_cell: np.ndarray):
+    """``function(cells, *per_cell)`` -> (M, ...) array, evaluated on blocks of at most
+    ``CHUNK`` cells (and the matching rows of each ``per_cell`` array) and assembled."""
+    if len(cells) <= CHUNK:
+        return function(cells, *per_cell)
+    out = None
+    for block in cell_blocks(len(cells)):
+        part = function(cells[block], *(a[block] for a in per_cell))
+        if out is None:
+            out = np.empty((len(cells), *part.shape[1:]), dtype=part.dtype)
+        out[block] = part
+    return out
+
+
 def edge_vectors(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Edge vectors from vertex 0 of each cell: (M, d, k), column j = x_{j+1} - x_0."""
     corners = np.take(points, cells, axis=0)  # (M, k+1, d)

@@ -27,7 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .density import Target
-from .geometry import barycentric_gradients, cell_volumes, quadrature_rule, scatter_to_nodes
+from .geometry import (
+    barycentric_gradients,
+    cell_blocks,
+    cell_volumes,
+    quadrature_rule,
+    scatter_to_nodes,
+)
 
 
 @dataclass
@@ -37,7 +43,6 @@ class DensityState:
     volumes: np.ndarray  # (M,) |C|(X)
     rho: np.ndarray  # (M,) |C|(X0)/|C|(X)
     g_quad: np.ndarray  # (M, P) g at quadrature points
-    x_quad: np.ndarray  # (M, P, d)
     q_quad: np.ndarray  # (M, P) q / Q at the quadrature points
     scale: float  # int g, so that f = scale * q_quad
     q_integral: float  # Q = int q
@@ -46,10 +51,9 @@ class DensityState:
     def f_quad(self) -> np.ndarray:
         return self.scale * self.q_quad
 
-    @property
-    def residual(self) -> np.ndarray:
-        """g rho - f at the quadrature points, (M, P)."""
-        return self.g_quad * self.rho[:, None] - self.f_quad
+    def residual(self, block: slice = slice(None)) -> np.ndarray:
+        """g rho - f at the quadrature points of the cells in ``block``, (m, P)."""
+        return self.g_quad[block] * self.rho[block, None] - self.scale * self.q_quad[block]
 
 
 @dataclass
@@ -79,60 +83,69 @@ class DensityTracking:
     def state(self, points: np.ndarray) -> DensityState:
         """Per-cell quantities at ``points``; the last one is kept, since the optimizer
         asks for J, DJ and the log's density errors at the same iterate (iterates are
-        new arrays, never modified in place)."""
+        new arrays, never modified in place). Computed on blocks of cells, as are J and
+        DJ below (``geometry.CHUNK``)."""
         cached = getattr(self, "_last", None)
         if cached is not None and cached[0] is points:
             return cached[1]
-        volumes = cell_volumes(points, self.cells)
-        x_quad = self.bary @ np.take(points, self.cells, axis=0)  # (M, P, d)
-        q_quad = self.target.value(x_quad.reshape(-1, points.shape[1])).reshape(x_quad.shape[:2])
-        q_integral = float(np.sum(volumes * (q_quad @ self.weights)))
+        m, n_quad, d = len(self.cells), len(self.weights), points.shape[1]
+        volumes, q_quad = np.empty(m), np.empty((m, n_quad))
+        for block in cell_blocks(m):
+            cells = self.cells[block]
+            volumes[block] = cell_volumes(points, cells)
+            x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
+            q_quad[block] = self.target.value(x_quad.reshape(-1, d)).reshape(-1, n_quad)
+        q_integral = float(volumes @ (q_quad @ self.weights))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
         # whatever the scale of the user's q (1e-200 and 1e200 alike).
-        state = DensityState(
-            volumes=volumes,
-            rho=self.volumes0 / volumes,
-            g_quad=self.g_quad,
-            x_quad=x_quad,
-            q_quad=q_quad / q_integral,
-            scale=self.g_integral,
-            q_integral=q_integral,
-        )
+        q_quad /= q_integral
+        state = DensityState(volumes=volumes, rho=self.volumes0 / volumes, g_quad=self.g_quad,
+                             q_quad=q_quad, scale=self.g_integral, q_integral=q_integral)
         self._last = (points, state)
         return state
 
+    def _sums(self, st: DensityState) -> tuple[float, float]:
+        """J and r_q = sum_C sum_p w_p |C| (g rho - f) q/Q, by blocks of cells."""
+        value = r_q = 0.0
+        for block in cell_blocks(len(self.cells)):
+            residual = st.residual(block)
+            volumes = st.volumes[block]
+            value += 0.5 * float(volumes @ ((residual * residual) @ self.weights))
+            r_q += float(volumes @ ((residual * st.q_quad[block]) @ self.weights))
+        return value, r_q
+
     def value(self, points: np.ndarray) -> float:
         """J(X) for points (N, d)."""
-        st = self.state(points)
-        residual = st.residual
-        return 0.5 * float(st.volumes @ ((residual * residual) @ self.weights))
+        return self._sums(self.state(points))[0]
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J(X) and the nodal derivative (N, d) with DJ[V] = sum_i grad_i . V_i."""
         st = self.state(points)
-        d = points.shape[1]
+        m, k1 = self.cells.shape
+        n_quad, d = len(self.weights), points.shape[1]
         w = self.weights
-        g_rho = st.g_quad * st.rho[:, None]  # (M, P)
-        f = st.f_quad
-        residual = g_rho - f
-        # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w): no (M, P) weight array.
-        value = 0.5 * float(st.volumes @ ((residual * residual) @ w))
-
-        _, dq = self.target.value_and_gradient(st.x_quad.reshape(-1, d))
-        dq = dq.reshape(*st.x_quad.shape) / st.q_integral  # (M, P, d), gradient of q/Q
-        grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
         s = st.scale  # with q/Q in place of q: s = int g and Q = 1 below
-
-        # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2) ...
-        div_coeff = -0.5 * st.volumes * ((residual * (g_rho + f)) @ w)
-        # ... and the normalisation's derivative through dQ[V] = sum w|C| (grad q . V(x_p)
-        # + q div V), with r_q = sum w|C| (g rho - f) q.
-        r_q = float(st.volumes @ ((residual * st.q_quad) @ w))
-        div_coeff += s * r_q * st.volumes * (st.q_quad @ w)
-        # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
-        point_coeff = (s * (r_q - residual)) * (st.volumes[:, None] * w)  # (M, P)
-        local = div_coeff[:, None, None] * grad_lambda
-        local += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
+        value, r_q = self._sums(st)
+        local = np.empty((m, k1, d))
+        for block in cell_blocks(m):
+            cells = self.cells[block]
+            volumes, q = st.volumes[block], st.q_quad[block]
+            g_rho = self.g_quad[block] * st.rho[block, None]  # (m, P)
+            f = s * q
+            residual = g_rho - f
+            x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
+            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d))
+            dq = dq.reshape(-1, n_quad, d) / st.q_integral  # gradient of q/Q
+            # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w).
+            # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2), and the
+            # normalisation's derivative through dQ[V] = sum w|C| (grad q . V(x_p)
+            # + q div V), with r_q = sum w|C| (g rho - f) q.
+            div_coeff = volumes * (s * r_q * (q @ w) - 0.5 * ((residual * (g_rho + f)) @ w))
+            # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
+            point_coeff = (s * (r_q - residual)) * (volumes[:, None] * w)  # (m, P)
+            part = div_coeff[:, None, None] * barycentric_gradients(points, cells)
+            part += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
+            local[block] = part
         return value, scatter_to_nodes(self.cells, local, len(points))
 
     def cell_density_ratio(self, points: np.ndarray) -> np.ndarray:

@@ -240,3 +240,35 @@ def test_stiffness_annihilates_rigid_motions(name):
     stretch[:, 0] = x[:, 0]
     assert stretch.ravel() @ (stiffness @ stretch.ravel()) > 0.1 * cell_volumes(
         points, cells).sum()
+
+
+@pytest.mark.parametrize("name", [SQUARE_2D, CUBE_3D])
+def test_blocked_evaluation_matches_whole_arrays(name, monkeypatch):
+    """J, DJ, the density ratio, the bad-cell count and a field target are computed on
+    blocks of geometry.CHUNK cells; blocks of 7 cells (and a ragged last block) give the
+    whole-array result to rounding."""
+    import preshape_cli.geometry as geometry
+
+    points, cells = mesh(name)
+    values = 1 + points[:, 0] ** 2 + 0.5 * points[:, 1]
+    iterate = later_iterate(name, TARGET_2D if name == SQUARE_2D else TARGET_3D)
+
+    def evaluate():
+        expr = problem_for(name, TARGET_2D if name == SQUARE_2D else TARGET_3D)
+        field = TrackingProblem.volume(points, cells, FieldTarget("q", values, points, cells))
+        out = []
+        for problem in (expr, field):
+            j, g = problem.density.value_and_gradient(iterate)
+            out += [j, problem.density.value(iterate), g,
+                    problem.density.cell_density_ratio(iterate),
+                    problem.count_bad_cells(iterate + 0.3 * direction(problem, iterate, 1), 0.5)]
+        return out
+
+    monkeypatch.setattr(geometry, "CHUNK", 10**9)
+    whole = evaluate()
+    monkeypatch.setattr(geometry, "CHUNK", 7)
+    assert len(cells) % 7 != 0
+    blocked = evaluate()
+    for a, b in zip(whole, blocked):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14 * np.max(np.abs(a)))
+    assert whole[4] > 0  # the perturbed iterate has cells under the floor to count
