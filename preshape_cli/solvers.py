@@ -20,7 +20,10 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
 
 CG_RTOL = 1e-6
-AMG_RTOL = 1e-6
+#: The metric solve only shapes the step; the line search secures the decrease. On
+#: the 1e5-tet cube, 1e-4 instead of 1e-6 gives the same run (J0/J 43.63 against
+#: 43.69, 42 against 43 iterations) with 30% less time per solve.
+AMG_RTOL = 1e-4
 
 
 def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
