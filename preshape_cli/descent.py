@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -424,7 +425,7 @@ def run(
             line_search_trials=trials,
             density_error_max=float(errors.max()),
             density_error_p99=float(np.percentile(errors, 99)),
-            min_quality=float(map_cells(lambda c: radius_ratio(points, c),
+            min_quality=float(map_cells(partial(radius_ratio, points),
                                         problem.tracked_cells).min()),
             inverted_cells=problem.count_bad_cells(points, 0.0),
             shape_deviation=deviation,

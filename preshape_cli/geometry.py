@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 
-
 #: Cells per block of the per-cell computations (:func:`map_cells`). Whole-array
 #: temporaries of a 1e6-cell mesh run 5-8x slower per element than ones that stay in
 #: cache (page faults of fresh allocations, cache misses); blocks of this size keep
