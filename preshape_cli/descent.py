@@ -37,7 +37,7 @@ from .geometry import (
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
 from .options import FTOL_WINDOW, Options
-from .shape import MeanRatioShape
+from .shape import AngleShape, MeanRatioShape
 from .solvers import choose_solver, rigid_motions
 from .surface import (
     COMPONENTS,
@@ -371,9 +371,12 @@ def run(
     points = problem.points0.copy()
     n, d = points.shape
     terms = [(1.0, problem.density)]
-    if options.shape_weight > 0:
-        terms.append((options.shape_weight, MeanRatioShape(problem.points0,
-                                                           problem.tracked_cells)))
+    angle_term = None
+    k = problem.tracked_cells.shape[1] - 1
+    if options.shape_weight > 0 and k >= 2:  # segments (curves) have no angles
+        angle_term = AngleShape(problem.points0, problem.tracked_cells,
+                                options.angle_threshold(k))
+        terms.append((options.shape_weight, angle_term))
     if problem.metric_cells is not problem.tracked_cells and options.holdall_shape_weight > 0:
         # The hold-all only carries the surface's motion, but its cells next to the
         # surface can collapse onto the volume floor and block the descent (a tagged
@@ -435,6 +438,16 @@ def run(
 
         if norm0 is None:
             norm0 = grad_norm
+            if angle_term is not None:
+                # gtol measures the tracking, not how bad the input's angles were: the
+                # reference is ||U_0|| without the angle term (which dominates U_0 on a
+                # mesh with poor angles and would stop the descent long before the
+                # density has converged).
+                rest = Objective([t for t in terms if t[1] is not angle_term])
+                reference = assembler.restrict(problem.split(
+                    rest.value_and_gradient(points)[1], points))
+                u_ref = solve(reference, None) if reference.any() else reference
+                norm0 = float(np.sqrt(max(u_ref @ (mass @ u_ref), 0.0)))
             if grad_norm == 0.0:
                 return OptimizeResult(points, history, StopReason.STATIONARY, problem)
         elif grad_norm <= options.gtol * norm0:

@@ -1,4 +1,24 @@
-"""A scale-invariant cell-shape term: the mean ratio of triangles and tetrahedra.
+"""Scale-invariant cell-shape terms: a minimum-angle barrier and the mean ratio.
+
+:class:`AngleShape` (the shape term of the descent, ``--shape-weight``) penalises the
+corner angles of triangles and the dihedral angles of tetrahedra that fall below a
+threshold; :class:`MeanRatioShape` (the hold-all term) pulls every cell towards the
+regular simplex. Both are functions of the cells' angles only, so neither changes when
+a cell is moved, rotated or scaled: they do not fight the density term over cell sizes.
+
+Minimum-angle barrier
+---------------------
+
+For the corner angles theta of a cell (the three angles of a triangle, the six
+dihedral angles of a tetrahedron) and a threshold theta0,
+
+    J_angle(X) = sum_C w_C (1/n) sum_a (sin(theta0) / sin(theta_a) - 1)_+^q,   q = 3,
+
+zero when every angle lies in [theta0, 180 - theta0]; the sines come from measures of
+the cell and its faces (:class:`AngleShape`).
+
+Mean ratio
+----------
 
 For a cell C with edge vectors E (d, k) (column j = x_{j+1} - x_0) and the edge
 vectors W (k, k) of the regular reference k-simplex with unit edges, the cell's
@@ -32,7 +52,7 @@ import math
 
 import numpy as np
 
-from .geometry import cell_volumes, edge_vectors, scatter_to_nodes
+from .geometry import cell_volumes, edge_vectors, scatter_to_nodes, signed_cell_volumes
 
 WEIGHTINGS = ("volume", "count")
 
@@ -150,3 +170,194 @@ class MeanRatioShape:
         local = np.concatenate([-d_edges.sum(axis=2, keepdims=True), d_edges], axis=2)
         gradient = scatter_to_nodes(self.cells, np.swapaxes(local, 1, 2), len(points))
         return float(self.weights @ (eta - 1.0)), gradient
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Dot products over the last axis, (...,)."""
+    return (u * v).sum(axis=-1)
+
+
+def add_local(local: np.ndarray, vertices: np.ndarray, values: np.ndarray) -> None:
+    """``local[:, vertices[s, v]] += values[:, s, v]`` for sub-simplices s of each cell.
+
+    local (M, k+1, d); vertices (S, j+1) local vertex indices; values (M, S, j+1, d).
+    A loop over the few local slots (at most 12), vectorised over the cells.
+    """
+    for s, row in enumerate(vertices):
+        for v, vertex in enumerate(row):
+            local[:, vertex] += values[:, s, v]
+
+
+#: Exponent q of the angle barrier (x)_+^q: 3 makes it twice continuously
+#: differentiable (the line search and L-BFGS see a smooth J) and, measured on the
+#: paper's square, lets the density converge faster than q = 2 at equal angles.
+ANGLE_EXPONENT = 3.0
+
+
+class AngleShape:
+    """Minimum-angle barrier ``J = sum_C w_C (1/n) sum_a (sin(theta0)/sin(theta_a) - 1)_+^q``.
+
+    The corners a of a k-simplex C are its n = k(k+1)/2 pairs of vertices {i, j}: the
+    angle theta_a is the angle at the (k-2)-face sigma opposite the pair (a vertex of a
+    triangle, an edge of a tetrahedron) between the two facets F_i, F_j through sigma
+    (F_i omits vertex i). With r_S = sqrt(det(E_S^T E_S)) for the edge matrix E_S of a
+    simplex S (k! |S|; r = 1 for a point),
+
+        sin(theta_a) = r_C r_sigma / (r_{F_i} r_{F_j})      (0 < theta_a < 180 degrees),
+
+    the triangle's ``2|C| / (|e_1| |e_2|)`` and the tetrahedron's dihedral
+    ``3 |C| |e| / (2 |F_i| |F_j|)``. ``theta0`` is the threshold (``min_angle``
+    degrees); sin is symmetric about 90 degrees, so angles above 180 - theta0 count too
+    (in a triangle such an angle forces another one below theta0). Corners at or above
+    the threshold do not contribute: the term is zero on any mesh whose angles all lie
+    in [theta0, 180 - theta0], so it leaves the density term alone wherever the cells
+    are good enough, and it is a barrier (+inf) as a cell degenerates.
+
+    Weights ``w_C = |C|(X0) / |Omega0|`` are frozen at the input, like the mean ratio's.
+
+    The derivative: with ``L_S = log r_S``, ``dL_S = tr(G_S^{-1} E_S^T dE_S)``
+    (``G_S = E_S^T E_S``), so ``d log sin(theta_a) = dL_C + dL_sigma - dL_{F_i} - dL_{F_j}``
+    and ``dJ/d log sin(theta_a) = -w_C (q/n) x_a^{q-1} sin(theta0)/sin(theta_a)`` with
+    ``x_a = (sin(theta0)/sin(theta_a) - 1)_+``.
+
+    Parameters
+    ----------
+    points0 : (N, d) the input mesh X0; fixes the weights and the cell orientation.
+    cells : (M, k+1) triangles (d = 2 or 3) or tetrahedra (d = 3).
+    min_angle : theta0 in degrees, in (0, 90).
+
+    For volume cells (k = d) the sign of det E relative to the input is kept: a cell
+    inverted or flat relative to X0 makes ``value`` +inf. Surface triangles have no
+    sign; their value is finite unless a triangle is degenerate.
+    """
+
+    def __init__(self, points0: np.ndarray, cells: np.ndarray, min_angle: float = 30.0,
+                 exponent: float = ANGLE_EXPONENT):
+        if not 0.0 < min_angle < 90.0:
+            raise ValueError(f"min_angle must be in (0, 90) degrees, not {min_angle!r}")
+        self.cells = np.asarray(cells)
+        self.k = self.cells.shape[1] - 1
+        self.d = points0.shape[1]
+        if self.k > self.d or self.k not in (2, 3):
+            raise ValueError(f"the angle term needs triangles or tetrahedra in d >= k, got "
+                             f"k = {self.k}, d = {self.d}")
+        self.min_angle = float(min_angle)
+        self.exponent = float(exponent)
+        self.sin0 = math.sin(math.radians(min_angle))
+        k1 = self.k + 1
+        #: corners: pairs (i, j) of local vertices, (n, 2)
+        self.pairs = np.array([(i, j) for i in range(k1) for j in range(i + 1, k1)])
+        #: local vertices of facet F_m (omits m), (k+1, k)
+        self.facet_vertices = np.array([[v for v in range(k1) if v != m] for m in range(k1)])
+        #: local vertices of sigma opposite each pair, (n, k-1)
+        self.sigma_vertices = np.array([[v for v in range(k1) if v not in pair]
+                                        for pair in self.pairs])
+        #: (n, k+1): 1 where vertex m belongs to pair a
+        self.pair_incidence = np.zeros((len(self.pairs), k1))
+        self.pair_incidence[np.arange(len(self.pairs))[:, None], self.pairs] = 1.0
+        volumes0 = cell_volumes(points0, self.cells)
+        self.weights = volumes0 / volumes0.sum()
+        self.volume = self.k == self.d
+        if self.volume:
+            self.sign0 = np.sign(signed_cell_volumes(points0, self.cells))
+
+    @staticmethod
+    def _log_root_gram(corners: np.ndarray, gradient: bool):
+        """L = log r (...,) of simplices with vertices ``corners`` (..., j+1, d), the
+        admissible mask (r > 0) and, if asked, dL/dcorners (..., j+1, d).
+
+        With the edge vectors e_m = x_m - x_0 (m = 1..j), ``dL/de_m`` is row m of
+        ``G^{-1} E^T`` and the vertex 0 gets minus their sum. Closed forms for the
+        cases that occur (j = 1 edges; j = 2 triangles; j = 3 = d tetrahedra):
+        ``e/|e|^2``; ``((b.b) a - (a.b) b, (a.a) b - (a.b) a) / |a x b|^2``;
+        ``(b x c, c x a, a x b) / det``; in 2D (j = d = 2) the triangle case is the same.
+        """
+        e = corners[..., 1:, :] - corners[..., :1, :]  # (..., j, d)
+        j = e.shape[-2]
+        if j == 1:
+            a = e[..., 0, :]
+            det = _dot(a, a)
+        elif j == 2:
+            a, b = e[..., 0, :], e[..., 1, :]
+            aa, ab, bb = _dot(a, a), _dot(a, b), _dot(b, b)
+            det = aa * bb - ab * ab
+        elif j == 3 and e.shape[-1] == 3:
+            a, b, c = e[..., 0, :], e[..., 1, :], e[..., 2, :]
+            bc, ca, ab_ = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+            vol = _dot(a, bc)
+            det = vol * vol
+        else:
+            raise ValueError(f"no closed form for {j}-simplices in {e.shape[-1]}D")
+        ok = det > 0
+        safe = np.where(ok, det, 1.0)
+        log_r = 0.5 * np.log(safe)
+        if not gradient:
+            return log_r, ok, None
+        if j == 1:
+            rows = a[..., None, :] / safe[..., None, None]
+        elif j == 2:
+            rows = np.stack([bb[..., None] * a - ab[..., None] * b,
+                             aa[..., None] * b - ab[..., None] * a], axis=-2)
+            rows = rows / safe[..., None, None]
+        else:
+            vol = np.where(ok, vol, 1.0)
+            rows = np.stack([bc, ca, ab_], axis=-2) / vol[..., None, None]
+        local = np.concatenate([-rows.sum(axis=-2, keepdims=True), rows], axis=-2)
+        return log_r, ok, local
+
+    def _log_sines(self, points: np.ndarray, gradient: bool = False):
+        """log sin(theta) per corner (M, n), the admissible mask (M,) and, with
+        ``gradient``, the local derivatives of the log measures (module docstring)."""
+        corners = points[self.cells]  # (M, k+1, d)
+        log_c, ok, grad_c = self._log_root_gram(corners, gradient)
+        if self.volume:
+            ok = ok & (self.sign0 * signed_cell_volumes(points, self.cells) > 0)
+        log_f, ok_f, grad_f = self._log_root_gram(corners[:, self.facet_vertices], gradient)
+        ok = ok & ok_f.all(axis=1)
+        log_sin = log_c[:, None] - log_f[:, self.pairs[:, 0]] - log_f[:, self.pairs[:, 1]]
+        grad_s = None
+        if self.k == 3:  # sigma is an edge; for triangles it is a point (r = 1)
+            log_s, ok_s, grad_s = self._log_root_gram(corners[:, self.sigma_vertices],
+                                                      gradient)
+            ok = ok & ok_s.all(axis=1)
+            log_sin = log_sin + log_s
+        return log_sin, ok, (grad_c, grad_f, grad_s)
+
+    def sines(self, points: np.ndarray) -> np.ndarray:
+        """sin(theta) per corner, (M, n); 0 for an inverted or degenerate cell."""
+        log_sin, ok, _ = self._log_sines(points)
+        return np.where(ok[:, None], np.exp(log_sin), 0.0)
+
+    def _excess(self, log_sin: np.ndarray) -> np.ndarray:
+        """x = (sin(theta0)/sin(theta) - 1)_+, (M, n)."""
+        return np.maximum(self.sin0 * np.exp(-log_sin) - 1.0, 0.0)
+
+    def value(self, points: np.ndarray) -> float:
+        """J_angle(X) for points (N, d); +inf if a cell is inverted or degenerate."""
+        log_sin, ok, _ = self._log_sines(points)
+        if not ok.all():
+            return float("inf")
+        x = self._excess(log_sin)
+        return float(self.weights @ (x**self.exponent).mean(axis=1))
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
+        """J_angle(X) and its exact nodal derivative (N, d), ``DJ[V] = sum_i grad_i . V_i``.
+
+        Raises ValueError at an inverted or degenerate iterate (J = inf there).
+        """
+        log_sin, ok, (grad_c, grad_f, grad_s) = self._log_sines(points, gradient=True)
+        if not ok.all():
+            raise ValueError(f"angle term gradient at an iterate with {int((~ok).sum())}"
+                             " inverted or degenerate cells")
+        x = self._excess(log_sin)
+        q, n = self.exponent, len(self.pairs)
+        value = float(self.weights @ (x**q).mean(axis=1))
+        # c = dJ / d log sin(theta), (M, n); zero where the corner is above threshold.
+        c = -(self.weights[:, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)
+        local = c.sum(axis=1)[:, None, None] * grad_c  # (M, k+1, d)
+        # F_m enters with -1 in every corner whose pair contains m: c_F = c P, P (n, k+1)
+        c_facet = c @ self.pair_incidence  # (M, k+1)
+        add_local(local, self.facet_vertices, -c_facet[:, :, None, None] * grad_f)
+        if grad_s is not None:
+            add_local(local, self.sigma_vertices, c[:, :, None, None] * grad_s)
+        return value, scatter_to_nodes(self.cells, local, len(points))

@@ -1,4 +1,5 @@
-"""The mean-ratio shape term: exact derivative (Taylor tests), invariances, regular = 1."""
+"""The shape terms: the angle barrier and the mean ratio. Exact derivatives (Taylor
+tests), invariances, zero on good cells, +inf on inverted ones."""
 
 from __future__ import annotations
 
@@ -11,9 +12,14 @@ from helpers import sample_mesh, taylor_slope
 
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import TrackingProblem
-from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
+from preshape_cli.geometry import (
+    boundary_point_mask,
+    signed_cell_volumes,
+    tetra_dihedral_angles,
+    triangle_angles,
+)
 from preshape_cli.objective import Objective
-from preshape_cli.shape import MeanRatioShape, reference_edges
+from preshape_cli.shape import AngleShape, MeanRatioShape, reference_edges
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
@@ -194,3 +200,153 @@ def test_rejects_unsupported_cells():
         MeanRatioShape(np.zeros((2, 2)), np.array([[0, 1]]))
     with pytest.raises(ValueError, match="weighting"):
         MeanRatioShape(EQUILATERAL, np.array([[0, 1, 2]]), weighting="max")
+
+
+# --- the angle barrier -------------------------------------------------------------------
+
+#: Thresholds at which the barrier is active on part of each input: the square's angles
+#: go down to 12 degrees, the cube's dihedral angles to 12 (5% below 28), the sphere's
+#: triangle angles to 31 (1% below 44).
+ACTIVE = {"distorted_square.msh": 30.0, "cube.msh": 30.0, "sphere_surface.stl": 45.0}
+
+
+def corner_angles(points, cells):
+    return (triangle_angles(points, cells) if cells.shape[1] == 3
+            else tetra_dihedral_angles(points, cells))
+
+
+@pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
+def test_angle_sines_are_the_sines_of_the_angles(name):
+    points, cells = mesh(name)
+    term = AngleShape(points, cells, ACTIVE[name])
+    moved = points + 0.2 * direction(points, cells, 9)
+    for x in (points, moved):
+        expected = np.sort(np.sin(np.radians(corner_angles(x, cells))), axis=1)
+        np.testing.assert_allclose(np.sort(term.sines(x), axis=1), expected, rtol=0,
+                                   atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_angle_taylor_second_order(name, seed):
+    points, cells = mesh(name)
+    term = AngleShape(points, cells, ACTIVE[name])
+    assert term.value(points) > 0
+    slope, r = taylor_slope(term.value, term.value_and_gradient, points,
+                            direction(points, cells, seed))
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
+@pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
+def test_angle_taylor_second_order_away_from_the_input(name):
+    points0, cells = mesh(name)
+    points = points0 + 0.2 * direction(points0, cells, 7)
+    term = AngleShape(points0, cells, ACTIVE[name])
+    slope, r = taylor_slope(term.value, term.value_and_gradient, points,
+                            direction(points, cells, 3))
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
+def test_angle_taylor_detects_a_wrong_gradient():
+    points, cells = mesh("distorted_square.msh")
+    term = AngleShape(points, cells)
+
+    def wrong(x):
+        j, g = term.value_and_gradient(x)
+        return j, 1.01 * g
+
+    slope, _ = taylor_slope(term.value, wrong, points, direction(points, cells, 0))
+    assert slope < 1.5
+
+
+@pytest.mark.parametrize(("name", "expr", "beta"), [
+    ("distorted_square.msh", TARGET_2D, 100.0),
+    ("cube.msh", TARGET_3D, 100.0),
+], ids=["2d", "3d"])
+def test_angle_taylor_sum_with_density_tracking(name, expr, beta):
+    """J + beta J_angle through Objective: order 2, and both terms matter in DJ[V]."""
+    points, cells = mesh(name)
+    density = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expr)).density
+    angle = AngleShape(points, cells, ACTIVE[name])
+    objective = Objective([(1.0, density), (beta, angle)])
+    fixed = boundary_point_mask(len(points), cells)
+    v = direction(points, cells, 5, fixed)
+    dj_density = np.sum(density.value_and_gradient(points)[1] * v)
+    dj_angle = beta * np.sum(angle.value_and_gradient(points)[1] * v)
+    assert min(abs(dj_density), abs(dj_angle)) > 1e-3 * max(abs(dj_density), abs(dj_angle))
+    slope, r = taylor_slope(objective.value, objective.value_and_gradient, points, v)
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
+def test_angle_taylor_sum_on_a_surface_tangential_part():
+    """On a surface only the tangential part drives the descent: DJ[V_tau] of the sum
+    is second order along a tangential direction."""
+    from preshape_cli.surface import node_normals, split_component
+
+    points, cells = mesh("sphere_surface.stl")
+    problem = TrackingProblem.surface(points, cells, ExpressionTarget.parse("1+0.5*x"))
+    angle = AngleShape(points, cells, ACTIVE["sphere_surface.stl"])
+    objective = Objective([(1.0, problem.density), (1.0, angle)])
+    normals = node_normals(points, cells)
+    v = split_component(direction(points, cells, 2), normals, "tangential")
+
+    def tangential(x):
+        j, g = objective.value_and_gradient(x)
+        return j, split_component(g, normals, "tangential")
+
+    # at X0 the tangential part agrees with the full derivative along V_tau
+    assert np.sum(tangential(points)[1] * v) == pytest.approx(
+        np.sum(objective.value_and_gradient(points)[1] * v), rel=1e-10)
+    slope, r = taylor_slope(objective.value, objective.value_and_gradient, points, v)
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
+@pytest.mark.parametrize("case", ["triangle-2d", "triangle-3d", "tetra"])
+def test_angle_term_is_zero_on_good_cells_and_invariant(case):
+    if case == "triangle-2d":
+        points, cells = EQUILATERAL, np.array([[0, 1, 2]])
+        rotation = np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
+    elif case == "triangle-3d":
+        points, cells = np.column_stack([EQUILATERAL, np.zeros(3)]), np.array([[0, 1, 2]])
+        rotation = rotation_3d(0)
+    else:
+        points, cells = REGULAR_TET, np.array([[0, 1, 2, 3]])
+        rotation = rotation_3d(1)
+    term = AngleShape(points, cells, 30.0)
+    value, grad = term.value_and_gradient(points)
+    assert value == 0.0 and not grad.any()  # above the threshold: no force at all
+    squashed = points.copy()
+    squashed[-1] = squashed[:-1].mean(axis=0) + 0.15 * (squashed[-1] - squashed[:-1].mean(axis=0))
+    j = AngleShape(squashed, cells, 30.0).value(squashed)
+    assert j > 0
+    shift = np.arange(1.0, points.shape[1] + 1.0)
+    for moved in (3.7 * squashed, squashed @ rotation.T + shift, 1e-3 * squashed - shift):
+        assert AngleShape(moved, cells, 30.0).value(moved) == pytest.approx(j, rel=1e-9)
+        assert term.value(moved) == pytest.approx(j, rel=1e-9)  # one cell: weight 1
+
+
+def test_angle_term_matches_its_formula_on_one_triangle():
+    """A 20-80-80 triangle with theta0 = 30: (1/3) (sin 30 / sin 20 - 1)^3."""
+    apex = 0.5 / math.tan(math.radians(10.0))
+    points, cells = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, apex]]), np.array([[0, 1, 2]])
+    term = AngleShape(points, cells, 30.0)
+    expected = (0.5 / math.sin(math.radians(20.0)) - 1.0) ** 3 / 3.0
+    assert term.value(points) == pytest.approx(expected, rel=1e-12)
+
+
+def test_angle_term_inverted_cell_gives_infinity():
+    points, cells = mesh("distorted_square.msh")
+    term = AngleShape(points, cells)
+    flipped = points.copy()
+    a, b, c = cells[0]
+    flipped[a] = flipped[b] + flipped[c] - flipped[a]
+    assert term.value(flipped) == math.inf
+    with pytest.raises(ValueError, match="inverted"):
+        term.value_and_gradient(flipped)
+
+
+def test_angle_term_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="min_angle"):
+        AngleShape(EQUILATERAL, np.array([[0, 1, 2]]), 90.0)
+    with pytest.raises(ValueError, match="triangles or tetrahedra"):
+        AngleShape(np.zeros((2, 2)), np.array([[0, 1]]))
