@@ -305,13 +305,16 @@ class AngleShape:
         local = np.concatenate([-rows.sum(axis=-2, keepdims=True), rows], axis=-2)
         return log_r, ok, local
 
-    def _log_sines(self, points: np.ndarray, gradient: bool = False):
-        """log sin(theta) per corner (M, n), the admissible mask (M,) and, with
-        ``gradient``, the local derivatives of the log measures (module docstring)."""
-        corners = points[self.cells]  # (M, k+1, d)
+    def _log_sines(self, points: np.ndarray, rows: np.ndarray | slice = slice(None),
+                   gradient: bool = False):
+        """log sin(theta) per corner (m, n) of the cells ``self.cells[rows]`` (m of them),
+        the admissible mask (m,) and, with ``gradient``, the local derivatives of the log
+        measures of the cell, its facets and its sigmas (class docstring)."""
+        cells = self.cells[rows]
+        corners = points[cells]  # (m, k+1, d)
         log_c, ok, grad_c = self._log_root_gram(corners, gradient)
         if self.volume:
-            ok = ok & (self.sign0 * signed_cell_volumes(points, self.cells) > 0)
+            ok = ok & (self.sign0[rows] * signed_cell_volumes(points, cells) > 0)
         log_f, ok_f, grad_f = self._log_root_gram(corners[:, self.facet_vertices], gradient)
         ok = ok & ok_f.all(axis=1)
         log_sin = log_c[:, None] - log_f[:, self.pairs[:, 0]] - log_f[:, self.pairs[:, 1]]
@@ -345,19 +348,26 @@ class AngleShape:
 
         Raises ValueError at an inverted or degenerate iterate (J = inf there).
         """
-        log_sin, ok, (grad_c, grad_f, grad_s) = self._log_sines(points, gradient=True)
+        log_sin, ok, _ = self._log_sines(points)
         if not ok.all():
             raise ValueError(f"angle term gradient at an iterate with {int((~ok).sum())}"
                              " inverted or degenerate cells")
         x = self._excess(log_sin)
         q, n = self.exponent, len(self.pairs)
         value = float(self.weights @ (x**q).mean(axis=1))
-        # c = dJ / d log sin(theta), (M, n); zero where the corner is above threshold.
-        c = -(self.weights[:, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)
-        local = c.sum(axis=1)[:, None, None] * grad_c  # (M, k+1, d)
+        # Only cells with a corner below the threshold have a gradient: usually a few.
+        active = np.flatnonzero((x > 0).any(axis=1))
+        gradient = np.zeros_like(points, dtype=float)
+        if not len(active):
+            return value, gradient
+        _, _, (grad_c, grad_f, grad_s) = self._log_sines(points, active, gradient=True)
+        x = x[active]
+        # c = dJ / d log sin(theta), (m, n); zero where the corner is above threshold.
+        c = -(self.weights[active, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)
+        local = c.sum(axis=1)[:, None, None] * grad_c  # (m, k+1, d)
         # F_m enters with -1 in every corner whose pair contains m: c_F = c P, P (n, k+1)
         c_facet = c @ self.pair_incidence  # (M, k+1)
         add_local(local, self.facet_vertices, -c_facet[:, :, None, None] * grad_f)
         if grad_s is not None:
             add_local(local, self.sigma_vertices, c[:, :, None, None] * grad_s)
-        return value, scatter_to_nodes(self.cells, local, len(points))
+        return value, scatter_to_nodes(self.cells[active], local, len(points))
