@@ -25,6 +25,13 @@ around node i, all in its patch), the tangential projection of a nodal vector fi
 
 and :meth:`BoundarySlider.project` maps each sliding node to its closest point on the
 INPUT facets of its own patch, so a node never crosses a feature edge or corner.
+
+*Flat* patches (all facets in one line or plane to 1e-12 of the patch size: the sides
+of a polygon, the faces of a box) are projected onto that plane, ``x - ((x - p).n) n``,
+one vectorised step for all of them. That is the closest point on the patch for every
+point whose projection falls inside it; a node cannot slide past the patch's border
+in an accepted step, because the border's nodes are fixed and a boundary facet
+through a border node would reverse, inverting its cell.
 """
 
 from __future__ import annotations
@@ -139,6 +146,35 @@ class BoundarySlider:
         self.sliding_nodes = np.flatnonzero(self.sliding_mask)
         self.node_patch = np.where(self.sliding_mask, lo, -1)
         self._projectors: dict[int, SurfaceProjector] = {}
+        self._flat_planes(normals)
+
+    def _flat_planes(self, normals: np.ndarray) -> None:
+        """Find the flat patches; per sliding node of one, its plane's point and unit
+        normal (``plane_point``, ``plane_normal``, (N, d), NaN elsewhere)."""
+        n, d = self.points0.shape
+        counts = np.bincount(self.patch, minlength=self.n_patches)
+        summed = np.stack([np.bincount(self.patch, weights=normals[:, c],
+                                       minlength=self.n_patches) for c in range(d)], axis=1)
+        unit = summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None]
+        corners = self.points0[self.facets]  # (F, d, d)
+        origin = corners[:, 0]  # a point of each facet
+        anchor = np.full((self.n_patches, d), np.nan)
+        anchor[self.patch[::-1]] = origin[::-1]  # the first facet's point of each patch
+        extent = np.linalg.norm(corners.max(axis=(0, 1)) - corners.min(axis=(0, 1)))
+        height = np.abs(np.einsum("fkd,fd->fk", corners - anchor[self.patch][:, None],
+                                  unit[self.patch])).max(axis=1)
+        turn = np.linalg.norm(normals - unit[self.patch], axis=1)
+        bad = np.zeros(self.n_patches, dtype=bool)
+        np.logical_or.at(bad, self.patch, (height > 1e-12 * extent) | (turn > 1e-12))
+        self.flat_patch = ~bad & (counts > 0)
+        flat_nodes = self.sliding_mask.copy()
+        flat_nodes[self.sliding_mask] = self.flat_patch[self.node_patch[self.sliding_mask]]
+        self.flat_nodes = np.flatnonzero(flat_nodes)
+        self.plane_point = np.full((n, d), np.nan)
+        self.plane_normal = np.full((n, d), np.nan)
+        patch_of = self.node_patch[self.flat_nodes]
+        self.plane_point[self.flat_nodes] = anchor[patch_of]
+        self.plane_normal[self.flat_nodes] = unit[patch_of]
 
     def normals(self, points: np.ndarray) -> np.ndarray:
         """Unit outward nodal normals (N, d) of the boundary at ``points``; 0 off it."""
@@ -185,24 +221,35 @@ class BoundarySlider:
     def project(self, points: np.ndarray) -> np.ndarray:
         """A copy of ``points`` (N, d) with sliding nodes on the input boundary.
 
-        Each sliding node goes to its closest point on the input facets of its own patch;
-        fixed nodes are reset to the input; interior nodes are unchanged.
+        Each sliding node goes to its closest point on the input facets of its own patch
+        (onto its plane for a flat patch, module docstring); fixed nodes are reset to the
+        input; interior nodes are unchanged.
         """
         out = np.array(points, dtype=float, copy=True)
+        f = self.flat_nodes
+        normal = self.plane_normal[f]
+        out[f] -= np.einsum("nd,nd->n", out[f] - self.plane_point[f], normal)[:, None] * normal
         s = self.sliding_nodes
         patches = self.node_patch[s]
-        for patch in np.unique(patches):
+        for patch in np.flatnonzero(~self.flat_patch):
             nodes = s[patches == patch]
-            out[nodes] = self.projector(int(patch)).project(out[nodes])[0]
+            if len(nodes):
+                out[nodes] = self.projector(int(patch)).project(out[nodes])[0]
         out[self.fixed_nodes] = self.points0[self.fixed_nodes]
         return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Distance (S,) of each sliding node from the input facets of its patch."""
+        """Distance (S,) of each sliding node from the input facets of its patch (from
+        its plane for a flat patch: the same for nodes over the patch)."""
         s = self.sliding_nodes
         out = np.zeros(len(s))
         patches = self.node_patch[s]
-        for patch in np.unique(patches):
+        flat = self.flat_patch[patches]
+        f = s[flat]
+        out[flat] = np.abs(np.einsum("nd,nd->n", points[f] - self.plane_point[f],
+                                     self.plane_normal[f]))
+        for patch in np.flatnonzero(~self.flat_patch):
             pick = patches == patch
-            out[pick] = self.projector(int(patch)).project(points[s[pick]])[1]
+            if pick.any():
+                out[pick] = self.projector(int(patch)).project(points[s[pick]])[1]
         return out
