@@ -246,3 +246,30 @@ def test_constrained_metric_system_gives_a_tangential_descent_direction():
     assert np.abs(nodal[s.sliding_nodes]).max() > 0  # the boundary does move
     np.testing.assert_allclose(s.tangential(nodal, points), nodal, rtol=0,
                                atol=1e-12 * np.abs(u).max())
+
+
+@pytest.mark.parametrize("name", ["distorted_square.msh", "lshape.msh", "cube.msh"])
+def test_flat_patches_project_onto_their_plane_like_the_closest_point_search(name):
+    """Polygon sides and box faces are flat: the plane projection equals the closest
+    point on the patch's facets for nodes moved a little along and across the patch."""
+    points, cells = mesh(name)
+    s = slider(name)
+    assert s.flat_patch.all() and np.array_equal(s.flat_nodes, s.sliding_nodes)
+    moved = points + random_field(points, 11, 0.2 * h_min(points, cells))
+    projected = s.project(moved)
+    nodes = s.sliding_nodes
+    patches = s.node_patch[nodes]
+    for patch in np.unique(patches):
+        pick = nodes[patches == patch]
+        closest, _ = s.projector(int(patch)).project(moved[pick])
+        np.testing.assert_allclose(projected[pick], closest, rtol=0, atol=1e-12)
+    assert s.distance(projected).max() <= 1e-12
+    np.testing.assert_array_equal(projected[s.fixed_nodes], points[s.fixed_nodes])
+
+
+def test_a_curved_patch_is_not_flat():
+    points, cells = mesh("lshape.msh")
+    bent = points.copy()
+    bent[:, 1] += 0.05 * np.sin(3.0 * points[:, 0])  # every side but the vertical ones bends
+    s = BoundarySlider(bent, cells)
+    assert not s.flat_patch.all() and s.flat_patch.any()
