@@ -15,6 +15,7 @@ from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
 from .descent import OptimizeResult, Options, TrackingProblem, run
 from .errors import ConvergenceError, InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
+from .options import DEFAULT_BOUNDARY
 
 
 @dataclass
@@ -86,7 +87,7 @@ def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None 
             surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
             mu_min: float = 5.0, component: str = "tangential",
             projection: str | None = None, geometry: str | os.PathLike | None = None,
-            boundary: str = "fixed", feature_angle: float = 30.0) -> Prepared:
+            boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0) -> Prepared:
     """Select the tracked cells of ``mesh`` and build the tracking problem.
 
     ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
@@ -134,7 +135,7 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
              target_field: str | None = None, surface: str | None = None,
              component: str = "tangential", projection: str | None = None,
              geometry: str | os.PathLike | None = None, mu_max: float = 30.0,
-             mu_min: float = 5.0, boundary: str = "fixed", feature_angle: float = 30.0,
+             mu_min: float = 5.0, boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
              callback=None, **options) -> OptimizeResult:
     """Optimize a mesh's node positions for the target density.
 
@@ -149,8 +150,9 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     projection : ``mesh``, ``cad`` or ``none``: where tracked nodes are put back.
     geometry : CAD file for ``projection="cad"``.
     mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
-    boundary : ``fixed`` (default) or ``slide`` (volume meshes: boundary nodes move
-        along the boundary; corners and feature edges beyond ``feature_angle`` stay).
+    boundary : ``slide`` (default; volume meshes: boundary nodes move along the boundary,
+        corners and feature edges beyond ``feature_angle`` stay) or ``fixed`` (every
+        boundary node stays, the paper's method).
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **options : fields of :class:`~preshape_cli.descent.Options`.
     """

@@ -34,6 +34,7 @@ from .errors import (
     OutputError,
     PreshapeError,
 )
+from .options import DEFAULT_BOUNDARY
 from .solvers import SOLVER_CHOICES
 
 DEFAULTS = None  # filled lazily from optimize.Options to keep one source of truth
@@ -251,15 +252,22 @@ D = _options_defaults()
                    " iteration, as in the paper; 0: the input mesh's metric, factorised once).")
 @click.option("--shape-weight", type=click.FloatRange(min=0.0), default=D.shape_weight,
               show_default=True,
-              help="Weight beta of a mean-ratio cell-shape term added to J (0: the paper's J).")
+              help="Weight beta of the angle term added to J: it pushes up angles below"
+                   " --min-angle (0: the paper's J, density only).")
+@click.option("--min-angle", type=click.FloatRange(min=0.0, max=90.0, min_open=True,
+                                                    max_open=True),
+              metavar="DEGREES",
+              help="Threshold of the angle term: corner angles of triangles, dihedral angles"
+                   " of tetrahedra [default: 30 for triangles; tetrahedra: no angle term"
+                   " unless given].")
 @click.option("--holdall-shape-weight", type=click.FloatRange(min=0.0),
               default=D.holdall_shape_weight, show_default=True,
               help="Surfaces in a hold-all: weight of a mean-ratio shape term on the hold-all"
                    " cells, which keeps them from collapsing next to the surface.")
-@click.option("--boundary", type=click.Choice(["fixed", "slide"]), default="fixed",
+@click.option("--boundary", type=click.Choice(["fixed", "slide"]), default=DEFAULT_BOUNDARY,
               show_default=True,
-              help="Volume meshes: keep boundary nodes fixed, or let them slide along the"
-                   " boundary (corners and feature edges stay fixed).")
+              help="Volume meshes: let boundary nodes slide along the boundary (corners and"
+                   " feature edges stay fixed), or keep them all fixed (the paper).")
 @click.option("--feature-angle", type=click.FloatRange(min=0.0, max=180.0), default=30.0,
               show_default=True,
               help="With --boundary slide: boundary turning by more than this (degrees) is a"
@@ -290,12 +298,13 @@ D = _options_defaults()
 def optimize(paths, target, target_field, surface, component, projection, geometry,
              mu_max, mu_min, alpha_le, alpha_l2, mu, step, step_rule,
              method, gtol, ftol, max_iter, solver, metric_update, shape_weight,
-             holdall_shape_weight, boundary,
+             min_angle, holdall_shape_weight, boundary,
              feature_angle, log_path, series_dir, every, out_dir,
              suffix, jobs, as_json, quiet, verbose, in_place, debug):
     """Relocate the nodes of IN to the target density and write OUT.
 
-    Same cells, same order, same connectivity; boundary nodes stay where they are.
+    Same cells, same order, same connectivity; boundary nodes stay on the boundary
+    (with --boundary fixed: where they are).
     OUT gets point data g, target, density, displacement and cell data
     density_ratio (1 is perfect) and radius_ratio.
 
@@ -310,7 +319,8 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
                         ("--alpha-l2", alpha_l2), ("--mu", mu), ("--step", step),
                         ("--gtol", gtol), ("--ftol", ftol), ("--shape-weight", shape_weight),
                         ("--holdall-shape-weight", holdall_shape_weight),
-                        ("--feature-angle", feature_angle)):
+                        ("--feature-angle", feature_angle),
+                        *((("--min-angle", min_angle),) if min_angle is not None else ())):
         if not math.isfinite(value):  # click's FloatRange lets nan and inf through
             raise click.BadParameter(f"{value} is not a finite number.", param_hint=f"'{name}'")
     if quiet and verbose:
@@ -325,7 +335,8 @@ def optimize(paths, target, target_field, surface, component, projection, geomet
         options=dict(alpha_le=alpha_le, alpha_l2=alpha_l2, mu=mu, step=step,
                      step_rule=step_rule, method=method, gtol=gtol, ftol=ftol,
                      max_iter=max_iter, solver=solver, metric_update=metric_update,
-                     shape_weight=shape_weight, holdall_shape_weight=holdall_shape_weight),
+                     shape_weight=shape_weight, min_angle=min_angle,
+                     holdall_shape_weight=holdall_shape_weight),
         in_place=in_place, every=every or 1, verbose=verbose)
     if out_dir is None:
         if suffix is not None or jobs is not None:

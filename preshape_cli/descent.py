@@ -36,7 +36,7 @@ from .geometry import (
 )
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
-from .options import FTOL_WINDOW, Options
+from .options import DEFAULT_BOUNDARY, FTOL_WINDOW, Options
 from .shape import AngleShape, MeanRatioShape
 from .solvers import choose_solver, rigid_motions
 from .surface import (
@@ -148,7 +148,7 @@ class TrackingProblem:
 
     @classmethod
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0,
-               boundary: str = "fixed", feature_angle: float = 30.0):
+               boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
@@ -372,10 +372,9 @@ def run(
     n, d = points.shape
     terms = [(1.0, problem.density)]
     angle_term = None
-    k = problem.tracked_cells.shape[1] - 1
-    if options.shape_weight > 0 and k >= 2:  # segments (curves) have no angles
-        angle_term = AngleShape(problem.points0, problem.tracked_cells,
-                                options.angle_threshold(k))
+    threshold = options.angle_threshold(problem.tracked_cells.shape[1] - 1)
+    if threshold is not None:
+        angle_term = AngleShape(problem.points0, problem.tracked_cells, threshold)
         terms.append((options.shape_weight, angle_term))
     if problem.metric_cells is not problem.tracked_cells and options.holdall_shape_weight > 0:
         # The hold-all only carries the surface's motion, but its cells next to the

@@ -143,9 +143,17 @@ def check_output(path: Path) -> None:
             data = np.asarray(data).reshape(len(block.data), -1)
             if block.type == "triangle":
                 assert np.isfinite(data).all() and (data > 0).all(), name
-    # boundary nodes stay where they are
+    # boundary nodes slide along the square's sides (default --boundary slide): each
+    # stays on its side, and the corners stay where they are
     boundary = np.unique(np.concatenate([b.data for b in given.cells if b.type == "line"]))
-    assert np.array_equal(out.points[boundary], given.points[boundary])
+    before, after = given.points[boundary, :2], out.points[boundary, :2]
+    on_side = np.isin(before, (0.0, 1.0))
+    assert on_side.any(axis=1).all()
+    np.testing.assert_array_equal(after[on_side], before[on_side])
+    corners = on_side.all(axis=1)
+    assert corners.sum() == 4
+    np.testing.assert_array_equal(after[corners], before[corners])
+    assert np.abs(after - before).max() > 1e-4  # the sides' nodes did slide
 
 
 def test_vtu_output(converged):

@@ -1,4 +1,6 @@
-"""The descent on the paper's examples, through the Python API with default options."""
+"""The descent on the paper's examples, through the Python API: with default options
+(boundary nodes slide, angle term on) and with the paper's method (fixed boundary,
+density term only)."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import pytest
 
 from preshape_cli.api import optimize
 from preshape_cli.descent import StopReason
+from preshape_cli.geometry import boundary_point_mask, triangle_angles
 from preshape_cli.mesh_io import read_mesh, select_cells
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
@@ -16,8 +19,17 @@ SQUARE = SAMPLES / "distorted_square.msh"
 CUBE = SAMPLES / "cube.msh"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
-# The paper: plain descent along -U, each line search from c, metric on the current mesh.
-PAPER = dict(method="gradient", step_rule="paper", metric_update=1, gtol=0, ftol=0)
+# The paper's method: boundary nodes fixed, the density term alone (and ftol 2e-3, the
+# stopping rule before the angle term: with a tighter one the fixed-boundary graded run
+# goes on to the iteration cap, its smallest angle falling from 7.8 to 4.8 degrees).
+PAPER_METHOD = dict(boundary="fixed", shape_weight=0.0, ftol=2e-3)
+# The paper's descent: plain descent along -U, each line search from c, metric on the
+# current mesh.
+PAPER = dict(PAPER_METHOD, method="gradient", step_rule="paper", metric_update=1, gtol=0,
+             ftol=0)
+#: Issue 8 with default options: density ratio p1..p99 bounds per target, and the angles.
+DENSITY_BOUNDS = {"uniform": (0.93, 1.07), "graded": (0.90, 1.15)}
+MIN_ANGLE, P1_ANGLE = 20.0, 28.0
 
 #: J of the paper method (gradient, step rule paper, c = 0.01) on the distorted square with
 #: the uniform target, after 1, 5 and 20 iterations (computed once with this code).
@@ -33,6 +45,16 @@ def uniform():
 @pytest.fixture(scope="module")
 def graded():
     return optimize(SQUARE, target=GRADED)
+
+
+@pytest.fixture(scope="module")
+def uniform_fixed():
+    return optimize(SQUARE, **PAPER_METHOD)
+
+
+@pytest.fixture(scope="module")
+def graded_fixed():
+    return optimize(SQUARE, target=GRADED, **PAPER_METHOD)
 
 
 @pytest.fixture(scope="module")
@@ -56,18 +78,70 @@ def percentiles(result) -> tuple[float, float]:
     return float(low), float(high)
 
 
-def test_uniform_target_reaches_paper_density(uniform):
-    assert uniform.converged, uniform.stop_reason
-    assert uniform.J0 / uniform.J >= 25
-    low, high = percentiles(uniform)
-    assert 0.93 <= low and high <= 1.07, (low, high)
+@pytest.mark.parametrize("name", ["uniform", "uniform_fixed"])
+def test_uniform_target_reaches_paper_density(name, request):
+    result = request.getfixturevalue(name)
+    assert result.converged, result.stop_reason
+    assert result.J0 / result.J >= 25
+    low, high = percentiles(result)
+    assert DENSITY_BOUNDS["uniform"][0] <= low and high <= DENSITY_BOUNDS["uniform"][1]
 
 
-def test_graded_target_reaches_paper_density(graded):
-    assert graded.converged, graded.stop_reason
-    assert graded.J0 / graded.J >= 20
-    low, high = percentiles(graded)
-    assert 0.90 <= low and high <= 1.15, (low, high)
+@pytest.mark.parametrize("name", ["graded", "graded_fixed"])
+def test_graded_target_reaches_paper_density(name, request):
+    result = request.getfixturevalue(name)
+    assert result.converged, result.stop_reason
+    assert result.J0 / result.J >= 20
+    low, high = percentiles(result)
+    assert DENSITY_BOUNDS["graded"][0] <= low and high <= DENSITY_BOUNDS["graded"][1]
+
+
+def smallest_angles(result) -> np.ndarray:
+    """Smallest angle (degrees) of each tracked triangle, (M,)."""
+    return triangle_angles(result.points, result.problem.tracked_cells).min(axis=1)
+
+
+@pytest.mark.parametrize("name", ["uniform", "graded"])
+def test_defaults_give_the_density_and_good_angles(name, request):
+    """Issue 8: with default options the density ratio keeps the paper's bounds while the
+    smallest angle is >= 20 degrees and the 1st percentile of the angles >= 28."""
+    result = request.getfixturevalue(name)
+    low, high = percentiles(result)
+    bounds = DENSITY_BOUNDS[name]
+    assert bounds[0] <= low and high <= bounds[1], (low, high)
+    angles = smallest_angles(result)
+    assert angles.min() >= MIN_ANGLE, angles.min()
+    assert np.percentile(angles, 1) >= P1_ANGLE, np.percentile(angles, 1)
+
+
+@pytest.mark.parametrize("name", ["uniform", "graded"])
+def test_defaults_do_better_than_the_paper_method_on_angles(name, request):
+    default, paper = request.getfixturevalue(name), request.getfixturevalue(f"{name}_fixed")
+    assert smallest_angles(default).min() >= smallest_angles(paper).min() + 5
+    assert np.percentile(smallest_angles(default), 1) >= np.percentile(
+        smallest_angles(paper), 1) + 5
+
+
+@pytest.mark.parametrize("name", ["uniform", "graded"])
+def test_sliding_boundary_stays_on_the_square(name, request):
+    """Default --boundary slide: boundary nodes stay on the input boundary within 1e-12,
+    the four corners do not move, no cell inverts in any iterate, and the sides' nodes
+    do slide."""
+    result = request.getfixturevalue(name)
+    problem = result.problem
+    points0, points = problem.points0, result.points
+    slider = problem.slider
+    assert slider is not None
+    sliding = slider.sliding_nodes
+    assert len(sliding) > 100
+    assert slider.distance(points).max() <= 1e-12
+    side = np.minimum(np.abs(points[sliding]), np.abs(1.0 - points[sliding])).min(axis=1)
+    assert side.max() <= 1e-12
+    corners = np.flatnonzero(np.isin(points0, (0.0, 1.0)).all(axis=1))
+    assert len(corners) == 4 and set(corners) == set(slider.fixed_nodes)
+    np.testing.assert_array_equal(points[corners], points0[corners])
+    assert all(r.inverted_cells == 0 for r in result.history)
+    assert np.abs(points[sliding] - points0[sliding]).max() > 1e-3
 
 
 def test_cube_graded_target(cube):
@@ -77,7 +151,7 @@ def test_cube_graded_target(cube):
     assert all(r.inverted_cells == 0 for r in cube.history)
 
 
-@pytest.mark.parametrize("name", ["uniform", "graded", "cube", "paper20"])
+@pytest.mark.parametrize("name", ["uniform", "graded", "uniform_fixed", "cube", "paper20"])
 def test_invariants(name, request):
     result = request.getfixturevalue(name)
     path = CUBE if name == "cube" else SQUARE
@@ -87,6 +161,10 @@ def test_invariants(name, request):
     assert all(r.inverted_cells == 0 for r in result.history)
     assert problem.fixed.any()
     assert np.array_equal(result.points[problem.fixed], points0[problem.fixed])
+    if name in ("uniform_fixed", "paper20"):  # the paper's method: the boundary stays put
+        boundary = boundary_point_mask(len(points0), cells0)
+        assert problem.fixed[boundary].all() and problem.slider is None
+        assert np.array_equal(result.points[boundary], points0[boundary])
     assert np.array_equal(problem.tracked_cells, cells0)
     assert np.array_equal(problem.points0, points0)
     assert result.points.shape == points0.shape

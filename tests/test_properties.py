@@ -2,8 +2,11 @@
 
 Random structured triangle grids (random diagonals, jittered interior nodes, random
 aspect ratio) and Kuhn-split cube grids, random smooth positive targets and random
-options. Every iterate stays valid, J never increases, the boundary and the cells are
-untouched. ``HYPOTHESIS_PROFILE=fuzz`` raises the example counts (``make fuzz``).
+options (the angle term is on for triangles by default). Every iterate stays valid, J
+never increases, the cells are untouched, and the boundary nodes stay where they are
+(``--boundary fixed``) or on the box's faces with its corners and edges in place
+(``slide``, the default). ``HYPOTHESIS_PROFILE=fuzz`` raises the example counts
+(``make fuzz``).
 """
 
 from __future__ import annotations
@@ -173,15 +176,33 @@ def options(draw):
 # --------------------------------------------------------------------------- properties
 
 
+def check_boundary(before: np.ndarray, after: np.ndarray, on_box: np.ndarray,
+                   boundary: str) -> None:
+    """Box nodes (grid nodes on the faces of the box) stay put with ``fixed``; with
+    ``slide`` each stays on its faces (within 1e-12) and nodes on two or more faces
+    (corners, and the edges of a cube) stay put."""
+    if boundary == "fixed":
+        assert np.array_equal(after[on_box], before[on_box]), "a boundary node moved"
+        return
+    lo, hi = before[on_box].min(axis=0), before[on_box].max(axis=0)
+    face = (before == lo) | (before == hi)  # (N, d): which face coordinates a node has
+    assert face[on_box].any(axis=1).all() and not face[~on_box].any()
+    assert np.abs(after[face] - before[face]).max(initial=0.0) <= 1e-12, "left its face"
+    ridge = face.sum(axis=1) >= 2
+    assert np.array_equal(after[ridge], before[ridge]), "a corner or an edge node moved"
+
+
 def check_run(mesh: tuple[np.ndarray, np.ndarray, np.ndarray], expression: str,
-              opts: Options) -> None:
+              opts: Options, boundary: str) -> None:
     """The invariants of one run on a generated (points, cells, on_box) grid."""
     points, cells, on_box = mesh
     assume(valid(points, cells))
     points_in, cells_in = points.copy(), cells.copy()
     volumes_in = signed_cell_volumes(points, cells)
-    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expression))
-    assert problem.fixed[on_box].all(), "a node on the outer boundary is not fixed"
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expression),
+                                     boundary=boundary)
+    if boundary == "fixed":
+        assert problem.fixed[on_box].all(), "a node on the outer boundary is not fixed"
     with time_limited(WALL_LIMIT, f"run on {len(cells)} cells, {expression!r}, {opts}"):
         result = run(problem, opts)
     history = result.history
@@ -200,22 +221,26 @@ def check_run(mesh: tuple[np.ndarray, np.ndarray, np.ndarray], expression: str,
     assert ratio.min() > opts.volume_floor, f"a cell shrank to {ratio.min():.3g} of its volume"
 
     assert np.array_equal(result.points[problem.fixed], points_in[problem.fixed])
+    check_boundary(points_in, result.points, on_box, boundary)
     assert np.array_equal(cells, cells_in) and np.array_equal(problem.tracked_cells, cells_in)
     assert np.array_equal(points, points_in) and np.array_equal(problem.points0, points_in)
     assert result.points.shape == points_in.shape and np.isfinite(result.points).all()
     assert np.isfinite(result.cell_fields()["density_ratio"]).all()
 
 
-@PROPERTY
-@given(mesh=square_grids(), expression=targets(2), opts=options())
-def test_triangle_grids_never_invert(mesh, expression, opts):
-    check_run(mesh, expression, opts)
+BOUNDARIES = st.sampled_from(["slide", "fixed"])
 
 
 @PROPERTY
-@given(mesh=cube_grids(), expression=targets(3), opts=options())
-def test_tetrahedral_grids_never_invert(mesh, expression, opts):
-    check_run(mesh, expression, opts)
+@given(mesh=square_grids(), expression=targets(2), opts=options(), boundary=BOUNDARIES)
+def test_triangle_grids_never_invert(mesh, expression, opts, boundary):
+    check_run(mesh, expression, opts, boundary)
+
+
+@PROPERTY
+@given(mesh=cube_grids(), expression=targets(3), opts=options(), boundary=BOUNDARIES)
+def test_tetrahedral_grids_never_invert(mesh, expression, opts, boundary):
+    check_run(mesh, expression, opts, boundary)
 
 
 def test_generators_make_what_they_claim():
@@ -240,9 +265,10 @@ def cli_folder(tmp_path_factory):
 @CLI
 @given(mesh=st.one_of(square_grids(), cube_grids()), data=st.data(),
        method=st.sampled_from(["lbfgs", "gradient"]),
-       step_rule=st.sampled_from(["adaptive", "paper"]), max_iter=st.integers(1, 6))
+       step_rule=st.sampled_from(["adaptive", "paper"]), max_iter=st.integers(1, 6),
+       boundary=BOUNDARIES)
 def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, step_rule,
-                                                 max_iter):
+                                                 max_iter, boundary):
     points, cells, on_box = mesh
     assume(valid(points, cells))
     dim = points.shape[1]
@@ -252,7 +278,7 @@ def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, 
     out.unlink(missing_ok=True)
     meshio.write(path, meshio.Mesh(points, [(kind, cells)]))
     args = ["optimize", str(path), str(out), "--target", expression, "--max-iter", str(max_iter),
-            "--method", method, "--step-rule", step_rule, "-q"]
+            "--method", method, "--step-rule", step_rule, "--boundary", boundary, "-q"]
     with time_limited(WALL_LIMIT, " ".join(args)):
         result = CliRunner().invoke(main, args)
     assert "Traceback" not in result.output
@@ -262,7 +288,7 @@ def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, 
     blocks = [c for c in written.cells if c.type == kind]
     assert len(blocks) == 1 and np.array_equal(blocks[0].data, cells)
     new_points = written.points[:, :dim]
-    assert np.array_equal(new_points[on_box], points[on_box])
+    check_boundary(points, new_points, on_box, boundary)
     before = signed_cell_volumes(points, cells)
     after = signed_cell_volumes(new_points, cells)
     assert (np.sign(after) == np.sign(before)).all() and (np.abs(after) > 0).all()
