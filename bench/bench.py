@@ -276,33 +276,59 @@ def growth_exponent(results: list[dict]) -> float | None:
     return float(np.polyfit(cells, seconds, 1)[0])
 
 
-FRONT_BETAS = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1)
+#: Weights beta of the angle term swept with sliding boundary nodes (threshold default
+#: 30 degrees), and thresholds swept at the default beta.
+FRONT_BETAS = (0.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
+FRONT_MIN_ANGLES = (25.0, 32.0, 35.0)
+#: Issue 8's bounds: density ratio p1..p99 per target, smallest angle, angle p1.
+FRONT_BOUNDS = {"uniform": (0.93, 1.07), "graded": (0.90, 1.15)}
+FRONT_ANGLE_BOUNDS = (20.0, 28.0)
 
 
 def shape_front() -> list[dict]:
-    """Density against shape on the paper's two 2D examples: the shape weight beta
-    swept with sliding boundary nodes, and the paper's fixed boundary at beta = 0."""
+    """Density against shape on the paper's two 2D examples (distorted_square.msh,
+    defaults otherwise): the paper's method (fixed boundary, beta = 0) and the fixed
+    boundary with the default angle term, then sliding
+    boundary nodes with the angle weight beta swept (``FRONT_BETAS``) at the default
+    threshold, and the threshold swept (``FRONT_MIN_ANGLES``) at the default beta.
+
+    Per run: density ratio p1/p99 over the cells, the smallest angle of all cells, the
+    1st percentile of each cell's smallest angle, iterations, stop reason, wall seconds
+    of ``api.optimize``, and ``ok``: issue 8's bounds all hold.
+    """
     import numpy as np
 
     from preshape_cli.api import optimize
     from preshape_cli.geometry import triangle_angles
+    from preshape_cli.options import DEFAULT_MIN_ANGLE, Options
 
+    beta0, angle0 = Options().shape_weight, DEFAULT_MIN_ANGLE[2]
+    settings = [("fixed", 0.0, angle0), ("fixed", beta0, angle0)]
+    settings += [("slide", beta, angle0) for beta in FRONT_BETAS]
+    settings += [("slide", beta0, angle) for angle in FRONT_MIN_ANGLES]
     rows = []
     for name, target in (("uniform", "1"), ("graded", GRADED)):
-        for boundary, betas in (("fixed", (0.0,)), ("slide", FRONT_BETAS)):
-            for beta in betas:
-                r = optimize(SAMPLES / "distorted_square.msh", target=target,
-                             boundary=boundary, shape_weight=beta)
-                ratio = r.cell_fields()["density_ratio"]
-                angles = triangle_angles(r.points, r.problem.tracked_cells).min(axis=1)
-                rows.append({
-                    "target": name, "boundary": boundary, "beta": beta,
-                    "iterations": r.iterations,
-                    "ratio_p01": float(np.percentile(ratio, 1)),
-                    "ratio_p99": float(np.percentile(ratio, 99)),
-                    "min_angle": float(angles.min()),
-                    "angle_p01": float(np.percentile(angles, 1)),
-                })
+        for boundary, beta, angle in settings:
+            start = time.perf_counter()
+            r = optimize(SAMPLES / "distorted_square.msh", target=target,
+                         boundary=boundary, shape_weight=beta, min_angle=angle)
+            seconds = time.perf_counter() - start
+            ratio = r.cell_fields()["density_ratio"]
+            angles = triangle_angles(r.points, r.problem.tracked_cells).min(axis=1)
+            row = {
+                "target": name, "boundary": boundary, "beta": beta, "min_angle_threshold": angle,
+                "iterations": r.iterations, "stop_reason": r.stop_reason,
+                "seconds": seconds,
+                "ratio_p01": float(np.percentile(ratio, 1)),
+                "ratio_p99": float(np.percentile(ratio, 99)),
+                "min_angle": float(angles.min()),
+                "angle_p01": float(np.percentile(angles, 1)),
+            }
+            low, high = FRONT_BOUNDS[name]
+            row["ok"] = bool(low <= row["ratio_p01"] and row["ratio_p99"] <= high
+                             and row["min_angle"] >= FRONT_ANGLE_BOUNDS[0]
+                             and row["angle_p01"] >= FRONT_ANGLE_BOUNDS[1])
+            rows.append(row)
     return rows
 
 
