@@ -1,5 +1,6 @@
 """docs/paper/: the committed reproduction report agrees with results.json, with the
-suite's thresholds, and with a fresh run of the cheapest case (``make paper`` rebuilds)."""
+suite's thresholds, and with a fresh run of the 2D uniform case with preshape's defaults
+(``make paper`` rebuilds)."""
 
 from __future__ import annotations
 
@@ -92,19 +93,25 @@ def test_report_figures_exist_and_are_small(report, results):
 
 def test_results_meet_the_suites_thresholds(results):
     runs = results["runs"]
-    uniform, graded = runs["uniform_default"], runs["graded_default"]
-    assert uniform["stop_reason"] in ("gtol", "ftol")
-    assert uniform["J_drop"] >= 25
-    assert 0.93 <= uniform["ratio_p1"] and uniform["ratio_p99"] <= 1.07
-    assert graded["stop_reason"] in ("gtol", "ftol")
-    assert graded["J_drop"] >= 20
-    assert 0.90 <= graded["ratio_p1"] and graded["ratio_p99"] <= 1.15
-    sphere = runs["sphere_default_mesh"]
+    for kind in ("lbfgs", "defaults"):
+        uniform, graded = runs[f"uniform_{kind}"], runs[f"graded_{kind}"]
+        assert uniform["stop_reason"] in ("gtol", "ftol")
+        assert uniform["J_drop"] >= 25
+        assert 0.93 <= uniform["ratio_p1"] and uniform["ratio_p99"] <= 1.07
+        assert graded["stop_reason"] in ("gtol", "ftol")
+        assert graded["J_drop"] >= 20
+        assert 0.90 <= graded["ratio_p1"] and graded["ratio_p99"] <= 1.15
+    for run in (runs["uniform_defaults"], runs["graded_defaults"]):  # issue 8
+        assert run["min_angle_after"] >= 20 and run["angle_p1_after"] >= 28
+    assert runs["sphere_defaults_mesh"]["min_angle_after"] > runs["sphere_lbfgs_mesh"][
+        "min_angle_after"]
+    assert runs["sphere_defaults_mesh"]["shape_deviation_max"] <= 1e-10
+    sphere = runs["sphere_lbfgs_mesh"]
     assert sphere["J_drop"] >= 10
     assert sphere["shape_deviation_max"] <= 1e-10
     assert runs["sphere_paper_mesh"]["shape_deviation_max"] <= 1e-10
-    assert runs["sphere_default_none"]["shape_deviation"] > 1e-6
-    assert runs["sphere_default_full"]["shape_deviation"] > 1e-6
+    assert runs["sphere_lbfgs_none"]["shape_deviation"] > 1e-6
+    assert runs["sphere_lbfgs_full"]["shape_deviation"] > 1e-6
     assert all(run["max_inverted_cells"] == 0 for run in runs.values())
     assert all(run["J"] < run["J0"] for run in runs.values())
     assert results["decomposition"]["sum_error_relative"] <= 1e-10
@@ -115,7 +122,7 @@ def test_results_meet_the_suites_thresholds(results):
 
 
 def test_uniform_default_run_is_reproduced(results):
-    committed = results["runs"]["uniform_default"]
+    committed = results["runs"]["uniform_defaults"]
     result = optimize(ROOT / "sample_meshes" / "distorted_square.msh")
     assert result.iterations == committed["iterations"], HINT
     assert result.stop_reason == committed["stop_reason"], HINT

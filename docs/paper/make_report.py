@@ -1,7 +1,9 @@
 """Reproduce the numerical examples of Luft & Schulz, "Pre-Shape Calculus", with preshape.
 
 Run ``make paper`` (or ``.venv/bin/python docs/paper/make_report.py``). It runs every
-case with the paper's parameters and with preshape's defaults, writes
+case of the paper's problem with the paper's parameters and with preshape's L-BFGS, the
+2D cases and the sphere also with all of preshape's defaults (sliding boundary, angle
+term), writes
 ``docs/paper/results.json`` (the numbers), ``docs/paper/REPORT.md`` (the same numbers
 in tables, beside the paper's, with a verdict per claim) and a few small PNGs. It
 needs only the repository (sample_meshes/) and the installed package.
@@ -30,9 +32,10 @@ from preshape_cli import plotting
 from preshape_cli.api import derivative, optimize, output_fields
 from preshape_cli.descent import LOG_FIELDS
 from preshape_cli.examples import ALPHA, Z, example1_parts
-from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
+from preshape_cli.geometry import boundary_point_mask, cell_angles, signed_cell_volumes
 from preshape_cli.mesh_io import MeshFile, read_mesh, select_cells
 from preshape_cli.mesh_quality import quality_report
+from preshape_cli.options import DEFAULT_MIN_ANGLE, Options
 from preshape_cli.records import LogWriter
 from preshape_cli.surface import node_normals
 
@@ -46,12 +49,17 @@ GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
 CENTRE, RADIUS = np.array([0.5, 0.5, 0.5]), 0.3
 FIG_SIZE = (480, 480)
+DEFAULTS = Options()
 
+#: The paper's problem: the density term alone (no angle term), boundary nodes fixed,
+#: and the stopping rule these runs have always used (ftol 2e-3; preshape's default is
+#: tighter since the angle term, issue 8). preshape's defaults differ in all three.
+PAPER_PROBLEM = dict(shape_weight=0.0, boundary="fixed", ftol=2e-3)
 #: The paper's parameters: plain descent along -U, each line search starting at c.
-PAPER_2D = dict(method="gradient", step_rule="paper", step=0.01, max_iter=300,
-                metric_update=1)
-PAPER_SPHERE = dict(method="gradient", step_rule="paper", step=0.001, max_iter=150,
-                    metric_update=1)
+PAPER_2D = dict(PAPER_PROBLEM, method="gradient", step_rule="paper", step=0.01,
+                max_iter=300, metric_update=1)
+PAPER_SPHERE = dict(PAPER_PROBLEM, method="gradient", step_rule="paper", step=0.001,
+                    max_iter=150, metric_update=1)
 
 #: The paper's reported numbers (FEniCS, one core at 800 MHz).
 PAPER = {
@@ -62,25 +70,31 @@ PAPER = {
 
 #: Runs: key -> (mesh, optimize keyword arguments, description).
 RUNS = {
-    "uniform_default": (DISTORTED, {}, "2D uniform, preshape defaults (L-BFGS)"),
+    "uniform_lbfgs": (DISTORTED, PAPER_PROBLEM, "2D uniform, paper's problem, L-BFGS"),
     "uniform_paper": (DISTORTED, PAPER_2D, "2D uniform, paper parameters"),
-    "graded_default": (DISTORTED, dict(target=GRADED), "2D non-uniform, preshape defaults"),
+    "graded_lbfgs": (DISTORTED, dict(PAPER_PROBLEM, target=GRADED),
+                     "2D non-uniform, paper's problem, L-BFGS"),
+    "uniform_defaults": (DISTORTED, {}, "2D uniform, preshape defaults"),
+    "graded_defaults": (DISTORTED, dict(target=GRADED), "2D non-uniform, preshape defaults"),
     "graded_paper": (DISTORTED, dict(target=GRADED, **PAPER_2D),
                      "2D non-uniform, paper parameters"),
     "graded_paper_it6": (DISTORTED, dict(target=GRADED, **{**PAPER_2D, "max_iter": 6}),
                          "2D non-uniform, paper parameters, stopped after 6 iterations"),
-    "sphere_default_mesh": (SPHERE, dict(surface="sphere", target=SPHERE_TARGET,
-                                         projection="mesh"),
-                            "sphere, defaults, tangential, projection mesh"),
+    "sphere_lbfgs_mesh": (SPHERE, dict(PAPER_PROBLEM, surface="sphere",
+                                       target=SPHERE_TARGET, projection="mesh"),
+                          "sphere, paper's problem, L-BFGS, tangential, projection mesh"),
     "sphere_paper_mesh": (SPHERE, dict(surface="sphere", target=SPHERE_TARGET,
                                        projection="mesh", **PAPER_SPHERE),
                           "sphere, paper parameters, tangential, projection mesh"),
-    "sphere_default_none": (SPHERE, dict(surface="sphere", target=SPHERE_TARGET,
-                                         projection="none"),
-                            "sphere, defaults, tangential, no projection"),
-    "sphere_default_full": (SPHERE, dict(surface="sphere", target=SPHERE_TARGET,
-                                         component="full", projection="none"),
-                            "sphere, defaults, full derivative, no projection"),
+    "sphere_lbfgs_none": (SPHERE, dict(PAPER_PROBLEM, surface="sphere",
+                                       target=SPHERE_TARGET, projection="none"),
+                          "sphere, paper's problem, L-BFGS, tangential, no projection"),
+    "sphere_lbfgs_full": (SPHERE, dict(PAPER_PROBLEM, surface="sphere",
+                                       target=SPHERE_TARGET, component="full",
+                                       projection="none"),
+                          "sphere, paper's problem, L-BFGS, full derivative, no projection"),
+    "sphere_defaults_mesh": (SPHERE, dict(surface="sphere", target=SPHERE_TARGET),
+                             "sphere, preshape defaults (tangential, projection mesh)"),
 }
 
 #: Initial distortions of sample_meshes/square.msh for "stationary points are global".
@@ -152,6 +166,8 @@ def summarize(result, seconds: float) -> dict:
         "ratio_p99": float(np.percentile(after, 99)),
         "min_angle_before": angle0,
         "min_angle_after": angle1,
+        "angle_p1_after": float(np.percentile(cell_angles(result.points, cells).min(axis=1),
+                                              1)),
         "min_radius_ratio_before": rr0,
         "min_radius_ratio_after": rr1,
         "max_inverted_cells": int(max(r.inverted_cells for r in history)),
@@ -317,14 +333,14 @@ def main() -> int:
         figures[f"{key}_final"] = figure(out)
 
     progress("figures of the sphere")
-    sphere = finals["sphere_default_mesh"]
+    sphere = finals["sphere_lbfgs_mesh"]
     problem = sphere.problem
     cells = problem.tracked_cells
     before = problem.density.cell_density_ratio(problem.points0)
     plotting.plot_mesh(surface_mesh(problem.points0, cells, cell_data={"density_ratio": before}),
                        HERE / "sphere_before.png", show_edges=False, size=FIG_SIZE)
     figures["sphere_before"] = figure(HERE / "sphere_before.png")
-    for key in ("sphere_default_mesh", "sphere_default_full"):
+    for key in ("sphere_lbfgs_mesh", "sphere_lbfgs_full"):
         result = finals[key]
         out = HERE / f"{key}_after.png"
         ratio = result.cell_fields()["density_ratio"]
@@ -366,7 +382,8 @@ def main() -> int:
     progress("stationary points: several initial distortions of square.msh")
     distortions = {}
     for key, mesh, area_ratio in distorted_squares():
-        for variant, options in (("default", {}), ("tight", TIGHT)):
+        for variant, options in (("lbfgs", PAPER_PROBLEM), ("tight", {**PAPER_PROBLEM,
+                                                                    **TIGHT})):
             result, seconds = run_case(mesh, options)
             s = summarize(result, seconds)
             s["min_area_ratio_to_square"] = area_ratio
@@ -376,7 +393,7 @@ def main() -> int:
                      f"{s['ratio_p50']:.4f}/{s['ratio_p99']:.4f}")
     results["distortions"] = distortions
     spread = {}
-    for variant in ("default", "tight"):
+    for variant in ("lbfgs", "tight"):
         runs = [v for k, v in distortions.items() if k.endswith("_" + variant)]
         spread[variant] = {}
         for q in ("ratio_p1", "ratio_p50", "ratio_p99", "J"):
@@ -434,6 +451,7 @@ RUN_ROWS = [
     ("density ratio p99", "ratio_p99"),
     ("min angle before (deg)", "min_angle_before"),
     ("min angle after (deg)", "min_angle_after"),
+    ("1st percentile of the cells' smallest angle after (deg)", "angle_p1_after"),
     ("min radius ratio before", "min_radius_ratio_before"),
     ("min radius ratio after", "min_radius_ratio_after"),
     ("inverted cells (max over iterations)", "max_inverted_cells"),
@@ -470,10 +488,12 @@ def verdict(ok: bool, yes: str = "holds", no: str = "does not hold") -> str:
 
 def render(r: dict) -> str:
     runs = r["runs"]
-    u, ud = runs["uniform_paper"], runs["uniform_default"]
-    g, gd = runs["graded_paper"], runs["graded_default"]
-    sm, sp = runs["sphere_default_mesh"], runs["sphere_paper_mesh"]
-    sn, sf = runs["sphere_default_none"], runs["sphere_default_full"]
+    u, ud = runs["uniform_paper"], runs["uniform_lbfgs"]
+    g, gd = runs["graded_paper"], runs["graded_lbfgs"]
+    sm, sp = runs["sphere_lbfgs_mesh"], runs["sphere_paper_mesh"]
+    sn, sf = runs["sphere_lbfgs_none"], runs["sphere_lbfgs_full"]
+    udd, gdd = runs["uniform_defaults"], runs["graded_defaults"]
+    sd_ = runs["sphere_defaults_mesh"]
     it6 = runs["graded_paper_it6"]
     dec, ex1, spread = r["decomposition"], r["example1"], r["distortion_spread"]
     fig = r["figures"]
@@ -488,24 +508,32 @@ def render(r: dict) -> str:
     w("Generated by `make paper` (`docs/paper/make_report.py`); do not edit by hand. "
       "The numbers are also in [results.json](results.json); "
       "`tests/test_paper_report.py` checks that the tables equal it, that it meets the "
-      "suite's thresholds, and re-runs the 2D uniform case with the defaults to check "
+      "suite's thresholds, and re-runs the 2D uniform case with preshape's defaults to check "
       "that it is still reproduced.\n")
     w(f"- date: {r['date']}; commit: {r['commit']}\n"
       f"- machine: {m['cpu_count']} CPUs (os.cpu_count), {m['platform']}, "
       f"{m['processor']}, Python {m['python']}, numpy {m['numpy']}\n"
       f"- whole script: {r['total_seconds']:.0f} s\n")
-    w("Two settings for every case: **paper parameters** — `method=\"gradient\"` (descent "
+    w("Every case solves **the paper's problem** — the density term alone "
+      "(`shape_weight=0`) with the boundary nodes fixed (`boundary=\"fixed\"`) — in two "
+      "settings: **paper parameters** — `method=\"gradient\"` (descent "
       "along −U), `step_rule=\"paper\"` (each line search starts at c = 0.01 in 2D, 0.001 "
       f"on the sphere), the metric re-assembled on the current mesh every iteration "
-      "(`metric_update=1`), capped at {PAPER_2D['max_iter']} iterations in 2D and "
-      f"{PAPER_SPHERE['max_iter']} on the sphere — and **preshape defaults** (L-BFGS with "
-      "the same metric, assembled on the input mesh and factorised once, adaptive initial "
-      "step). Both use α_LE = 0.02, α_L2 = 1, μ = 1 in 2D "
+      f"(`metric_update=1`), capped at {PAPER_2D['max_iter']} iterations in 2D and "
+      f"{PAPER_SPHERE['max_iter']} on the sphere — and **L-BFGS** (preshape's default "
+      "descent: L-BFGS with the same metric, assembled on the input mesh and factorised "
+      "once, adaptive initial step). Both use α_LE = 0.02, α_L2 = 1, μ = 1 in 2D "
       "and μ_max = 30, μ_min = 5 on the sphere, as in the paper, and stop on preshape's "
       "`gtol = 1e-3` (‖U_i‖/‖U_0‖) or `ftol = 2e-3` (mean relative decrease of J over 5 "
       "iterations). The paper does not state its stopping rule, so **iteration counts are "
       "not comparable one to one**; the paper's times are FEniCS on one 800 MHz core, ours "
       "are wall-clock seconds of `api.optimize` on the machine above.\n")
+    w("Beyond the paper, **preshape defaults** (columns `*_defaults`) also let boundary "
+      "nodes slide along the boundary (`boundary=\"slide\"`) and add the angle term "
+      f"(`shape_weight={DEFAULTS.shape_weight:g}`, `min_angle={DEFAULT_MIN_ANGLE[2]:g}`: "
+      f"corner angles of the tracked triangles below {DEFAULT_MIN_ANGLE[2]:g}° are pushed "
+      f"up), and stop on `ftol = {DEFAULTS.ftol:g}`; J then includes the angle term, so "
+      "their J0 and J are not the paper's J.\n")
     w("Density ratio = achieved / target density per cell (1 is perfect); p1/p50/p99 are "
       "its percentiles over the tracked cells. Angles and radius ratios are those of "
       "`preshape_cli.mesh_quality.quality_report` on the tracked cells.\n")
@@ -515,9 +543,11 @@ def render(r: dict) -> str:
       "4262), interior moved by (0.025 sin(25.5 x), 0). Uniform target `1` and the "
       f"non-uniform `{GRADED}`.\n")
     cols = [("uniform, paper parameters", "uniform_paper"),
-            ("uniform, defaults", "uniform_default"),
+            ("uniform, L-BFGS", "uniform_lbfgs"),
+            ("uniform, preshape defaults", "uniform_defaults"),
             ("non-uniform, paper parameters", "graded_paper"),
-            ("non-uniform, defaults", "graded_default"),
+            ("non-uniform, L-BFGS", "graded_lbfgs"),
+            ("non-uniform, preshape defaults", "graded_defaults"),
             ("non-uniform, paper parameters, 6 iterations", "graded_paper_it6")]
     w("Paper: uniform 45 iterations / 37.07 s, non-uniform 46 iterations / 38.12 s.\n")
     w(table("runs", runs, cols, RUN_ROWS))
@@ -540,15 +570,16 @@ def render(r: dict) -> str:
       "paper-parameter runs with projection `none` and the full derivative are left out to "
       "keep the script under 10 minutes.\n")
     cols = [("tangential, projection mesh, paper parameters", "sphere_paper_mesh"),
-            ("tangential, projection mesh, defaults", "sphere_default_mesh"),
-            ("tangential, no projection, defaults", "sphere_default_none"),
-            ("full derivative, no projection, defaults", "sphere_default_full")]
+            ("tangential, projection mesh, L-BFGS", "sphere_lbfgs_mesh"),
+            ("tangential, no projection, L-BFGS", "sphere_lbfgs_none"),
+            ("full derivative, no projection, L-BFGS", "sphere_lbfgs_full"),
+            ("tangential, projection mesh, preshape defaults", "sphere_defaults_mesh")]
     w(table("runs", runs, cols, RUN_ROWS + SURFACE_ROWS))
-    w(f"\n| before (density ratio of g) | after, tangential + mesh projection, defaults |"
+    w(f"\n| before (density ratio of g) | after, tangential + mesh projection, L-BFGS |"
       f" after, full derivative, no projection |\n|---|---|---|\n"
       f"| ![before]({fig['sphere_before']}) | "
-      f"![after]({fig['sphere_default_mesh_after']}) | "
-      f"![full]({fig['sphere_default_full_after']}) |\n")
+      f"![after]({fig['sphere_lbfgs_mesh_after']}) | "
+      f"![full]({fig['sphere_lbfgs_full_after']}) |\n")
 
     w("\n### J and ‖U‖ per iteration (paper parameters)\n")
     w(f"| 2D uniform | 2D non-uniform | sphere |\n|---|---|---|\n"
@@ -604,9 +635,9 @@ def render(r: dict) -> str:
     w("`sample_meshes/square.msh` with its interior nodes moved by (a sin(k x), 0) or by a "
       "uniform random jitter in [−0.006, 0.006]² (seed 0); boundary fixed, no triangle "
       "inverted (min area ratio to the undistorted mesh in the table). Each is optimized "
-      "for the uniform target with the defaults and with tight tolerances "
+      "for the uniform target (the paper's problem) with L-BFGS and with tight tolerances "
       f"(gtol = {TIGHT['gtol']}, ftol = {TIGHT['ftol']}, max_iter = {TIGHT['max_iter']}).\n")
-    cols = [(k.replace("_default", " defaults").replace("_tight", " tight"), k)
+    cols = [(k.replace("_lbfgs", " L-BFGS").replace("_tight", " tight"), k)
             for k in r["distortions"]]
     drows = [("stop reason", "stop_reason"), ("iterations", "iterations"),
              ("min area ratio to square.msh", "min_area_ratio_to_square"),
@@ -614,13 +645,13 @@ def render(r: dict) -> str:
              ("density ratio p50", "ratio_p50"), ("density ratio p99", "ratio_p99"),
              ("min angle after (deg)", "min_angle_after")]
     w(table("distortions", r["distortions"], cols, drows))
-    lines = ["<!-- results: distortion_spread -->\n| quantity | defaults (`default`) | tight "
+    lines = ["<!-- results: distortion_spread -->\n| quantity | L-BFGS (`lbfgs`) | tight "
              "(`tight`) |\n|---|---|---|\n"]
     for label, key in (("spread of p1, (max − min)/mean", "ratio_p1"),
                        ("spread of p50", "ratio_p50"), ("spread of p99", "ratio_p99"),
                        ("spread of final J", "J"),
                        ("p1, p50, p99 all within 1 %", "within_1_percent")):
-        lines.append(f"| {label} `{key}` | {fmt(spread['default'][key])} | "
+        lines.append(f"| {label} `{key}` | {fmt(spread['lbfgs'][key])} | "
                      f"{fmt(spread['tight'][key])} |\n")
     w("".join(lines))
 
@@ -632,14 +663,14 @@ def render(r: dict) -> str:
         f"p1..p99 goes from {fmt(u['ratio_p1_before'])}..{fmt(u['ratio_p99_before'])} to "
         f"{fmt(u['ratio_p1'])}..{fmt(u['ratio_p99'])} (paper parameters, "
         f"{u['iterations']} iterations, {u['stop_reason']}) and "
-        f"{fmt(ud['ratio_p1'])}..{fmt(ud['ratio_p99'])} (defaults, {ud['iterations']} "
+        f"{fmt(ud['ratio_p1'])}..{fmt(ud['ratio_p99'])} (L-BFGS, {ud['iterations']} "
         f"iterations); min angle {fmt(u['min_angle_before'])}° → "
         f"{fmt(u['min_angle_after'])}°. {verdict(ok)}.")
     ok = gd["J_drop"] >= 20 and 0.90 <= gd["ratio_p1"] and gd["ratio_p99"] <= 1.15
     claims.append(
         f"**Non-uniform target: the prescribed distribution is achieved although the initial "
         f"mesh has degenerate cells on vertical lines.** J0/J = {fmt(g['J_drop'])} (paper "
-        f"parameters), {fmt(gd['J_drop'])} (defaults); ratio p1..p99 "
+        f"parameters), {fmt(gd['J_drop'])} (L-BFGS); ratio p1..p99 "
         f"{fmt(g['ratio_p1'])}..{fmt(g['ratio_p99'])} and "
         f"{fmt(gd['ratio_p1'])}..{fmt(gd['ratio_p99'])}; min radius ratio "
         f"{fmt(g['min_radius_ratio_before'])} → {fmt(g['min_radius_ratio_after'])}. "
@@ -648,16 +679,27 @@ def render(r: dict) -> str:
         "**Mesh quality** (the paper's title; it judges quality by the cell volume "
         "distribution). The volume distribution improves as above, but the worst angles do "
         f"not: min angle {fmt(u['min_angle_before'])}° → {fmt(u['min_angle_after'])}° "
-        f"(uniform, paper parameters), {fmt(ud['min_angle_after'])}° (uniform, defaults), "
+        f"(uniform, paper parameters), {fmt(ud['min_angle_after'])}° (uniform, L-BFGS), "
         f"{fmt(g['min_angle_after'])}° and {fmt(gd['min_angle_after'])}° (non-uniform). "
         "J tracks volumes only, not shapes, so this is expected and **consistent with the "
-        "paper**, which makes no claim about angles.")
+        "paper**, which makes no claim about angles. preshape's defaults add sliding "
+        "boundary nodes and the angle term: min angle / 1st percentile of the cells' "
+        f"smallest angles {fmt(udd['min_angle_after'])}° / {fmt(udd['angle_p1_after'])}° "
+        f"(uniform) and {fmt(gdd['min_angle_after'])}° / {fmt(gdd['angle_p1_after'])}° "
+        f"(non-uniform, L-BFGS on the paper's problem: {fmt(gd['min_angle_after'])}° / "
+        f"{fmt(gd['angle_p1_after'])}°) at density ratio p1..p99 "
+        f"{fmt(udd['ratio_p1'])}..{fmt(udd['ratio_p99'])} and "
+        f"{fmt(gdd['ratio_p1'])}..{fmt(gdd['ratio_p99'])}, within the bounds above; on the "
+        f"sphere {fmt(sd_['min_angle_after'])}° / {fmt(sd_['angle_p1_after'])}° against "
+        f"{fmt(sm['min_angle_after'])}° / {fmt(sm['angle_p1_after'])}° (ratio "
+        f"{fmt(sd_['ratio_p1'])}..{fmt(sd_['ratio_p99'])} against "
+        f"{fmt(sm['ratio_p1'])}..{fmt(sm['ratio_p99'])}).")
     claims.append(
         f"**Iterations and time (45 / 37.07 s, 46 / 38.12 s, 48 / 1256.78 s).** With the "
         f"paper's step rule preshape stops after {u['iterations']}, {g['iterations']} and "
         f"{sp['iterations']} iterations ({u['stop_reason']}, {g['stop_reason']}, "
         f"{sp['stop_reason']}) in {fmt(u['seconds'])} s, {fmt(g['seconds'])} s and "
-        f"{fmt(sp['seconds'])} s; with the defaults after {ud['iterations']}, "
+        f"{fmt(sp['seconds'])} s; with L-BFGS after {ud['iterations']}, "
         f"{gd['iterations']} and {sm['iterations']} iterations in {fmt(ud['seconds'])} s, "
         f"{fmt(gd['seconds'])} s and {fmt(sm['seconds'])} s. **Not comparable**: the "
         "paper's stopping rule is not given and its hardware (800 MHz, FEniCS) differs. "
@@ -698,7 +740,7 @@ def render(r: dict) -> str:
         "tangential flow; a discretisation needs the projection (preshape's default). "
         "**Not in the paper: the hold-all tetrahedra degrade** (min radius ratio "
         f"{fmt(sm['holdall_min_radius_ratio_before'])} → "
-        f"{fmt(sm['holdall_min_radius_ratio_after'])} with projection and defaults, "
+        f"{fmt(sm['holdall_min_radius_ratio_after'])} with projection and L-BFGS, "
         f"{fmt(sp['holdall_min_radius_ratio_after'])} with the paper's parameters, "
         f"{fmt(sn['holdall_min_radius_ratio_after'])} without projection); no tetrahedron "
         "inverts, but the cells next to the sphere become slivers.")
@@ -728,13 +770,13 @@ def render(r: dict) -> str:
         + f" {verdict(ok)} — up to the sign of the rotation's and translation's forms, "
         "which in the paper are those of φ̃ − φ (see section 4); **preshape disagrees with "
         "the printed signs and follows Eq_ExamplePreShapeGeneral**.")
-    sd, st = spread["default"], spread["tight"]
+    sd, st = spread["lbfgs"], spread["tight"]
     claims.append(
         f"**Stationary points are global solutions** (the theorem the paper invokes for its "
         f"convergence): from {len(DISTORTIONS)} different initial distortions the median "
         f"density ratio agrees within {100 * st['ratio_p50']:.2g} % (tight) / "
-        f"{100 * sd['ratio_p50']:.2g} % (defaults), but the tails do not: p1 spreads by "
-        f"{100 * sd['ratio_p1']:.2g} % (defaults) and {100 * st['ratio_p1']:.2g} % (tight), "
+        f"{100 * sd['ratio_p50']:.2g} % (L-BFGS), but the tails do not: p1 spreads by "
+        f"{100 * sd['ratio_p1']:.2g} % (L-BFGS) and {100 * st['ratio_p1']:.2g} % (tight), "
         f"p99 by {100 * sd['ratio_p99']:.2g} % and {100 * st['ratio_p99']:.2g} %, and the "
         f"final J by {100 * st['J']:.0f} % even with tight tolerances. "
         + verdict(sd["within_1_percent"] and st["within_1_percent"],
