@@ -462,3 +462,25 @@ def test_quad_only_mesh(tmp_path):
     lines = error_of(result).splitlines()
     assert len(lines) == 1
     assert lines[0].startswith(f"preshape: error: {given}: mesh has no linear simplices (4 quad)")
+
+
+def test_min_angle_and_shape_weight_options(tmp_path):
+    """--min-angle raises the angles reached; --shape-weight 0 --boundary fixed is the
+    paper's problem (boundary nodes unchanged to the bit, angles left alone)."""
+    from preshape_cli.geometry import triangle_angles
+
+    angles = {}
+    for name, extra in (("paper", ["--shape-weight", "0", "--boundary", "fixed"]),
+                        ("default", []), ("35", ["--min-angle", "35"])):
+        out = tmp_path / f"{name}.vtu"
+        result = invoke("optimize", str(SQUARE), str(out), "-q", *extra)
+        assert result.exit_code == 0, result.output
+        mesh = meshio.read(out)
+        cells = triangles(mesh)
+        angles[name] = triangle_angles(mesh.points[:, :2], cells).min()
+        if name == "paper":
+            given = square_mesh()
+            boundary = np.unique(np.concatenate([b.data for b in given.cells
+                                                 if b.type == "line"]))
+            assert np.array_equal(mesh.points[boundary], given.points[boundary])
+    assert angles["paper"] < 15 < 28 < angles["default"] < 33 < angles["35"], angles

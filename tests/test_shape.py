@@ -350,3 +350,17 @@ def test_angle_term_rejects_bad_arguments():
         AngleShape(EQUILATERAL, np.array([[0, 1, 2]]), 90.0)
     with pytest.raises(ValueError, match="triangles or tetrahedra"):
         AngleShape(np.zeros((2, 2)), np.array([[0, 1]]))
+
+
+def test_options_pick_the_angle_threshold_by_cell_dimension():
+    from preshape_cli.options import DEFAULT_MIN_ANGLE, Options
+
+    defaults = Options()
+    assert defaults.angle_threshold(2) == DEFAULT_MIN_ANGLE[2] == 30.0
+    assert defaults.angle_threshold(3) is None  # tetrahedra: only with min_angle
+    assert defaults.angle_threshold(1) is None  # curves have no angles
+    assert Options(min_angle=15.0).angle_threshold(3) == 15.0
+    assert Options(shape_weight=0.0, min_angle=15.0).angle_threshold(2) is None
+    for bad in (0.0, 90.0, -1.0):
+        with pytest.raises(ValueError, match="min_angle"):
+            Options(min_angle=bad)

@@ -220,3 +220,20 @@ def test_holdall_shape_term_keeps_the_descent_going(tmp_path):
         runs[weight] = json.loads(result.stdout)
     assert runs["0"]["J0"] / runs["0"]["J"] < 3
     assert runs["1e-3"]["J0"] / runs["1e-3"]["J"] > 100
+
+
+def test_angle_term_on_a_surface_keeps_the_shape_and_lifts_the_angles():
+    """The default angle term on a standalone sphere surface (its tangential part only):
+    the smallest angle ends higher than with the density term alone, the nodes stay on
+    the input triangulation, and the density still converges."""
+    from preshape_cli.api import optimize
+    from preshape_cli.geometry import triangle_angles
+
+    runs = {weight: optimize(SAMPLES / "sphere_surface.stl", target="1+0.5*sin(10*x)",
+                             shape_weight=weight) for weight in (0.0, 100.0)}
+    angles = {w: triangle_angles(r.points, r.problem.tracked_cells).min() for w, r in
+              runs.items()}
+    assert angles[100.0] >= 29.0 and angles[100.0] > angles[0.0] + 3.0, angles
+    for r in runs.values():
+        assert r.converged and r.J0 / r.J >= 10
+        assert max(h.shape_deviation for h in r.history) <= 1e-10
