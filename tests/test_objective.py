@@ -261,7 +261,7 @@ def test_blocked_evaluation_matches_whole_arrays(name, monkeypatch):
             j, g = problem.density.value_and_gradient(iterate)
             out += [j, problem.density.value(iterate), g,
                     problem.density.cell_density_ratio(iterate),
-                    problem.count_bad_cells(iterate + 0.3 * direction(problem, iterate, 1), 0.5)]
+                    problem.count_bad_cells(iterate + 0.5 * direction(problem, iterate, 1), 0.9)]
         return out
 
     monkeypatch.setattr(geometry, "CHUNK", 10**9)
