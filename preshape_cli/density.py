@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import ExpressionError
 from .expression import Expression
-from .geometry import cell_blocks, cell_volumes, quadrature_rule
+from .geometry import cell_volumes, quadrature_rule, row_blocks
 
 
 def initial_density(points0: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -130,7 +130,7 @@ class FieldTarget:
         blocks of points (each point holds 12 candidate cells while it is located)."""
         cell = np.empty(len(x), dtype=np.intp)
         lam = np.empty((len(x), self.cells.shape[1]))
-        for block in cell_blocks(len(x)):
+        for block in row_blocks(len(x)):
             cell[block], lam[block] = self._locate_block(x[block])
         return cell, lam
 

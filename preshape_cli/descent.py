@@ -30,7 +30,7 @@ from .errors import ConvergenceError, MeshError
 from .geometry import (
     boundary_point_mask,
     cell_volumes,
-    map_cells,
+    map_rows,
     orientation_changed,
     radius_ratio,
     reference_orientation,
@@ -260,7 +260,7 @@ class TrackingProblem:
         def bad(cells: np.ndarray, references: np.ndarray) -> np.ndarray:
             return orientation_changed(points, cells, references, floor)
 
-        return int(sum(map_cells(bad, c, r).sum()
+        return int(sum(map_rows(bad, c, r).sum()
                        for c, r in zip(self.check_cells, self.references)))
 
     def density_errors(self, points: np.ndarray) -> np.ndarray:
@@ -427,7 +427,7 @@ def run(
             line_search_trials=trials,
             density_error_max=float(errors.max()),
             density_error_p99=float(np.percentile(errors, 99)),
-            min_quality=float(map_cells(partial(radius_ratio, points),
+            min_quality=float(map_rows(partial(radius_ratio, points),
                                         problem.tracked_cells).min()),
             inverted_cells=problem.count_bad_cells(points, 0.0),
             shape_deviation=deviation,

@@ -11,28 +11,29 @@ import math
 
 import numpy as np
 
-#: Cells per block of the per-cell computations (:func:`map_cells`). Whole-array
-#: temporaries of a 1e6-cell mesh run 5-8x slower per element than ones that stay in
-#: cache (page faults of fresh allocations, cache misses); blocks of this size keep
-#: the time per cell flat from 1e4 to 1e6 cells.
+#: Rows (cells, points) per block of the per-cell computations (:func:`row_blocks`,
+#: :func:`map_rows`). Whole-array temporaries of a 1e6-cell mesh run 5-8x slower per
+#: element than ones that stay in cache (page faults of fresh allocations, cache
+#: misses); blocks of this size keep the time per cell flat from 1e4 to 1e6 cells.
 CHUNK = 16384
 
 
-def cell_blocks(n_cells: int) -> list[slice]:
-    """Consecutive slices of at most ``CHUNK`` cells covering range(n_cells)."""
-    return [slice(start, min(start + CHUNK, n_cells)) for start in range(0, n_cells, CHUNK)]
+def row_blocks(n_rows: int) -> list[slice]:
+    """Consecutive slices of at most ``CHUNK`` rows covering range(n_rows)."""
+    return [slice(start, min(start + CHUNK, n_rows)) for start in range(0, n_rows, CHUNK)]
 
 
-def map_cells(function, cells: np.ndarray, *per_cell: np.ndarray):
-    """``function(cells, *per_cell)`` -> (M, ...) array, evaluated on blocks of at most
-    ``CHUNK`` cells (and the matching rows of each ``per_cell`` array) and assembled."""
-    if len(cells) <= CHUNK:
-        return function(cells, *per_cell)
+def map_rows(function, *arrays: np.ndarray):
+    """``function(*arrays)`` -> (M, ...) array, evaluated on blocks of at most ``CHUNK``
+    rows of the arrays (all of length M) and assembled."""
+    n_rows = len(arrays[0])
+    if n_rows <= CHUNK:
+        return function(*arrays)
     out = None
-    for block in cell_blocks(len(cells)):
-        part = function(cells[block], *(a[block] for a in per_cell))
+    for block in row_blocks(n_rows):
+        part = function(*(a[block] for a in arrays))
         if out is None:
-            out = np.empty((len(cells), *part.shape[1:]), dtype=part.dtype)
+            out = np.empty((n_rows, *part.shape[1:]), dtype=part.dtype)
         out[block] = part
     return out
 
@@ -49,11 +50,11 @@ def signed_cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     k = edges.shape[2]
     if edges.shape[1] != k:
         raise ValueError("signed volumes need full-dimensional cells (k = d)")
-    return _determinant(edges) / math.factorial(k)
+    return determinants(edges) / math.factorial(k)
 
 
-def _determinant(edges: np.ndarray) -> np.ndarray:
-    """det E (M,) of square edge matrices (M, k, k), in closed form for k = 2, 3."""
+def determinants(edges: np.ndarray) -> np.ndarray:
+    """det E (M,) of square matrices (M, k, k), in closed form for k = 2, 3."""
     k = edges.shape[2]
     if k == 2:
         return edges[:, 0, 0] * edges[:, 1, 1] - edges[:, 0, 1] * edges[:, 1, 0]
@@ -67,7 +68,7 @@ def cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     edges = edge_vectors(points, cells)
     d, k = edges.shape[1:]
     if d == k:
-        return np.abs(_determinant(edges)) / math.factorial(k)
+        return np.abs(determinants(edges)) / math.factorial(k)
     if k == 1:
         return np.linalg.norm(edges[:, :, 0], axis=1)
     if k == 2 and d == 3:
@@ -89,16 +90,17 @@ def barycentric_gradients(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     edges = edge_vectors(points, cells)
     d, k = edges.shape[1:]
     if d == k:
-        grads = _inverse(edges)  # (M, k, d)
+        grads = inverses(edges)  # (M, k, d)
     else:
         gram = np.swapaxes(edges, 1, 2) @ edges
         grads = np.swapaxes(edges @ np.linalg.inv(gram), 1, 2)
     return np.concatenate([-grads.sum(axis=1, keepdims=True), grads], axis=1)
 
 
-def _inverse(edges: np.ndarray) -> np.ndarray:
-    """Inverses (M, k, k) of square edge matrices E (M, k, k), k = 2 or 3: the rows of
-    E^{-1} are the adjugate rows over det E (for k = 3, e_j x e_l / det)."""
+def inverses(edges: np.ndarray) -> np.ndarray:
+    """Inverses (M, k, k) of square matrices E (M, k, k), in closed form for k = 2, 3:
+    the rows of E^{-1} are the adjugate rows over det E (for k = 3, e_j x e_l / det);
+    several times faster than a batched LAPACK inverse."""
     k = edges.shape[1]
     if k == 2:
         (a, b), (c, d) = edges[:, 0, :].T, edges[:, 1, :].T

@@ -29,9 +29,9 @@ import numpy as np
 from .density import Target
 from .geometry import (
     barycentric_gradients,
-    cell_blocks,
     cell_volumes,
     quadrature_rule,
+    row_blocks,
     scatter_to_nodes,
 )
 
@@ -90,7 +90,7 @@ class DensityTracking:
             return cached[1]
         m, n_quad, d = len(self.cells), len(self.weights), points.shape[1]
         volumes, q_quad = np.empty(m), np.empty((m, n_quad))
-        for block in cell_blocks(m):
+        for block in row_blocks(m):
             cells = self.cells[block]
             volumes[block] = cell_volumes(points, cells)
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
@@ -107,7 +107,7 @@ class DensityTracking:
     def _sums(self, st: DensityState) -> tuple[float, float]:
         """J and r_q = sum_C sum_p w_p |C| (g rho - f) q/Q, by blocks of cells."""
         value = r_q = 0.0
-        for block in cell_blocks(len(self.cells)):
+        for block in row_blocks(len(self.cells)):
             residual = st.residual(block)
             volumes = st.volumes[block]
             value += 0.5 * float(volumes @ ((residual * residual) @ self.weights))
@@ -127,7 +127,7 @@ class DensityTracking:
         s = st.scale  # with q/Q in place of q: s = int g and Q = 1 below
         value, r_q = self._sums(st)
         local = np.empty((m, k1, d))
-        for block in cell_blocks(m):
+        for block in row_blocks(m):
             cells = self.cells[block]
             volumes, q = st.volumes[block], st.q_quad[block]
             g_rho = self.g_quad[block] * st.rho[block, None]  # (m, P)

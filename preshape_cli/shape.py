@@ -52,7 +52,15 @@ import math
 
 import numpy as np
 
-from .geometry import cell_volumes, edge_vectors, scatter_to_nodes, signed_cell_volumes
+from .geometry import (
+    cell_volumes,
+    determinants,
+    edge_vectors,
+    inverses,
+    row_blocks,
+    scatter_to_nodes,
+    signed_cell_volumes,
+)
 
 WEIGHTINGS = ("volume", "count")
 
@@ -119,30 +127,36 @@ class MeanRatioShape:
             self.weights = np.full(len(self.cells), 1.0 / len(self.cells))
         self.volume = self.k == self.d
         if self.volume:
-            self.sign0 = np.sign(np.linalg.det(self._jacobians(points0)))
+            self.sign0 = np.sign(determinants(self._jacobians(points0)))
 
-    def _jacobians(self, points: np.ndarray) -> np.ndarray:
-        """F = E W^{-1}, (M, d, k)."""
-        return edge_vectors(points, self.cells) @ self.w_inv
+    def _jacobians(self, points: np.ndarray, block: slice = slice(None)) -> np.ndarray:
+        """F = E W^{-1} of the cells in ``block``, (m, d, k)."""
+        return edge_vectors(points, self.cells[block]) @ self.w_inv
 
-    def _parts(self, points: np.ndarray):
-        """F (M, d, k), |F|^2 (M,), B (M,) and the admissible mask (M,)."""
-        f = self._jacobians(points)
+    def _parts(self, points: np.ndarray, block: slice = slice(None)):
+        """F (m, d, k), |F|^2 (m,), B (m,), the admissible mask (m,) and, for surface
+        triangles, G = F^T F (m, k, k) of the cells in ``block``."""
+        f = self._jacobians(points, block)
         norm2 = np.einsum("mdk,mdk->m", f, f)
+        gram = None
         if self.volume:
-            det = self.sign0 * np.linalg.det(f)
+            det = self.sign0[block] * determinants(f)
             ok = det > 0
             b = np.where(ok, np.abs(det), 1.0) ** (2.0 / self.k)
         else:
-            gram_det = np.linalg.det(np.einsum("mdi,mdj->mij", f, f))
+            gram = np.einsum("mdi,mdj->mij", f, f)
+            gram_det = determinants(gram)
             ok = gram_det > 0
             b = np.where(ok, gram_det, 1.0) ** (1.0 / self.k)
-        return f, norm2, b, ok
+        return f, norm2, b, ok, gram
 
     def eta(self, points: np.ndarray) -> np.ndarray:
         """Mean-ratio shape measure per cell, (M,): 1 regular, > 1 distorted, inf inverted."""
-        _, norm2, b, ok = self._parts(points)
-        return np.where(ok, norm2 / (self.k * b), np.inf)
+        eta = np.empty(len(self.cells))
+        for block in row_blocks(len(self.cells)):
+            _, norm2, b, ok, _ = self._parts(points, block)
+            eta[block] = np.where(ok, norm2 / (self.k * b), np.inf)
+        return eta
 
     def value(self, points: np.ndarray) -> float:
         """J_shape(X) = sum_C w_C (eta_C - 1) for points (N, d); +inf if a cell is inverted."""
@@ -156,20 +170,27 @@ class MeanRatioShape:
 
         Raises ValueError at an inverted or degenerate iterate (J = inf there).
         """
-        f, norm2, b, ok = self._parts(points)
-        if not ok.all():
-            raise ValueError(f"mean ratio gradient at an iterate with {int((~ok).sum())}"
+        m = len(self.cells)
+        value, bad = 0.0, 0
+        local = np.empty((m, self.k + 1, self.d))
+        for block in row_blocks(m):
+            f, norm2, b, ok, gram = self._parts(points, block)
+            if not ok.all():
+                bad += int((~ok).sum())
+                continue
+            eta = norm2 / (self.k * b)
+            weights = self.weights[block]
+            value += float(weights @ (eta - 1.0))
+            # P = F^{-T} for volume cells, F G^{-1} for surface triangles (module doc).
+            p = np.swapaxes(inverses(f), 1, 2) if self.volume else f @ inverses(gram)
+            q = 2.0 * eta[:, None, None] * (f / norm2[:, None, None] - p / self.k)  # (m, d, k)
+            d_edges = (weights[:, None, None] * q) @ self.w_inv.T
+            local[block] = np.swapaxes(
+                np.concatenate([-d_edges.sum(axis=2, keepdims=True), d_edges], axis=2), 1, 2)
+        if bad:
+            raise ValueError(f"mean ratio gradient at an iterate with {bad}"
                              " inverted or degenerate cells")
-        eta = norm2 / (self.k * b)
-        if self.volume:
-            p = np.swapaxes(np.linalg.inv(f), 1, 2)  # F^{-T}
-        else:
-            p = f @ np.linalg.inv(np.einsum("mdi,mdj->mij", f, f))  # F G^{-1}
-        q = 2.0 * eta[:, None, None] * (f / norm2[:, None, None] - p / self.k)  # (M, d, k)
-        d_edges = (self.weights[:, None, None] * q) @ self.w_inv.T  # (M, d, k)
-        local = np.concatenate([-d_edges.sum(axis=2, keepdims=True), d_edges], axis=2)
-        gradient = scatter_to_nodes(self.cells, np.swapaxes(local, 1, 2), len(points))
-        return float(self.weights @ (eta - 1.0)), gradient
+        return value, scatter_to_nodes(self.cells, local, len(points))
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -311,7 +332,7 @@ class AngleShape:
         the admissible mask (m,) and, with ``gradient``, the local derivatives of the log
         measures of the cell, its facets and its sigmas (class docstring)."""
         cells = self.cells[rows]
-        corners = points[cells]  # (m, k+1, d)
+        corners = np.take(points, cells, axis=0)  # (m, k+1, d)
         log_c, ok, grad_c = self._log_root_gram(corners, gradient)
         if self.volume:
             ok = ok & (self.sign0[rows] * signed_cell_volumes(points, cells) > 0)
@@ -328,46 +349,58 @@ class AngleShape:
 
     def sines(self, points: np.ndarray) -> np.ndarray:
         """sin(theta) per corner, (M, n); 0 for an inverted or degenerate cell."""
-        log_sin, ok, _ = self._log_sines(points)
-        return np.where(ok[:, None], np.exp(log_sin), 0.0)
+        sines = np.empty((len(self.cells), len(self.pairs)))
+        for block in row_blocks(len(self.cells)):
+            log_sin, ok, _ = self._log_sines(points, block)
+            sines[block] = np.where(ok[:, None], np.exp(log_sin), 0.0)
+        return sines
 
     def _excess(self, log_sin: np.ndarray) -> np.ndarray:
         """x = (sin(theta0)/sin(theta) - 1)_+, (M, n)."""
         return np.maximum(self.sin0 * np.exp(-log_sin) - 1.0, 0.0)
 
+    def _per_cell(self, points: np.ndarray) -> np.ndarray:
+        """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell."""
+        per_cell = np.empty(len(self.cells))
+        for block in row_blocks(len(self.cells)):
+            log_sin, ok, _ = self._log_sines(points, block)
+            x = self._excess(log_sin)
+            per_cell[block] = np.where(ok, (x**self.exponent).mean(axis=1), np.inf)
+        return per_cell
+
     def value(self, points: np.ndarray) -> float:
         """J_angle(X) for points (N, d); +inf if a cell is inverted or degenerate."""
-        log_sin, ok, _ = self._log_sines(points)
-        if not ok.all():
+        per_cell = self._per_cell(points)
+        if not np.isfinite(per_cell).all():
             return float("inf")
-        x = self._excess(log_sin)
-        return float(self.weights @ (x**self.exponent).mean(axis=1))
+        return float(self.weights @ per_cell)
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J_angle(X) and its exact nodal derivative (N, d), ``DJ[V] = sum_i grad_i . V_i``.
 
         Raises ValueError at an inverted or degenerate iterate (J = inf there).
         """
-        log_sin, ok, _ = self._log_sines(points)
-        if not ok.all():
-            raise ValueError(f"angle term gradient at an iterate with {int((~ok).sum())}"
+        per_cell = self._per_cell(points)
+        if not np.isfinite(per_cell).all():
+            bad = int((~np.isfinite(per_cell)).sum())
+            raise ValueError(f"angle term gradient at an iterate with {bad}"
                              " inverted or degenerate cells")
-        x = self._excess(log_sin)
-        q, n = self.exponent, len(self.pairs)
-        value = float(self.weights @ (x**q).mean(axis=1))
+        value = float(self.weights @ per_cell)
         # Only cells with a corner below the threshold have a gradient: usually a few.
-        active = np.flatnonzero((x > 0).any(axis=1))
-        gradient = np.zeros_like(points, dtype=float)
-        if not len(active):
-            return value, gradient
-        _, _, (grad_c, grad_f, grad_s) = self._log_sines(points, active, gradient=True)
-        x = x[active]
-        # c = dJ / d log sin(theta), (m, n); zero where the corner is above threshold.
-        c = -(self.weights[active, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)
-        local = c.sum(axis=1)[:, None, None] * grad_c  # (m, k+1, d)
-        # F_m enters with -1 in every corner whose pair contains m: c_F = c P, P (n, k+1)
-        c_facet = c @ self.pair_incidence  # (M, k+1)
-        add_local(local, self.facet_vertices, -c_facet[:, :, None, None] * grad_f)
-        if grad_s is not None:
-            add_local(local, self.sigma_vertices, c[:, :, None, None] * grad_s)
+        active = np.flatnonzero(per_cell > 0)
+        q, n = self.exponent, len(self.pairs)
+        local = np.empty((len(active), self.k + 1, self.d))
+        for block in row_blocks(len(active)):
+            rows = active[block]
+            log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines(points, rows, gradient=True)
+            x = self._excess(log_sin)
+            # c = dJ / d log sin(theta), (m, n); zero where the corner is above threshold.
+            c = -(self.weights[rows, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)
+            part = c.sum(axis=1)[:, None, None] * grad_c  # (m, k+1, d)
+            # F_m enters with -1 in every corner whose pair contains m: c_F = c P, P (n, k+1)
+            c_facet = c @ self.pair_incidence  # (m, k+1)
+            add_local(part, self.facet_vertices, -c_facet[:, :, None, None] * grad_f)
+            if grad_s is not None:
+                add_local(part, self.sigma_vertices, c[:, :, None, None] * grad_s)
+            local[block] = part
         return value, scatter_to_nodes(self.cells[active], local, len(points))

@@ -13,6 +13,7 @@ from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
 from preshape_cli.descent import Options, TrackingProblem, run
 from preshape_cli.geometry import cell_volumes, signed_cell_volumes
+from preshape_cli.shape import AngleShape, MeanRatioShape
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE_2D = "distorted_square.msh"
@@ -244,9 +245,9 @@ def test_stiffness_annihilates_rigid_motions(name):
 
 @pytest.mark.parametrize("name", [SQUARE_2D, CUBE_3D])
 def test_blocked_evaluation_matches_whole_arrays(name, monkeypatch):
-    """J, DJ, the density ratio, the bad-cell count and a field target are computed on
-    blocks of geometry.CHUNK cells; blocks of 7 cells (and a ragged last block) give the
-    whole-array result to rounding."""
+    """J, DJ, the density ratio, the bad-cell count, a field target and the shape terms
+    are computed on blocks of geometry.CHUNK cells; blocks of 7 cells (and a ragged
+    last block) give the whole-array result to rounding."""
     import preshape_cli.geometry as geometry
 
     points, cells = mesh(name)
@@ -262,6 +263,8 @@ def test_blocked_evaluation_matches_whole_arrays(name, monkeypatch):
             out += [j, problem.density.value(iterate), g,
                     problem.density.cell_density_ratio(iterate),
                     problem.count_bad_cells(iterate + 0.5 * direction(problem, iterate, 1), 0.9)]
+        for term in (MeanRatioShape(points, cells), AngleShape(points, cells, min_angle=40)):
+            out += [term.value(iterate), *term.value_and_gradient(iterate)]
         return out
 
     monkeypatch.setattr(geometry, "CHUNK", 10**9)
