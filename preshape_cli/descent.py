@@ -249,7 +249,7 @@ class TrackingProblem:
             return float(self.slider.distance(points).max(initial=0.0)), float("nan")
         if not self.is_surface:
             return 0.0, float("nan")
-        distance = float(self.shape_reference.project(points[self.surface_nodes])[1].max())
+        distance = float(self.shape_reference.distance(points[self.surface_nodes]).max())
         if not self.closed:
             return distance, float("nan")
         enclosed = enclosed_measure(points, self.tracked_cells)

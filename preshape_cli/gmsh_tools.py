@@ -716,6 +716,10 @@ class CadProjector:
             best_distance = np.minimum(distance, best_distance)
         return best[:, : self.dim], best_distance
 
+    def distance(self, x):
+        """Distances (n,) of x from the geometry."""
+        return self.project(x)[1]
+
     def close(self) -> None:
         if self._gmsh is not None and self._gmsh.isInitialized():
             self._gmsh.finalize()

@@ -44,6 +44,10 @@ and its exact derivative, from ``d|F|^2 = 2 F : dF`` and ``dB = (2/k) B P : dF``
     d eta / dE = Q W^{-T},   dF = dE W^{-1},
 
 scattered to the nodes: ``d eta/dx_{j+1} = (Q W^{-T})[:, j]``, ``d eta/dx_0 = -sum_j``.
+It is evaluated on E alone, with the constant S = W^{-1} W^{-T}: ``|F|^2 = E : (E S)``,
+``det F = det E det W^{-1}``, ``det G = det(E^T E) det(W^{-1})^2`` and
+``Q W^{-T} = 2 eta (E S / |F|^2 - R / k)``, where ``R = E^{-T}`` (k = d) or
+``E (E^T E)^{-1}`` (k < d) holds the barycentric gradients of the cell.
 """
 
 from __future__ import annotations
@@ -119,42 +123,41 @@ class MeanRatioShape:
         if self.k > self.d or self.k not in (2, 3):
             raise ValueError(f"mean ratio needs triangles or tetrahedra in d >= k, got "
                              f"k = {self.k}, d = {self.d}")
-        self.w_inv = np.linalg.inv(reference_edges(self.k))  # (k, k)
+        w_inv = np.linalg.inv(reference_edges(self.k))  # (k, k)
+        self.metric = w_inv @ w_inv.T  # S (k, k)
+        self.det_w_inv = abs(float(np.linalg.det(w_inv)))
         if weighting == "volume":
             volumes0 = cell_volumes(points0, self.cells)
             self.weights = volumes0 / volumes0.sum()
         else:
             self.weights = np.full(len(self.cells), 1.0 / len(self.cells))
         self.volume = self.k == self.d
-        if self.volume:
-            self.sign0 = np.sign(determinants(self._jacobians(points0)))
-
-    def _jacobians(self, points: np.ndarray, block: slice = slice(None)) -> np.ndarray:
-        """F = E W^{-1} of the cells in ``block``, (m, d, k)."""
-        return edge_vectors(points, self.cells[block]) @ self.w_inv
+        if self.volume:  # det W > 0, so det F and det E have the same sign
+            self.sign0 = np.sign(determinants(edge_vectors(points0, self.cells)))
 
     def _parts(self, points: np.ndarray, block: slice = slice(None)):
-        """F (m, d, k), |F|^2 (m,), B (m,), the admissible mask (m,) and, for surface
-        triangles, G = F^T F (m, k, k) of the cells in ``block``."""
-        f = self._jacobians(points, block)
-        norm2 = np.einsum("mdk,mdk->m", f, f)
+        """E (m, d, k), E S (m, d, k), |F|^2 (m,), B (m,), the admissible mask (m,) and,
+        for surface triangles, E^T E (m, k, k) of the cells in ``block``."""
+        e = edge_vectors(points, self.cells[block])
+        es = e @ self.metric
+        norm2 = np.einsum("mdk,mdk->m", e, es)
         gram = None
         if self.volume:
-            det = self.sign0[block] * determinants(f)
+            det = self.sign0[block] * determinants(e)
             ok = det > 0
-            b = np.where(ok, np.abs(det), 1.0) ** (2.0 / self.k)
+            b = (self.det_w_inv * np.where(ok, det, 1.0)) ** (2.0 / self.k)
         else:
-            gram = np.einsum("mdi,mdj->mij", f, f)
+            gram = np.einsum("mdi,mdj->mij", e, e)
             gram_det = determinants(gram)
             ok = gram_det > 0
-            b = np.where(ok, gram_det, 1.0) ** (1.0 / self.k)
-        return f, norm2, b, ok, gram
+            b = (self.det_w_inv**2 * np.where(ok, gram_det, 1.0)) ** (1.0 / self.k)
+        return e, es, norm2, b, ok, gram
 
     def eta(self, points: np.ndarray) -> np.ndarray:
         """Mean-ratio shape measure per cell, (M,): 1 regular, > 1 distorted, inf inverted."""
         eta = np.empty(len(self.cells))
         for block in row_blocks(len(self.cells)):
-            _, norm2, b, ok, _ = self._parts(points, block)
+            _, _, norm2, b, ok, _ = self._parts(points, block)
             eta[block] = np.where(ok, norm2 / (self.k * b), np.inf)
         return eta
 
@@ -174,19 +177,18 @@ class MeanRatioShape:
         value, bad = 0.0, 0
         local = np.empty((m, self.k + 1, self.d))
         for block in row_blocks(m):
-            f, norm2, b, ok, gram = self._parts(points, block)
+            e, es, norm2, b, ok, gram = self._parts(points, block)
             if not ok.all():
                 bad += int((~ok).sum())
                 continue
             eta = norm2 / (self.k * b)
             weights = self.weights[block]
             value += float(weights @ (eta - 1.0))
-            # P = F^{-T} for volume cells, F G^{-1} for surface triangles (module doc).
-            p = np.swapaxes(inverses(f), 1, 2) if self.volume else f @ inverses(gram)
-            q = 2.0 * eta[:, None, None] * (f / norm2[:, None, None] - p / self.k)  # (m, d, k)
-            d_edges = (weights[:, None, None] * q) @ self.w_inv.T
-            local[block] = np.swapaxes(
-                np.concatenate([-d_edges.sum(axis=2, keepdims=True), d_edges], axis=2), 1, 2)
+            r = np.swapaxes(inverses(e), 1, 2) if self.volume else e @ inverses(gram)
+            d_edges = (2.0 * weights * eta)[:, None, None] * (
+                es / norm2[:, None, None] - r / self.k)  # d eta/dE, (m, d, k)
+            local[block, 0] = -d_edges.sum(axis=2)
+            local[block, 1:] = np.swapaxes(d_edges, 1, 2)
         if bad:
             raise ValueError(f"mean ratio gradient at an iterate with {bad}"
                              " inverted or degenerate cells")

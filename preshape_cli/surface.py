@@ -134,6 +134,32 @@ class SurfaceProjector:
         self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
         self.tree = cKDTree(self.corners.mean(axis=1))
         self.candidates = min(candidates, len(cells))
+        if self.corners.shape[1:] == (3, 3):  # triangles in 3D: what project() reuses
+            a, b, c = np.swapaxes(self.corners, 0, 1)
+            normal = np.cross(b - a, c - a)
+            #: n / |n|^2 per triangle: the plane projection is x - ((x - a) . n) n / |n|^2
+            self.scaled_normals = normal / np.maximum(
+                np.einsum("md,md->m", normal, normal), 1e-300)[:, None]
+            self.normals = normal
+            #: n x (q - p) for the edges (a, b), (b, c), (c, a): a point y of the plane
+            #: is inside when (y - p) . (n x (q - p)) >= 0 on all three, (M, 3, d)
+            self.edge_normals = np.stack([np.cross(normal, q - p)
+                                          for p, q in ((a, b), (b, c), (c, a))], axis=1)
+        #: The last projection's closest points and the cell each lies on.
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """Distances (n,) of x from the surface. For the points the last projection
+        returned, the distance to the cell each was put on, which bounds the distance
+        to the surface from above (and is rounding-small): no new search."""
+        if self._last is not None and np.array_equal(self._last[0], x):
+            corners = self.corners[self._last[1]]
+            if corners.shape[1] == 2:
+                closest = closest_points_on_segments(x, corners[:, 0], corners[:, 1])
+            else:
+                closest = closest_points_on_triangles(x, *np.swapaxes(corners, 0, 1))
+            return np.linalg.norm(closest - x, axis=1)
+        return self.project(x)[1]
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, d) on the input surface and their distances (n,).
@@ -147,21 +173,21 @@ class SurfaceProjector:
         n, k = len(x), self.candidates
         _, near = self.tree.query(x, k=k)
         near = near.reshape(n, k)
-        corners = self.corners[near]  # (n, k, k1, d)
+        corners = np.take(self.corners, near, axis=0)  # (n, k, k1, d)
         if corners.shape[2] == 2:
             xs = np.repeat(x, k, axis=0)
             flat = corners.reshape(n * k, 2, -1)
             closest = closest_points_on_segments(xs, flat[:, 0], flat[:, 1]).reshape(n, k, -1)
             distance = np.linalg.norm(closest - x[:, None], axis=2)
         else:
-            a, b, c = corners[:, :, 0], corners[:, :, 1], corners[:, :, 2]
-            normal = np.cross(b - a, c - a)
-            height = np.einsum("nkd,nkd->nk", x[:, None] - a, normal) / np.maximum(
-                np.einsum("nkd,nkd->nk", normal, normal), 1e-300)
+            a = corners[:, :, 0]
+            normal = np.take(self.normals, near, axis=0)
+            height = np.einsum("nkd,nkd->nk", x[:, None] - a,
+                               np.take(self.scaled_normals, near, axis=0))
             closest = x[:, None] - height[:, :, None] * normal
-            inside = np.ones((n, k), dtype=bool)
-            for p, q in ((a, b), (b, c), (c, a)):
-                inside &= np.einsum("nkd,nkd->nk", np.cross(q - p, closest - p), normal) >= 0
+            edge_normals = np.take(self.edge_normals, near, axis=0)  # (n, k, 3, d)
+            inside = (np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners,
+                                edge_normals) >= 0).all(axis=2)
             distance = np.where(inside, np.linalg.norm(closest - x[:, None], axis=2), np.inf)
             outside = np.flatnonzero(~np.isfinite(distance.min(axis=1)))
             if len(outside):
@@ -172,4 +198,5 @@ class SurfaceProjector:
                 distance[outside] = np.linalg.norm(closest[outside] - x[outside, None], axis=2)
         best = np.argmin(distance, axis=1)
         rows = np.arange(n)
-        return closest[rows, best], distance[rows, best]
+        self._last = (closest[rows, best], near[rows, best])
+        return self._last[0], distance[rows, best]

@@ -237,3 +237,25 @@ def test_angle_term_on_a_surface_keeps_the_shape_and_lifts_the_angles():
     for r in runs.values():
         assert r.converged and r.J0 / r.J >= 10
         assert max(h.shape_deviation for h in r.history) <= 1e-10
+
+
+@pytest.mark.parametrize("name", ["sphere_surface.stl", "circle.msh"])
+def test_projector_distance_without_a_new_search(name):
+    """SurfaceProjector.distance of the points its last projection returned uses the
+    cells they were put on: the same (rounding-small) distances as a new search; other
+    points get a new search."""
+    from preshape_cli.surface import SurfaceProjector
+
+    mesh = read_mesh(SAMPLES / name)
+    points = mesh.points if name.endswith(".stl") else mesh.points[:, :2]
+    cells = next(block for kind, block in mesh.blocks if kind in ("triangle", "line"))
+    projector = SurfaceProjector(points, cells)
+    rng = np.random.default_rng(0)
+    moved = points + 0.02 * rng.standard_normal(points.shape)
+    closest, distance = projector.project(moved)
+    assert distance.max() > 1e-3
+    on_surface = projector.distance(closest)
+    assert on_surface.max() < 1e-12
+    again = SurfaceProjector(points, cells).project(closest)[1]
+    np.testing.assert_allclose(on_surface, again, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(projector.distance(moved), distance, rtol=0, atol=1e-15)
