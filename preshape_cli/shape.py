@@ -335,6 +335,8 @@ class AngleShape:
         measures of the cell, its facets and its sigmas (class docstring)."""
         cells = self.cells[rows]
         corners = np.take(points, cells, axis=0)  # (m, k+1, d)
+        if self.k == 2 and not gradient:
+            return self._triangle_log_sines(corners, rows)
         log_c, ok, grad_c = self._log_root_gram(corners, gradient)
         if self.volume:
             ok = ok & (self.sign0[rows] * signed_cell_volumes(points, cells) > 0)
@@ -349,6 +351,25 @@ class AngleShape:
             log_sin = log_sin + log_s
         return log_sin, ok, (grad_c, grad_f, grad_s)
 
+    def _triangle_log_sines(self, corners: np.ndarray, rows: np.ndarray | slice):
+        """The values of :meth:`_log_sines` for triangles, with fewer array operations
+        (the J evaluations of the line search): log sin at the vertex opposite the pair
+        (i, j) is log r_C - log |F_i| - log |F_j|."""
+        e1, e2, e12 = (corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0],
+                       corners[:, 2] - corners[:, 1])
+        l1, l2, l12 = (np.einsum("md,md->m", e, e) for e in (e1, e2, e12))
+        dot = np.einsum("md,md->m", e1, e2)
+        gram_det = l1 * l2 - dot * dot
+        ok = (gram_det > 0) & (l1 > 0) & (l2 > 0) & (l12 > 0)
+        if self.volume:
+            cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+            ok &= self.sign0[rows] * cross > 0
+        # log |F_m| for F_0 = (1, 2), F_1 = (0, 2), F_2 = (0, 1); pairs (0,1), (0,2), (1,2).
+        log_f = 0.5 * np.log(np.where(ok[:, None], np.stack([l12, l2, l1], axis=1), 1.0))
+        log_c = 0.5 * np.log(np.where(ok, gram_det, 1.0))
+        log_sin = log_c[:, None] - log_f[:, self.pairs[:, 0]] - log_f[:, self.pairs[:, 1]]
+        return log_sin, ok, (None, None, None)
+
     def sines(self, points: np.ndarray) -> np.ndarray:
         """sin(theta) per corner, (M, n); 0 for an inverted or degenerate cell."""
         sines = np.empty((len(self.cells), len(self.pairs)))
@@ -362,12 +383,19 @@ class AngleShape:
         return np.maximum(self.sin0 * np.exp(-log_sin) - 1.0, 0.0)
 
     def _per_cell(self, points: np.ndarray) -> np.ndarray:
-        """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell."""
+        """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell.
+
+        The last result is kept: the line search evaluates J at the iterate that the
+        optimizer then asks DJ for (iterates are new arrays, never modified in place)."""
+        cached = getattr(self, "_last", None)
+        if cached is not None and cached[0] is points:
+            return cached[1]
         per_cell = np.empty(len(self.cells))
         for block in row_blocks(len(self.cells)):
             log_sin, ok, _ = self._log_sines(points, block)
             x = self._excess(log_sin)
             per_cell[block] = np.where(ok, (x**self.exponent).mean(axis=1), np.inf)
+        self._last = (points, per_cell)
         return per_cell
 
     def value(self, points: np.ndarray) -> float:

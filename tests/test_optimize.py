@@ -78,22 +78,15 @@ def percentiles(result) -> tuple[float, float]:
     return float(low), float(high)
 
 
-@pytest.mark.parametrize("name", ["uniform", "uniform_fixed"])
-def test_uniform_target_reaches_paper_density(name, request):
+@pytest.mark.parametrize(("name", "target", "drop"), [
+    ("uniform", "uniform", 25), ("uniform_fixed", "uniform", 25),
+    ("graded", "graded", 20), ("graded_fixed", "graded", 20)])
+def test_paper_examples_reach_paper_density(name, target, drop, request):
     result = request.getfixturevalue(name)
     assert result.converged, result.stop_reason
-    assert result.J0 / result.J >= 25
+    assert result.J0 / result.J >= drop
     low, high = percentiles(result)
-    assert DENSITY_BOUNDS["uniform"][0] <= low and high <= DENSITY_BOUNDS["uniform"][1]
-
-
-@pytest.mark.parametrize("name", ["graded", "graded_fixed"])
-def test_graded_target_reaches_paper_density(name, request):
-    result = request.getfixturevalue(name)
-    assert result.converged, result.stop_reason
-    assert result.J0 / result.J >= 20
-    low, high = percentiles(result)
-    assert DENSITY_BOUNDS["graded"][0] <= low and high <= DENSITY_BOUNDS["graded"][1]
+    assert DENSITY_BOUNDS[target][0] <= low and high <= DENSITY_BOUNDS[target][1]
 
 
 def smallest_angles(result) -> np.ndarray:

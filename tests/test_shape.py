@@ -78,9 +78,10 @@ def test_taylor_second_order_away_from_the_input(name):
         assert slope == pytest.approx(2.0, abs=0.1), (weighting, slope, r)
 
 
-def test_taylor_detects_a_wrong_gradient():
+@pytest.mark.parametrize("term_class", [MeanRatioShape, AngleShape])
+def test_taylor_detects_a_wrong_gradient(term_class):
     points, cells = mesh("distorted_square.msh")
-    term = MeanRatioShape(points, cells)
+    term = term_class(points, cells)
 
     def wrong(x):
         j, g = term.value_and_gradient(x)
@@ -247,18 +248,6 @@ def test_angle_taylor_second_order_away_from_the_input(name):
     assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
 
 
-def test_angle_taylor_detects_a_wrong_gradient():
-    points, cells = mesh("distorted_square.msh")
-    term = AngleShape(points, cells)
-
-    def wrong(x):
-        j, g = term.value_and_gradient(x)
-        return j, 1.01 * g
-
-    slope, _ = taylor_slope(term.value, wrong, points, direction(points, cells, 0))
-    assert slope < 1.5
-
-
 @pytest.mark.parametrize(("name", "expr", "beta"), [
     ("distorted_square.msh", TARGET_2D, 100.0),
     ("cube.msh", TARGET_3D, 100.0),
@@ -364,3 +353,23 @@ def test_options_pick_the_angle_threshold_by_cell_dimension():
     for bad in (0.0, 90.0, -1.0):
         with pytest.raises(ValueError, match="min_angle"):
             Options(min_angle=bad)
+
+
+@pytest.mark.parametrize("name", ["distorted_square.msh", "sphere_surface.stl"])
+def test_angle_triangle_shortcut_matches_the_general_formula(name):
+    """The line search's triangle formula of log sin(theta) gives the general one's
+    values and admissible mask, also with a cell inverted (2D) or collapsed."""
+    points, cells = mesh(name)
+    term = AngleShape(points, cells)
+    moved = points.copy()
+    a, b, c = cells[0]
+    moved[a] = moved[b]  # collapse the first cell
+    if points.shape[1] == 2:
+        a, b, c = cells[1]
+        moved[a] = 2 * moved[b] - moved[a]  # and turn the second one over
+    for x in (points, moved):
+        short, ok_short, _ = term._log_sines(x)
+        general, ok_general, _ = term._log_sines(x, slice(None), gradient=True)
+        np.testing.assert_array_equal(ok_short, ok_general)
+        np.testing.assert_allclose(short[ok_short], general[ok_general], rtol=0, atol=1e-12)
+    assert not ok_short.all()
