@@ -28,9 +28,9 @@ Cases:
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
 Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
 least squares) for each series, times ``preshape --help`` (best of 5) and a whole
-``preshape optimize`` process on the graded square, prints ``os.cpu_count()`` and
-writes everything to ``--out`` (JSON) plus the printed table to the same name with
-``.txt``.
+``preshape optimize`` process on the graded square and on the sphere, prints
+``os.cpu_count()`` and writes everything to ``--out`` (JSON) plus the printed table
+to the same name with ``.txt``.
 """
 
 from __future__ import annotations
@@ -409,9 +409,15 @@ def main(argv=None) -> int:
         command = [preshape, "optimize", str(SAMPLES / "distorted_square.msh"),
                    str(Path(tmp) / "out.vtu"), "--target", GRADED, "-q"]
         optimize_seconds, optimize_code = wall(command, 1)
+        sphere_command = [preshape, "optimize", str(SAMPLES / "sphere_in_cube.msh"),
+                          str(Path(tmp) / "sphere.vtu"), "--surface", "sphere",
+                          "--target", SPHERE_TARGET, "-q"]
+        sphere_seconds, sphere_code = wall(sphere_command, 1)
     say(f"preshape --help wall (best of 5): {help_seconds:.3f} s (exit {help_code})")
     say(f"preshape optimize distorted_square.msh graded target, process wall:"
         f" {optimize_seconds:.2f} s (exit {optimize_code})")
+    say(f"preshape optimize sphere_in_cube.msh --surface sphere, process wall:"
+        f" {sphere_seconds:.2f} s (exit {sphere_code})")
     say(f"cpu_count: {os.cpu_count()}")
 
     front = shape_front()
@@ -419,11 +425,13 @@ def main(argv=None) -> int:
     say("shape front on distorted_square.msh (defaults otherwise); bounds: density ratio"
         " p1..p99 within [0.93, 1.07] uniform, [0.90, 1.15] graded; angle p1 = 1st"
         " percentile of each cell's smallest angle")
-    say(format_table([(f["target"], f["boundary"], f"{f['beta']:g}", f["iterations"],
+    say(format_table([(f["target"], f["boundary"], f"{f['beta']:g}",
+                       f"{f['min_angle_threshold']:g}", f["iterations"],
                        f"{f['ratio_p01']:.3f}", f"{f['ratio_p99']:.3f}",
-                       f"{f['min_angle']:.1f}", f"{f['angle_p01']:.1f}") for f in front],
-                     header=("target", "boundary", "beta", "iter", "ratio p1", "ratio p99",
-                             "min angle", "angle p1")))
+                       f"{f['min_angle']:.1f}", f"{f['angle_p01']:.1f}",
+                       "yes" if f["ok"] else "no") for f in front],
+                     header=("target", "boundary", "beta", "theta0", "iter", "ratio p1",
+                             "ratio p99", "min angle", "angle p1", "meets issue 8")))
 
     report = {
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
@@ -436,7 +444,8 @@ def main(argv=None) -> int:
         "shape_front": front,
         "growth_exponent": exponents,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
-                "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code},
+                "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code,
+                "sphere_seconds": sphere_seconds, "sphere_exit": sphere_code},
     }
     out.write_text(json.dumps(report, indent=2) + "\n")
     out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
