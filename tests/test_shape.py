@@ -91,15 +91,18 @@ def test_taylor_detects_a_wrong_gradient(term_class):
     assert slope < 1.5
 
 
-@pytest.mark.parametrize(("name", "expr", "beta"), [
-    ("distorted_square.msh", TARGET_2D, 0.05),
-    ("cube.msh", TARGET_3D, 0.1),
-], ids=["2d", "3d"])
-def test_taylor_sum_with_density_tracking(name, expr, beta):
+@pytest.mark.parametrize(("name", "expr", "term_name", "beta"), [
+    ("distorted_square.msh", TARGET_2D, "mean ratio", 0.05),
+    ("cube.msh", TARGET_3D, "mean ratio", 0.1),
+    ("distorted_square.msh", TARGET_2D, "angle", 100.0),
+    ("cube.msh", TARGET_3D, "angle", 100.0),
+], ids=["2d", "3d", "angle-2d", "angle-3d"])
+def test_taylor_sum_with_density_tracking(name, expr, term_name, beta):
     """J + beta J_shape through Objective: order 2, and both terms matter in DJ[V]."""
     points, cells = mesh(name)
     density = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expr)).density
-    shape = MeanRatioShape(points, cells)
+    shape = (MeanRatioShape(points, cells) if term_name == "mean ratio"
+             else AngleShape(points, cells, ACTIVE[name]))
     objective = Objective([(1.0, density), (beta, shape)])
     fixed = boundary_point_mask(len(points), cells)
     v = direction(points, cells, 5, fixed)
@@ -141,19 +144,20 @@ def rotation_3d(seed: int) -> np.ndarray:
     return q if np.linalg.det(q) > 0 else -q
 
 
+def regular_cell(case: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points, cells and a rotation of one regular triangle (2D, 3D) or tetrahedron."""
+    if case == "triangle-2d":
+        rotation = np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
+        return EQUILATERAL, np.array([[0, 1, 2]]), rotation
+    if case == "triangle-3d":
+        return (np.column_stack([EQUILATERAL, np.zeros(3)]), np.array([[0, 1, 2]]),
+                rotation_3d(0))
+    return REGULAR_TET, np.array([[0, 1, 2, 3]]), rotation_3d(1)
+
+
 @pytest.mark.parametrize("case", ["triangle-2d", "triangle-3d", "tetra"])
 def test_regular_is_one_and_invariant(case):
-    if case == "triangle-2d":
-        points, cells = EQUILATERAL, np.array([[0, 1, 2]])
-        angle = 0.7
-        rotation = np.array([[math.cos(angle), -math.sin(angle)],
-                             [math.sin(angle), math.cos(angle)]])
-    elif case == "triangle-3d":
-        points, cells = np.column_stack([EQUILATERAL, np.zeros(3)]), np.array([[0, 1, 2]])
-        rotation = rotation_3d(0)
-    else:
-        points, cells = REGULAR_TET, np.array([[0, 1, 2, 3]])
-        rotation = rotation_3d(1)
+    points, cells, rotation = regular_cell(case)
     term = MeanRatioShape(points, cells)
     assert term.eta(points)[0] == pytest.approx(1.0, abs=1e-14)
     assert term.value(points) == pytest.approx(0.0, abs=1e-14)
@@ -248,25 +252,6 @@ def test_angle_taylor_second_order_away_from_the_input(name):
     assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
 
 
-@pytest.mark.parametrize(("name", "expr", "beta"), [
-    ("distorted_square.msh", TARGET_2D, 100.0),
-    ("cube.msh", TARGET_3D, 100.0),
-], ids=["2d", "3d"])
-def test_angle_taylor_sum_with_density_tracking(name, expr, beta):
-    """J + beta J_angle through Objective: order 2, and both terms matter in DJ[V]."""
-    points, cells = mesh(name)
-    density = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expr)).density
-    angle = AngleShape(points, cells, ACTIVE[name])
-    objective = Objective([(1.0, density), (beta, angle)])
-    fixed = boundary_point_mask(len(points), cells)
-    v = direction(points, cells, 5, fixed)
-    dj_density = np.sum(density.value_and_gradient(points)[1] * v)
-    dj_angle = beta * np.sum(angle.value_and_gradient(points)[1] * v)
-    assert min(abs(dj_density), abs(dj_angle)) > 1e-3 * max(abs(dj_density), abs(dj_angle))
-    slope, r = taylor_slope(objective.value, objective.value_and_gradient, points, v)
-    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
-
-
 def test_angle_taylor_sum_on_a_surface_tangential_part():
     """On a surface only the tangential part drives the descent: DJ[V_tau] of the sum
     is second order along a tangential direction."""
@@ -292,15 +277,7 @@ def test_angle_taylor_sum_on_a_surface_tangential_part():
 
 @pytest.mark.parametrize("case", ["triangle-2d", "triangle-3d", "tetra"])
 def test_angle_term_is_zero_on_good_cells_and_invariant(case):
-    if case == "triangle-2d":
-        points, cells = EQUILATERAL, np.array([[0, 1, 2]])
-        rotation = np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
-    elif case == "triangle-3d":
-        points, cells = np.column_stack([EQUILATERAL, np.zeros(3)]), np.array([[0, 1, 2]])
-        rotation = rotation_3d(0)
-    else:
-        points, cells = REGULAR_TET, np.array([[0, 1, 2, 3]])
-        rotation = rotation_3d(1)
+    points, cells, rotation = regular_cell(case)
     term = AngleShape(points, cells, 30.0)
     value, grad = term.value_and_gradient(points)
     assert value == 0.0 and not grad.any()  # above the threshold: no force at all
