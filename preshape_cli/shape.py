@@ -83,6 +83,22 @@ def reference_edges(k: int) -> np.ndarray:
     raise ValueError(f"the mean ratio is defined for triangles and tetrahedra, not k = {k}")
 
 
+def simplex_cells(points0: np.ndarray, cells: np.ndarray, term: str):
+    """``cells`` as an array, k and d, checked to be triangles or tetrahedra in d >= k
+    (``term`` names the shape term in the error)."""
+    cells = np.asarray(cells)
+    k, d = cells.shape[1] - 1, points0.shape[1]
+    if k > d or k not in (2, 3):
+        raise ValueError(f"{term} needs triangles or tetrahedra in d >= k, got k = {k}, d = {d}")
+    return cells, k, d
+
+
+def volume_weights(points0: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """w_C = |C|(X0) / |Omega0|, (M,): the weights of a shape term, frozen at the input."""
+    volumes0 = cell_volumes(points0, cells)
+    return volumes0 / volumes0.sum()
+
+
 class MeanRatioShape:
     """The mean-ratio shape functional ``J_shape = sum_C w_C (eta_C - 1)`` (module doc).
 
@@ -117,18 +133,12 @@ class MeanRatioShape:
     def __init__(self, points0: np.ndarray, cells: np.ndarray, weighting: str = "volume"):
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, not {weighting!r}")
-        self.cells = np.asarray(cells)
-        self.k = self.cells.shape[1] - 1
-        self.d = points0.shape[1]
-        if self.k > self.d or self.k not in (2, 3):
-            raise ValueError(f"mean ratio needs triangles or tetrahedra in d >= k, got "
-                             f"k = {self.k}, d = {self.d}")
+        self.cells, self.k, self.d = simplex_cells(points0, cells, "mean ratio")
         w_inv = np.linalg.inv(reference_edges(self.k))  # (k, k)
         self.metric = w_inv @ w_inv.T  # S (k, k)
         self.det_w_inv = abs(float(np.linalg.det(w_inv)))
         if weighting == "volume":
-            volumes0 = cell_volumes(points0, self.cells)
-            self.weights = volumes0 / volumes0.sum()
+            self.weights = volume_weights(points0, self.cells)
         else:
             self.weights = np.full(len(self.cells), 1.0 / len(self.cells))
         self.volume = self.k == self.d
@@ -258,12 +268,7 @@ class AngleShape:
                  exponent: float = ANGLE_EXPONENT):
         if not 0.0 < min_angle < 90.0:
             raise ValueError(f"min_angle must be in (0, 90) degrees, not {min_angle!r}")
-        self.cells = np.asarray(cells)
-        self.k = self.cells.shape[1] - 1
-        self.d = points0.shape[1]
-        if self.k > self.d or self.k not in (2, 3):
-            raise ValueError(f"the angle term needs triangles or tetrahedra in d >= k, got "
-                             f"k = {self.k}, d = {self.d}")
+        self.cells, self.k, self.d = simplex_cells(points0, cells, "the angle term")
         self.min_angle = float(min_angle)
         self.exponent = float(exponent)
         self.sin0 = math.sin(math.radians(min_angle))
@@ -278,8 +283,7 @@ class AngleShape:
         #: (n, k+1): 1 where vertex m belongs to pair a
         self.pair_incidence = np.zeros((len(self.pairs), k1))
         self.pair_incidence[np.arange(len(self.pairs))[:, None], self.pairs] = 1.0
-        volumes0 = cell_volumes(points0, self.cells)
-        self.weights = volumes0 / volumes0.sum()
+        self.weights = volume_weights(points0, self.cells)
         self.volume = self.k == self.d
         if self.volume:
             self.sign0 = np.sign(signed_cell_volumes(points0, self.cells))

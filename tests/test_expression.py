@@ -669,15 +669,22 @@ def _well_conditioned_differences(expression: Expression, points: np.ndarray):
     return ref, ok
 
 
-@FUZZ
-@given(_expressions(4))
-def test_generated_expressions_parse_and_agree(source):
+def _gradient_and_differences(source: str):
+    """The parsed ``source``, its value and gradient at 6 points, and the trusted
+    finite differences there (skips sources over the length limit)."""
     assume(len(source) <= MAX_LENGTH)
     expression = Expression.parse(source)
     value, gradient = expression.value_and_gradient(POINTS[:6])
+    fd, ok = _well_conditioned_differences(expression, POINTS[:6])
+    return expression, value, gradient, fd, ok
+
+
+@FUZZ
+@given(_expressions(4))
+def test_generated_expressions_parse_and_agree(source):
+    expression, value, gradient, fd, ok = _gradient_and_differences(source)
     np.testing.assert_array_equal(value, expression.value(POINTS[:6]))
     assert gradient.shape == (6, 3)
-    fd, ok = _well_conditioned_differences(expression, POINTS[:6])
     finite = np.isfinite(value)[:, None] & np.isfinite(gradient) & (np.abs(gradient) < 1e6)
     mask = ok & finite
     np.testing.assert_allclose(gradient[mask], fd[mask], rtol=1e-4, atol=1e-4)
@@ -686,9 +693,6 @@ def test_generated_expressions_parse_and_agree(source):
 @FUZZ
 @given(_smooth_expressions(4))
 def test_smooth_gradients_match_finite_differences(source):
-    assume(len(source) <= MAX_LENGTH)
-    expression = Expression.parse(source)
-    value, gradient = expression.value_and_gradient(POINTS[:6])
+    _, value, gradient, fd, ok = _gradient_and_differences(source)
     assert np.isfinite(value).all() and np.isfinite(gradient).all()
-    fd, ok = _well_conditioned_differences(expression, POINTS[:6])
     np.testing.assert_allclose(gradient[ok], fd[ok], rtol=1e-5, atol=1e-5)

@@ -197,12 +197,18 @@ def test_initial_density_has_mass_one(name):
     assert g[node2] / np.mean(1.0 / volumes[around2]) == pytest.approx(ratio, rel=1e-12)
 
 
-@pytest.mark.parametrize("name", [SQUARE_2D, CUBE_3D])
-def test_mass_matrix_integrates_constants(name):
+def metric_without_fixed_nodes(name: str, alpha_le: float, alpha_l2: float):
+    """Points, cells and (metric, mass) of sample ``name`` with mu = 1, no node fixed."""
     points, cells = mesh(name)
     n, d = points.shape
     assembler = MetricAssembler(cells, n, d, np.zeros(n, dtype=bool))
-    _, mass = assembler.assemble(points, np.ones(len(cells)), 0.02, 1.0)
+    return points, cells, assembler.assemble(points, np.ones(len(cells)), alpha_le, alpha_l2)
+
+
+@pytest.mark.parametrize("name", [SQUARE_2D, CUBE_3D])
+def test_mass_matrix_integrates_constants(name):
+    points, cells, (_, mass) = metric_without_fixed_nodes(name, 0.02, 1.0)
+    n, d = points.shape
     total = cell_volumes(points, cells).sum()
     ones = np.ones(n * d)
     assert ones @ (mass @ ones) == pytest.approx(d * total, rel=1e-12)
@@ -221,10 +227,8 @@ def test_mass_matrix_integrates_constants(name):
 
 @pytest.mark.parametrize("name", [SQUARE_2D, CUBE_3D])
 def test_stiffness_annihilates_rigid_motions(name):
-    points, cells = mesh(name)
+    points, cells, (stiffness, _) = metric_without_fixed_nodes(name, 1.0, 0.0)
     n, d = points.shape
-    assembler = MetricAssembler(cells, n, d, np.zeros(n, dtype=bool))
-    stiffness, _ = assembler.assemble(points, np.ones(len(cells)), 1.0, 0.0)
     scale = abs(stiffness).max()
     motions = []
     for c in range(d):
