@@ -1,7 +1,10 @@
-"""The Python API: from a mesh file (or a read mesh) to an optimized mesh file.
+"""The Python API: from a mesh file (or a read mesh) to an optimized mesh.
 
-``optimize_file`` is what ``preshape optimize`` runs; ``prepare`` builds the tracking
-problem from a :class:`~preshape_cli.mesh_io.MeshFile` and target options.
+``optimize`` runs the descent on a mesh and returns the result, ``write_result``
+writes it; ``prepare`` builds the tracking problem from a
+:class:`~preshape_cli.mesh_io.MeshFile` and a :class:`~preshape_cli.options.Problem`.
+:func:`preshape_cli.runner.optimize_file` is the whole run that ``preshape optimize``
+does (paths, log, series, summary).
 """
 
 from __future__ import annotations
@@ -12,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
-from .descent import OptimizeResult, Options, TrackingProblem, run
+from .descent import OptimizeResult, cell_fields, point_fields, run
 from .errors import ConvergenceError, InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
-from .options import DEFAULT_BOUNDARY
+from .options import Options, Problem, split_keywords
+from .problem import TrackingProblem
 
 
 @dataclass
@@ -30,8 +34,6 @@ class Prepared:
 def make_target(mesh: MeshFile, selection: Selection, target: str | None,
                 target_field: str | None) -> Target:
     """The target q: an expression (default uniform) or a point-data field of the mesh."""
-    if target is not None and target_field is not None:
-        raise InputError("give either --target or --target-field, not both")
     if target_field is None:
         return ExpressionTarget.parse(UNIFORM if target is None else target)
     if target_field not in mesh.point_data:
@@ -96,86 +98,71 @@ def check_memory(selection: Selection) -> None:
                          " machine with more memory")
 
 
-def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None = None,
-            surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
-            mu_min: float = 5.0, component: str = "tangential",
-            projection: str | None = None, geometry: str | os.PathLike | None = None,
-            boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0) -> Prepared:
+def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepared:
     """Select the tracked cells of ``mesh`` and build the tracking problem.
 
-    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    ``problem`` describes it; without one, ``keywords`` are the fields of
+    :class:`~preshape_cli.options.Problem` (``target=``, ``surface=``, ...).
     """
-    selection = select_cells(mesh, surface)
+    problem = Problem(**keywords) if problem is None else problem
+    selection = select_cells(mesh, problem.surface)
     check_memory(selection)
-    q = make_target(mesh, selection, target, target_field)
+    q = make_target(mesh, selection, problem.target, problem.target_field)
     if not selection.is_surface:
-        problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu,
-                                         boundary=boundary, feature_angle=feature_angle)
-        return Prepared(mesh, selection, problem)
-    if projection is None:
-        projection = "cad" if geometry is not None else "mesh"
+        tracking = TrackingProblem.volume(selection.points, selection.cells, q, mu=problem.mu,
+                                          boundary=problem.boundary,
+                                          feature_angle=problem.feature_angle)
+        return Prepared(mesh, selection, tracking)
     projector = None
-    if projection == "cad":
-        if geometry is None:
-            raise InputError("--projection cad needs --geometry FILE (.geo, .step, .brep, .msh)")
+    if problem.resolved_projection == "cad":
         from .gmsh_tools import CadProjector
 
-        projector = CadProjector(geometry, selection.points.shape[1])
-    problem = TrackingProblem.surface(
-        selection.points, selection.cells, q, holdall=selection.holdall, mu=mu,
-        mu_max=mu_max, mu_min=mu_min, component=component, projection=projection,
-        projector=projector)
-    return Prepared(mesh, selection, problem)
+        projector = CadProjector(problem.geometry, selection.points.shape[1])
+    tracking = TrackingProblem.surface(
+        selection.points, selection.cells, q, holdall=selection.holdall, mu=problem.mu,
+        mu_max=problem.mu_max, mu_min=problem.mu_min, component=problem.component,
+        projection=problem.resolved_projection, projector=projector)
+    return Prepared(mesh, selection, tracking)
 
 
-def output_fields(prepared: Prepared, result: OptimizeResult
+def output_fields(prepared: Prepared, points: np.ndarray
                   ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
-    """Points in the file's layout, point data and per-block cell data for writing."""
+    """The iterate ``points`` (N, d) in the file's layout, with its point data and its
+    per-block cell data, ready to write."""
     mesh, selection = prepared.mesh, prepared.selection
-    points = mesh.points.copy()
-    points[:, : result.points.shape[1]] = result.points
-    point_data = result.point_fields()
+    layout = mesh.points.copy()
+    layout[:, : points.shape[1]] = points
+    point_data = point_fields(prepared.problem, points)
     displacement = point_data["displacement"]
     if displacement.shape[1] == 2:  # ParaView shows 3-component vectors as vectors
-        point_data["displacement"] = np.column_stack([displacement, np.zeros(len(points))])
+        point_data["displacement"] = np.column_stack([displacement, np.zeros(len(layout))])
     sizes = [len(block) for _, block in mesh.blocks]
     cell_data = {name: selection.per_block(values, sizes)
-                 for name, values in result.cell_fields().items()}
-    return points, point_data, cell_data
+                 for name, values in cell_fields(prepared.problem, points).items()}
+    return layout, point_data, cell_data
 
 
-def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = None,
-             target_field: str | None = None, surface: str | None = None,
-             component: str = "tangential", projection: str | None = None,
-             geometry: str | os.PathLike | None = None, mu_max: float = 30.0,
-             mu_min: float = 5.0, boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
-             callback=None, **options) -> OptimizeResult:
+def read(mesh_or_path: MeshFile | str | os.PathLike) -> MeshFile:
+    """``mesh_or_path`` read, unless it is a read mesh already."""
+    return mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
+
+
+def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
+             **keywords) -> OptimizeResult:
     """Optimize a mesh's node positions for the target density.
 
     Parameters
     ----------
     mesh_or_path : a mesh file path or a :class:`MeshFile` from ``read_mesh``.
-    target : expression in x, y, z for q (default uniform), or
-    target_field : name of a point-data field of the mesh to use as q.
-    surface : physical group name/number or ``FIELD:VALUE`` tag of a surface (3D) or
-        curve (2D) to track inside the hold-all mesh.
-    component : ``tangential`` (default, keeps the shape), ``full`` or ``normal``.
-    projection : ``mesh``, ``cad`` or ``none``: where tracked nodes are put back.
-    geometry : CAD file for ``projection="cad"``.
-    mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
-    boundary : ``slide`` (default; volume meshes: boundary nodes move along the boundary,
-        corners and feature edges beyond ``feature_angle`` stay) or ``fixed`` (every
-        boundary node stays, the paper's method).
     callback : called with each :class:`IterationRecord`; a truthy return stops.
-    **options : fields of :class:`~preshape_cli.descent.Options`.
+    **keywords : fields of :class:`~preshape_cli.options.Problem` (``target``,
+        ``target_field``, ``surface``, ``component``, ``projection``, ``geometry``,
+        ``mu``, ``mu_max``, ``mu_min``, ``boundary``, ``feature_angle``) and of
+        :class:`~preshape_cli.options.Options` (``method``, ``shape_weight``, ...), each
+        validated: a bad value raises an ``OptionError`` that names it.
     """
-    mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
-    opts = Options(**options)
-    prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
-                       mu_max=mu_max, mu_min=mu_min, component=component,
-                       projection=projection, geometry=geometry, boundary=boundary,
-                       feature_angle=feature_angle)
-    return run_prepared(prepared, opts, callback)
+    problem, options = split_keywords(keywords)
+    return run_prepared(prepare(read(mesh_or_path), problem), options, callback)
 
 
 def run_prepared(prepared: Prepared, options: Options, callback=None) -> OptimizeResult:
@@ -195,40 +182,38 @@ def run_prepared(prepared: Prepared, options: Options, callback=None) -> Optimiz
 
 def write_result(path: str | os.PathLike, result: OptimizeResult) -> None:
     """Write an ``optimize`` result (with its fields) to ``path`` atomically."""
-    points, point_data, cell_data = output_fields(result.prepared, result)
+    points, point_data, cell_data = output_fields(result.prepared, result.points)
     write_mesh(path, result.prepared.mesh, points, point_data, cell_data)
 
 
-def derivative(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = None,
-               target_field: str | None = None, surface: str | None = None,
-               mu_max: float = 30.0, mu_min: float = 5.0, **options
+def derivative(mesh_or_path: MeshFile | str | os.PathLike, **keywords
                ) -> tuple[Prepared, dict[str, np.ndarray]]:
     """The pre-shape derivative at the input and its gradient representations.
 
-    Returns point fields (N, d): ``derivative_full`` (the nodal DJ), and
-    ``gradient_full``, ``gradient_tangential``, ``gradient_normal``: the metric's
-    representations U of the full derivative and of its tangential and normal parts
-    (``Eq_PrShpDerivativeTrackingDecompo``); the last two add up to the first.
+    ``keywords`` as for :func:`optimize` (the problem's ``component`` and
+    ``projection`` do not apply). Returns point fields (N, d): ``derivative_full`` (the
+    nodal DJ), and ``gradient_full``, ``gradient_tangential``, ``gradient_normal``: the
+    metric's representations U of the full derivative and of its tangential and normal
+    parts (``Eq_PrShpDerivativeTrackingDecompo``); the last two add up to the first.
     """
-    from .assembly import MetricAssembler
-    from .solvers import choose_solver
+    from dataclasses import replace
+
+    from .solvers import MetricSystem
     from .surface import node_normals, split_component
 
-    mesh = mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
-    opts = Options(**options)
-    prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
-                       mu_max=mu_max, mu_min=mu_min, component="full", projection="none")
-    problem = prepared.problem
-    points = problem.points0
+    problem, options = split_keywords(keywords)
+    problem = replace(problem, component="full", projection="none")
+    prepared = prepare(read(mesh_or_path), problem)
+    tracking = prepared.problem
+    points = tracking.points0
     n, d = points.shape
-    _, full = problem.density.value_and_gradient(points)
-    assembler = MetricAssembler(problem.metric_cells, n, d, problem.fixed)
-    matrix, _ = assembler.assemble(points, problem.mu, opts.alpha_le, opts.alpha_l2)
-    solve = choose_solver(opts.solver, matrix.shape[0], d)(matrix)
+    _, full = tracking.density.value_and_gradient(points)
+    metric = MetricSystem(tracking.metric_cells, n, d, tracking.fixed, options.solver)
+    metric.assemble(points, tracking.mu, options.alpha_le, options.alpha_l2)
     fields = {"derivative_full": full}
-    normals = (node_normals(points, problem.tracked_cells) if problem.is_surface
+    normals = (node_normals(points, tracking.tracked_cells) if tracking.is_surface
                else np.zeros_like(points))
     for part in ("full", "tangential", "normal"):
-        rhs = assembler.restrict(split_component(full, normals, part))
-        fields[f"gradient_{part}"] = assembler.extend(solve(rhs, None), n)
+        rhs = metric.restrict(split_component(full, normals, part))
+        fields[f"gradient_{part}"] = metric.extend(metric.solve(rhs))
     return prepared, fields

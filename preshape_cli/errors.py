@@ -50,6 +50,13 @@ class InputError(PreshapeError, ValueError):
     exit_code = EXIT_INPUT
 
 
+class OptionError(InputError):
+    """An option value that is out of range, of the wrong type, or conflicts with
+    another option; the message names the option. Exit code 2, as click's usage errors."""
+
+    exit_code = EXIT_USAGE
+
+
 class MeshError(InputError):
     """A mesh that can be read but not optimized (no simplices, inverted cells, ...)."""
 
@@ -93,3 +100,8 @@ class OutputError(PreshapeError, OSError):
     """An output file cannot be written."""
 
     exit_code = EXIT_OUTPUT
+
+
+def plural(count: int, noun: str) -> str:
+    """'1 cell', '2 cells'."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"

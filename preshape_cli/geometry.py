@@ -23,6 +23,35 @@ def row_blocks(n_rows: int) -> list[slice]:
     return [slice(start, min(start + CHUNK, n_rows)) for start in range(0, n_rows, CHUNK)]
 
 
+def frozen(points: np.ndarray) -> np.ndarray:
+    """``points`` made read-only (in place) and returned: iterates of the descent are
+    frozen, so that results cached per iterate (:class:`IterateCache`) cannot go stale."""
+    points.flags.writeable = False
+    return points
+
+
+class IterateCache:
+    """The last result computed at one iterate, kept for that very array only while it is
+    read-only (:func:`frozen`): the descent asks several quantities of one iterate, and
+    an array that can be modified in place is never trusted."""
+
+    def __init__(self) -> None:
+        self._points: np.ndarray | None = None
+        self._value = None
+
+    def get(self, points: np.ndarray):
+        """The cached result at ``points``, or None."""
+        if points is self._points and not points.flags.writeable:
+            return self._value
+        return None
+
+    def put(self, points: np.ndarray, value):
+        """Remember ``value`` for ``points`` if it is read-only; returns ``value``."""
+        if not points.flags.writeable:
+            self._points, self._value = points, value
+        return value
+
+
 def map_rows(function, *arrays: np.ndarray):
     """``function(*arrays)`` -> (M, ...) array, evaluated on blocks of at most ``CHUNK``
     rows of the arrays (all of length M) and assembled."""

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import frozen
+
 
 @dataclass(frozen=True)
 class StepResult:
@@ -49,6 +51,7 @@ def backtracking(
         candidate = points - step * direction
         if retract is not None:
             candidate = retract(candidate)
+        frozen(candidate)
         if admissible(candidate):
             new_value = objective(candidate)
             if np.isfinite(new_value) and new_value <= value - sigma * step * slope:

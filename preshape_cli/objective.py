@@ -23,17 +23,20 @@ optimizer. Gradients are nodal arrays (N, d): ``DJ[V] = sum_i grad_i . V_i``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from .density import Target
 from .geometry import (
+    IterateCache,
     barycentric_gradients,
     cell_volumes,
     quadrature_rule,
     row_blocks,
     scatter_to_nodes,
 )
+from .shape import angle_term, holdall_term
 
 
 @dataclass
@@ -73,21 +76,25 @@ class DensityTracking:
     volumes0: np.ndarray = field(init=False)
     g_quad: np.ndarray = field(init=False)
     g_integral: float = field(init=False)
+    cache: IterateCache = field(init=False, repr=False)
+    #: Whether gtol's reference ||U_0|| includes this term (the Term protocol).
+    counts_for_gtol = True
 
     def __post_init__(self) -> None:
+        self.cache = IterateCache()
         self.bary, self.weights = quadrature_rule(self.cells.shape[1] - 1)
         self.volumes0 = cell_volumes(self.points0, self.cells)
         self.g_quad = self.g[self.cells] @ self.bary.T
         self.g_integral = float(np.sum(self.volumes0 * (self.g_quad @ self.weights)))
 
     def state(self, points: np.ndarray) -> DensityState:
-        """Per-cell quantities at ``points``; the last one is kept, since the optimizer
-        asks for J, DJ and the log's density errors at the same iterate (iterates are
-        new arrays, never modified in place). Computed on blocks of cells, as are J and
-        DJ below (``geometry.CHUNK``)."""
-        cached = getattr(self, "_last", None)
-        if cached is not None and cached[0] is points:
-            return cached[1]
+        """Per-cell quantities at ``points``; the last one is kept for a frozen iterate,
+        since the optimizer asks for J, DJ and the log's density errors at the same
+        iterate (:class:`~preshape_cli.geometry.IterateCache`). Computed on blocks of
+        cells, as are J and DJ below (``geometry.CHUNK``)."""
+        cached = self.cache.get(points)
+        if cached is not None:
+            return cached
         m, n_quad, d = len(self.cells), len(self.weights), points.shape[1]
         volumes, q_quad = np.empty(m), np.empty((m, n_quad))
         for block in row_blocks(m):
@@ -101,8 +108,7 @@ class DensityTracking:
         q_quad /= q_integral
         state = DensityState(volumes=volumes, rho=self.volumes0 / volumes, g_quad=self.g_quad,
                              q_quad=q_quad, scale=self.g_integral, q_integral=q_integral)
-        self._last = (points, state)
-        return state
+        return self.cache.put(points, state)
 
     def _sums(self, st: DensityState) -> tuple[float, float]:
         """J and r_q = sum_C sum_p w_p |C| (g rho - f) q/Q, by blocks of cells."""
@@ -172,11 +178,28 @@ class DensityTracking:
         return {"target": target, "density": density}
 
 
+#: Builders of the optional terms, ``(problem, options) -> (weight, term) | None``, each
+#: defined beside its term; a new term adds its builder here.
+TERM_BUILDERS = (angle_term, holdall_term)
+
+
+class Term(Protocol):
+    """What the descent needs of an objective term: J at an iterate (+inf where the
+    iterate is not admissible for it), J with its nodal derivative (N, d), and whether
+    gtol's reference ||U_0|| includes it."""
+
+    counts_for_gtol: bool
+
+    def value(self, points: np.ndarray) -> float: ...
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]: ...
+
+
 @dataclass
 class Objective:
-    """A weighted sum of terms, each with ``value`` and ``value_and_gradient``."""
+    """A weighted sum of terms ``sum_t w_t J_t``."""
 
-    terms: list[tuple[float, object]]
+    terms: list[tuple[float, Term]]
 
     def value(self, points: np.ndarray) -> float:
         return float(sum(w * term.value(points) for w, term in self.terms))
@@ -188,3 +211,20 @@ class Objective:
             total += w * value
             gradient += w * grad
         return total, gradient
+
+    @property
+    def gtol_part(self) -> Objective | None:
+        """The terms that gtol's reference counts, or None when that is all of them."""
+        kept = [(w, term) for w, term in self.terms if term.counts_for_gtol]
+        return None if len(kept) == len(self.terms) else Objective(kept)
+
+
+def build_objective(problem, options) -> Objective:
+    """J for ``problem`` (a :class:`~preshape_cli.problem.TrackingProblem`) with
+    ``options``: the density term, then each term of :data:`TERM_BUILDERS` that is on."""
+    terms: list[tuple[float, Term]] = [(1.0, problem.density)]
+    for build in TERM_BUILDERS:
+        term = build(problem, options)
+        if term is not None:
+            terms.append(term)
+    return Objective(terms)

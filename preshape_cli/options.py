@@ -1,11 +1,27 @@
-"""Options of the descent: a plain dataclass, importable without numpy (fast CLI start)."""
+"""The typed description of a run: the problem (:class:`Problem`) and the descent's
+parameters (:class:`Options`), importable without numpy (fast CLI start).
+
+Each field carries its own help text, range or choices (:func:`option`); the dataclasses
+validate themselves in ``__post_init__`` from that metadata, and the command line
+generates its click options from the same metadata, so a default or a range is written
+once for the CLI and the API alike. A bad value raises :class:`OptionError`, a
+``PreshapeError`` that names the option (exit code 2, as click's usage errors).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import os
+from dataclasses import MISSING, dataclass, field, fields
+
+from .errors import OptionError
 
 STEP_RULES = ("adaptive", "paper")
 METHODS = ("lbfgs", "gradient")
+SOLVER_CHOICES = ("auto", "direct", "cg", "amg")
+COMPONENTS = ("tangential", "full", "normal")
+PROJECTIONS = ("mesh", "cad", "none")
+BOUNDARY_MODES = ("fixed", "slide")
 #: ftol compares J with its value this many iterations back (per-iteration average).
 FTOL_WINDOW = 5
 #: Threshold (degrees) of the angle term when ``min_angle`` is None, by cell dimension k:
@@ -18,8 +34,158 @@ DEFAULT_MIN_ANGLE = {2: 30.0}
 DEFAULT_BOUNDARY = "slide"
 
 
+def option(default, help: str, *, choices: tuple[str, ...] | None = None,
+           low: float | None = None, high: float | None = None, low_open: bool = False,
+           high_open: bool = False, metavar: str | None = None, path: bool = False,
+           cli: bool = True, show_default: bool = True):
+    """A dataclass field with the metadata that validates it and makes its CLI option.
+
+    ``low``/``high`` bound numbers (open with ``low_open``/``high_open``); numbers must
+    also be finite. ``cli=False`` keeps a field out of the command line.
+    """
+    meta = dict(help=help, choices=choices, low=low, high=high, low_open=low_open,
+                high_open=high_open, metavar=metavar, path=path, cli=cli,
+                show_default=show_default and default is not None)
+    return field(default=default, metadata=meta)
+
+
+def flag_name(name: str) -> str:
+    """The command-line flag of field ``name``: ``max_iter`` -> ``--max-iter``."""
+    return "--" + name.replace("_", "-")
+
+
+def range_text(meta) -> str:
+    """``'> 0'``, ``'in (0, 90)'``, ... for an error message."""
+    low, high = meta["low"], meta["high"]
+    if low is not None and high is not None:
+        return (f"in {'(' if meta['low_open'] else '['}{low:g}, {high:g}"
+                f"{')' if meta['high_open'] else ']'}")
+    if low is not None:
+        return f"{'>' if meta['low_open'] else '>='} {low:g}"
+    return f"{'<' if meta['high_open'] else '<='} {high:g}"
+
+
+def check_value(name: str, value, expected: type, meta) -> None:
+    """Raise :class:`OptionError` when ``value`` does not fit field ``name``."""
+    label = f"{name} ({flag_name(name)})"
+    if value is None:
+        return
+    if meta["choices"] is not None:
+        if value not in meta["choices"]:
+            raise OptionError(f"{label} must be one of {', '.join(meta['choices'])},"
+                              f" not {value!r}")
+        return
+    if meta["path"]:
+        if not isinstance(value, (str, os.PathLike)):
+            raise OptionError(f"{label} must be a file path, not {value!r}")
+        return
+    if expected is str:
+        if not isinstance(value, str):
+            raise OptionError(f"{label} must be a string, not {value!r}")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+            expected is int and not float(value).is_integer()):
+        raise OptionError(f"{label} must be {'an integer' if expected is int else 'a number'},"
+                          f" not {value!r}")
+    if not math.isfinite(value):
+        raise OptionError(f"{label} must be a finite number, not {value!r}")
+    low, high = meta["low"], meta["high"]
+    if (low is not None and (value < low or (meta["low_open"] and value == low))) or (
+            high is not None and (value > high or (meta["high_open"] and value == high))):
+        raise OptionError(f"{label} must be {range_text(meta)}, not {value!r}")
+
+
+def field_type(spec) -> type:
+    """int, float or str: the scalar type of a field, from its annotation."""
+    annotation = str(spec.type)
+    return int if annotation.startswith("int") else float if "float" in annotation else str
+
+
+class Validated:
+    """Mixin: ``__post_init__`` checks every field against its :func:`option` metadata."""
+
+    def __post_init__(self) -> None:
+        for spec in fields(self):
+            check_value(spec.name, getattr(self, spec.name), field_type(spec), spec.metadata)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(spec.name for spec in fields(cls))
+
+    @classmethod
+    def default(cls, name: str):
+        spec = {s.name: s for s in fields(cls)}[name]
+        return None if spec.default is MISSING else spec.default
+
+    @classmethod
+    def metadata(cls, name: str):
+        return {s.name: s for s in fields(cls)}[name].metadata
+
+
+POSITIVE = dict(low=0.0, low_open=True)
+NON_NEGATIVE = dict(low=0.0)
+
+
 @dataclass(frozen=True)
-class Options:
+class Problem(Validated):
+    """What to track: the target, the tracked part of the mesh and how the mesh moves.
+
+    ``target`` is an expression in x, y, z for q (default uniform), ``target_field`` a
+    point field of the mesh used as q instead. ``surface`` selects a tagged surface
+    (3D) or curve (2D) to track inside the hold-all mesh. ``projection`` defaults to
+    ``cad`` when a ``geometry`` file is given, else ``mesh``. ``boundary="fixed"`` is
+    the paper's method.
+    """
+
+    target: str | None = option(
+        None, "Target node density q(x, y, z), normalised on the mesh [default: 1].",
+        metavar="EXPR")
+    target_field: str | None = option(None, "Use point field NAME of IN as q.",
+                                      metavar="NAME")
+    surface: str | None = option(
+        None, "Track this surface (3D) or curve (2D): a physical group name or number,"
+              " or FIELD:VALUE of a cell-data tag; the rest of the mesh is the hold-all.",
+        metavar="NAME")
+    component: str = option(
+        "tangential", "Surfaces: tangential keeps the shape; full distorts it; normal alone"
+                      " is a minimal-surface (Plateau) flow.", choices=COMPONENTS)
+    projection: str | None = option(
+        None, "Surfaces: put tracked nodes back onto the input triangulation (mesh), the"
+              " --geometry (cad), or nowhere [default: cad with --geometry, else mesh].",
+        choices=PROJECTIONS)
+    geometry: str | os.PathLike | None = option(
+        None, "CAD geometry of the surface (.geo, .step, .brep, .msh with its model).",
+        metavar="FILE", path=True)
+    mu: float = option(1.0, "Lamé parameter of the metric (volume meshes).", **POSITIVE)
+    mu_max: float = option(30.0, "Hold-all: Lamé parameter on the tracked surface.",
+                           **POSITIVE)
+    mu_min: float = option(5.0, "Hold-all: Lamé parameter on the outer boundary.", **POSITIVE)
+    boundary: str = option(
+        DEFAULT_BOUNDARY, "Volume meshes: let boundary nodes slide along the boundary"
+                          " (corners and feature edges stay fixed), or keep them all fixed"
+                          " (the paper).", choices=BOUNDARY_MODES)
+    feature_angle: float = option(
+        30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
+              " feature that stays fixed.", low=0.0, high=180.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.target is not None and self.target_field is not None:
+            raise OptionError("give either --target or --target-field, not both")
+        if self.projection == "cad" and self.geometry is None:
+            raise OptionError("--projection cad needs --geometry FILE"
+                              " (.geo, .step, .brep, .msh)")
+
+    @property
+    def resolved_projection(self) -> str:
+        """The projection of tracked surface nodes: ``cad`` with a geometry, else mesh."""
+        if self.projection is not None:
+            return self.projection
+        return "cad" if self.geometry is not None else "mesh"
+
+
+@dataclass(frozen=True)
+class Options(Validated):
     """Parameters of the descent, preshape's defaults.
 
     The paper's plain descent is ``method="gradient", step_rule="paper"`` (each line
@@ -32,36 +198,63 @@ class Options:
     the paper's objective.
     """
 
-    alpha_le: float = 0.02
-    alpha_l2: float = 1.0
-    mu: float = 1.0
-    step: float = 0.01
-    step_rule: str = "adaptive"
-    step_growth: float = 2.0
-    gtol: float = 1e-3
-    ftol: float = 1e-3
-    max_iter: int = 100
-    armijo: float = 1e-4
-    max_trials: int = 40
-    volume_floor: float = 1e-3
-    solver: str = "auto"
-    metric_update: int = 0
-    shape_weight: float = 100.0
-    min_angle: float | None = None
-    holdall_shape_weight: float = 1e-3
-    method: str = "lbfgs"
-    memory: int = 10
-
-    def __post_init__(self) -> None:
-        if self.step_rule not in STEP_RULES:
-            raise ValueError(f"step_rule must be one of {STEP_RULES}, not {self.step_rule!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
-        if self.min_angle is not None and not 0.0 < self.min_angle < 90.0:
-            raise ValueError(f"min_angle must be in (0, 90) degrees, not {self.min_angle!r}")
+    alpha_le: float = option(0.02, "Weight of the elasticity term of the metric.", **POSITIVE)
+    alpha_l2: float = option(1.0, "Weight of the L2 term of the metric.", **POSITIVE)
+    step: float = option(0.01, "First trial step c of the line search.", **POSITIVE)
+    step_rule: str = option(
+        "adaptive", "adaptive: next trial is twice the last step; paper: always start at c.",
+        choices=STEP_RULES)
+    method: str = option(
+        "lbfgs", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it.",
+        choices=METHODS)
+    gtol: float = option(1e-3, "Stop when ||U||_L2 <= gtol * ||U_0||_L2.", **NON_NEGATIVE)
+    ftol: float = option(
+        1e-3, "Stop when J fell by <= ftol per iteration (relative, over the last 5).",
+        **NON_NEGATIVE)
+    max_iter: int = option(100, "Iteration cap (exit code 6 when reached).", **NON_NEGATIVE)
+    solver: str = option("auto", "Linear solver for the metric system.",
+                         choices=SOLVER_CHOICES)
+    metric_update: int = option(
+        0, "Re-assemble the metric on the current mesh every N iterations (1: every"
+           " iteration, as in the paper; 0: the input mesh's metric, factorised once).",
+        **NON_NEGATIVE)
+    shape_weight: float = option(
+        100.0, "Weight beta of the angle term added to J: it pushes up angles below"
+               " --min-angle (0: the paper's J, density only).", **NON_NEGATIVE)
+    min_angle: float | None = option(
+        None, "Threshold of the angle term: corner angles of triangles, dihedral angles"
+              " of tetrahedra [default: 30 for triangles; tetrahedra: no angle term"
+              " unless given].", low=0.0, high=90.0, low_open=True, high_open=True,
+        metavar="DEGREES")
+    holdall_shape_weight: float = option(
+        1e-3, "Surfaces in a hold-all: weight of a mean-ratio shape term on the hold-all"
+              " cells, which keeps them from collapsing next to the surface.", **NON_NEGATIVE)
+    step_growth: float = option(2.0, "Adaptive step rule: next trial = growth * last step.",
+                                low=1.0, cli=False)
+    armijo: float = option(1e-4, "Armijo constant of the sufficient decrease.",
+                           low=0.0, high=1.0, low_open=True, high_open=True, cli=False)
+    max_trials: int = option(40, "Line search: step halvings before giving up.", low=1,
+                             cli=False)
+    volume_floor: float = option(
+        1e-3, "Steps that shrink a cell below this fraction of its input measure are refused.",
+        low=0.0, high=1.0, high_open=True, cli=False)
+    memory: int = option(10, "L-BFGS: number of stored pairs.", **NON_NEGATIVE, cli=False)
 
     def angle_threshold(self, k: int) -> float | None:
         """theta0 in degrees of the angle term on k-simplices, or None: no angle term."""
         if self.shape_weight <= 0 or k < 2:  # segments (curves) have no angles
             return None
         return DEFAULT_MIN_ANGLE.get(k) if self.min_angle is None else self.min_angle
+
+
+def split_keywords(keywords: dict) -> tuple[Problem, Options]:
+    """The :class:`Problem` and :class:`Options` of a flat keyword dict (API calls);
+    an unknown keyword is an :class:`OptionError` that lists the known ones."""
+    problem_names, option_names = Problem.field_names(), Options.field_names()
+    unknown = sorted(set(keywords) - set(problem_names) - set(option_names))
+    if unknown:
+        raise OptionError(f"unknown option{'s' if len(unknown) > 1 else ''}"
+                          f" {', '.join(unknown)}; known: "
+                          f"{', '.join(sorted(problem_names + option_names))}")
+    return (Problem(**{k: v for k, v in keywords.items() if k in problem_names}),
+            Options(**{k: v for k, v in keywords.items() if k in option_names}))

@@ -57,6 +57,7 @@ import math
 import numpy as np
 
 from .geometry import (
+    IterateCache,
     cell_volumes,
     determinants,
     edge_vectors,
@@ -65,8 +66,6 @@ from .geometry import (
     scatter_to_nodes,
     signed_cell_volumes,
 )
-
-WEIGHTINGS = ("volume", "count")
 
 
 def reference_edges(k: int) -> np.ndarray:
@@ -107,8 +106,8 @@ class MeanRatioShape:
     points0 : (N, d) the input mesh X0; fixes the weights and the cell orientation.
     cells : (M, k+1) triangles (d = 2, or surface triangles in d = 3) or tetrahedra
         (d = 3).
-    weighting : ``"volume"`` (default), ``w_C = |C|(X0) / |Omega0|``; or ``"count"``,
-        ``w_C = 1 / M``.
+
+    Weights ``w_C = |C|(X0) / |Omega0|``.
 
     Notes
     -----
@@ -120,8 +119,7 @@ class MeanRatioShape:
     kind of volume average as the density term: it is O(1) and independent of the mesh
     resolution, so a weight beta in ``J + beta J_shape`` does not need retuning when the
     mesh is refined. The power p = 1 (rather than ``sum eta^p / M``) suffices because
-    eta_C already blows up as a cell degenerates. ``"count"`` treats every cell alike,
-    which favours the small cells of an already graded input.
+    eta_C already blows up as a cell degenerates.
 
     For volume cells the sign of det F relative to the input is kept: a cell that is
     inverted or flat relative to X0 (det F <= 0 there) has eta_C = +inf, so ``value``
@@ -130,17 +128,15 @@ class MeanRatioShape:
     eta_C is finite unless a triangle is degenerate.
     """
 
-    def __init__(self, points0: np.ndarray, cells: np.ndarray, weighting: str = "volume"):
-        if weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, not {weighting!r}")
+    #: Whether gtol's reference ||U_0|| includes this term (the Term protocol).
+    counts_for_gtol = True
+
+    def __init__(self, points0: np.ndarray, cells: np.ndarray):
         self.cells, self.k, self.d = simplex_cells(points0, cells, "mean ratio")
         w_inv = np.linalg.inv(reference_edges(self.k))  # (k, k)
         self.metric = w_inv @ w_inv.T  # S (k, k)
         self.det_w_inv = abs(float(np.linalg.det(w_inv)))
-        if weighting == "volume":
-            self.weights = volume_weights(points0, self.cells)
-        else:
-            self.weights = np.full(len(self.cells), 1.0 / len(self.cells))
+        self.weights = volume_weights(points0, self.cells)
         self.volume = self.k == self.d
         if self.volume:  # det W > 0, so det F and det E have the same sign
             self.sign0 = np.sign(determinants(edge_vectors(points0, self.cells)))
@@ -264,13 +260,18 @@ class AngleShape:
     sign; their value is finite unless a triangle is degenerate.
     """
 
-    def __init__(self, points0: np.ndarray, cells: np.ndarray, min_angle: float = 30.0,
-                 exponent: float = ANGLE_EXPONENT):
+    #: gtol measures the tracking, not how bad the input's angles were: this term
+    #: dominates U_0 on a mesh with poor angles and would stop the descent long before
+    #: the density has converged, so the reference ||U_0|| leaves it out.
+    counts_for_gtol = False
+
+    def __init__(self, points0: np.ndarray, cells: np.ndarray, min_angle: float = 30.0):
         if not 0.0 < min_angle < 90.0:
             raise ValueError(f"min_angle must be in (0, 90) degrees, not {min_angle!r}")
         self.cells, self.k, self.d = simplex_cells(points0, cells, "the angle term")
         self.min_angle = float(min_angle)
-        self.exponent = float(exponent)
+        self.exponent = ANGLE_EXPONENT
+        self.cache = IterateCache()
         self.sin0 = math.sin(math.radians(min_angle))
         k1 = self.k + 1
         #: corners: pairs (i, j) of local vertices, (n, 2)
@@ -389,18 +390,17 @@ class AngleShape:
     def _per_cell(self, points: np.ndarray) -> np.ndarray:
         """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell.
 
-        The last result is kept: the line search evaluates J at the iterate that the
-        optimizer then asks DJ for (iterates are new arrays, never modified in place)."""
-        cached = getattr(self, "_last", None)
-        if cached is not None and cached[0] is points:
-            return cached[1]
+        The last result is kept for a frozen iterate: the line search evaluates J at
+        the iterate that the optimizer then asks DJ for (``geometry.IterateCache``)."""
+        cached = self.cache.get(points)
+        if cached is not None:
+            return cached
         per_cell = np.empty(len(self.cells))
         for block in row_blocks(len(self.cells)):
             log_sin, ok, _ = self._log_sines(points, block)
             x = self._excess(log_sin)
             per_cell[block] = np.where(ok, (x**self.exponent).mean(axis=1), np.inf)
-        self._last = (points, per_cell)
-        return per_cell
+        return self.cache.put(points, per_cell)
 
     def value(self, points: np.ndarray) -> float:
         """J_angle(X) for points (N, d); +inf if a cell is inverted or degenerate."""
@@ -438,3 +438,23 @@ class AngleShape:
                 add_local(part, self.sigma_vertices, c[:, :, None, None] * grad_s)
             local[block] = part
         return value, scatter_to_nodes(self.cells[active], local, len(points))
+
+
+def angle_term(problem, options) -> tuple[float, AngleShape] | None:
+    """The weighted angle term on the tracked cells, or None when it is off
+    (``Options.shape_weight`` 0, or no threshold for this cell dimension)."""
+    threshold = options.angle_threshold(problem.tracked_cells.shape[1] - 1)
+    if threshold is None:
+        return None
+    return options.shape_weight, AngleShape(problem.points0, problem.tracked_cells, threshold)
+
+
+def holdall_term(problem, options) -> tuple[float, MeanRatioShape] | None:
+    """The weighted mean-ratio term on the hold-all cells of a surface in a hold-all.
+
+    The hold-all only carries the surface's motion, but its cells next to the surface
+    can collapse onto the volume floor and block the descent (a tagged circle in a
+    square stalled at J0/J = 1.9 without this term, 2400 with it)."""
+    if problem.metric_cells is problem.tracked_cells or options.holdall_shape_weight <= 0:
+        return None
+    return options.holdall_shape_weight, MeanRatioShape(problem.points0, problem.metric_cells)

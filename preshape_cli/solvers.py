@@ -99,7 +99,6 @@ def rigid_motions(points: np.ndarray, free_dofs: np.ndarray) -> np.ndarray:
 
 
 SOLVERS = {"direct": factor_direct, "cg": factor_cg, "amg": factor_amg}
-SOLVER_CHOICES = ("auto", *SOLVERS)
 
 
 def choose_solver(name: str, n_unknowns: int, dim: int):
@@ -113,3 +112,45 @@ def choose_solver(name: str, n_unknowns: int, dim: int):
     if name == "auto":
         name = "direct" if n_unknowns <= (1_200_000 if dim == 2 else 30_000) else "amg"
     return SOLVERS[name]
+
+
+class MetricSystem:
+    """The metric ``(alpha_LE K_mu + alpha_L2 M) U = b`` on the free dofs (paper
+    ``Eq_LinElasMetric``), assembled on some iterate and factorised once per assembly.
+
+    ``cells`` (M, k+1) carry the metric, ``fixed`` (N,) marks the nodes with U = 0.
+    """
+
+    def __init__(self, cells: np.ndarray, n_points: int, dim: int, fixed: np.ndarray,
+                 solver: str = "auto"):
+        from .assembly import MetricAssembler
+
+        self.assembler = MetricAssembler(cells, n_points, dim, fixed)
+        self.n_points = n_points
+        self.factor = choose_solver(solver, len(self.assembler.free_dofs), dim)
+        self.solve_reduced = None
+        self.mass = None
+
+    def assemble(self, points: np.ndarray, mu: np.ndarray, alpha_le: float,
+                 alpha_l2: float) -> None:
+        """Assemble the metric at ``points`` (N, d) and factorise it (the rigid motions of
+        the free dofs are the AMG near-null space)."""
+        matrix, self.mass = self.assembler.assemble(points, mu, alpha_le, alpha_l2)
+        self.solve_reduced = self.factor(matrix, rigid_motions(points,
+                                                               self.assembler.free_dofs))
+
+    def restrict(self, nodal: np.ndarray) -> np.ndarray:
+        return self.assembler.restrict(nodal)
+
+    def extend(self, reduced: np.ndarray) -> np.ndarray:
+        return self.assembler.extend(reduced, self.n_points)
+
+    def solve(self, rhs: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        """U (reduced dofs) for a reduced right-hand side; 0 for a zero one."""
+        import numpy as np
+
+        return self.solve_reduced(rhs, guess) if rhs.any() else np.zeros_like(rhs)
+
+    def norm(self, reduced: np.ndarray) -> float:
+        """||U||_L2 = sqrt(U^T M U)."""
+        return float(max(reduced @ (self.mass @ reduced), 0.0)) ** 0.5

@@ -11,8 +11,8 @@ from helpers import sample_mesh
 
 from preshape_cli.boundary import BoundarySlider, oriented_boundary_facets
 from preshape_cli.density import ExpressionTarget
-from preshape_cli.descent import TrackingProblem
 from preshape_cli.geometry import boundary_facets, cell_normals, signed_cell_volumes
+from preshape_cli.problem import TrackingProblem
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"

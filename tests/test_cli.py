@@ -365,7 +365,7 @@ def test_non_positive_target(tmp_path):
 def test_target_and_target_field(tmp_path):
     result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1",
                     "--target-field", "q", "-q")
-    assert result.exit_code == 3
+    assert result.exit_code == 2  # a usage conflict (issue 18)
     assert error_of(result) == "preshape: error: give either --target or --target-field, not both\n"
 
 

@@ -468,7 +468,7 @@ def test_target_field_not_positive(tmp_path):
 def test_target_and_target_field(tmp_path):
     path = fan(tmp_path, point_data=FIELDS)
     result = invoke(path, tmp_path / "out.vtu", "--target-field", "short", "--target", "1")
-    assert result.exit_code == EXIT_INPUT
+    assert result.exit_code == EXIT_USAGE
     assert result.stderr == "preshape: error: give either --target or --target-field, not both\n"
 
 
@@ -732,7 +732,7 @@ def test_target_overflows(tmp_path, source):
 
 def test_projection_cad_needs_geometry(tmp_path):
     result = invoke(SQUARE, tmp_path / "out.vtu", "--surface", "boundary", "--projection", "cad")
-    assert result.exit_code == EXIT_INPUT
+    assert result.exit_code == EXIT_USAGE
     assert result.stderr == ("preshape: error: --projection cad needs --geometry FILE"
                              " (.geo, .step, .brep, .msh)\n")
 

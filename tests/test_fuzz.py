@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 from preshape_cli.api import prepare
 from preshape_cli.cli import main
-from preshape_cli.descent import Options, run
+from preshape_cli.descent import run
 from preshape_cli.errors import (
     EXIT_CONVERGENCE,
     EXIT_EXPRESSION,
@@ -41,6 +41,7 @@ from preshape_cli.errors import (
     PreshapeError,
 )
 from preshape_cli.mesh_io import read_mesh
+from preshape_cli.options import Options
 
 FUZZ_PROFILE = os.environ.get("HYPOTHESIS_PROFILE") == "fuzz"
 N_FUZZ = 2000 if FUZZ_PROFILE else 150

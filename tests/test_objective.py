@@ -11,8 +11,10 @@ from helpers import sample_mesh, taylor_slope
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
-from preshape_cli.descent import Options, TrackingProblem, run
+from preshape_cli.descent import run
 from preshape_cli.geometry import cell_volumes, signed_cell_volumes
+from preshape_cli.options import Options
+from preshape_cli.problem import TrackingProblem
 from preshape_cli.shape import AngleShape, MeanRatioShape
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"

@@ -25,9 +25,11 @@ from hypothesis import strategies as st
 
 from preshape_cli.cli import main
 from preshape_cli.density import ExpressionTarget
-from preshape_cli.descent import Options, TrackingProblem, run
+from preshape_cli.descent import run
 from preshape_cli.errors import EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK
 from preshape_cli.geometry import signed_cell_volumes
+from preshape_cli.options import Options
+from preshape_cli.problem import TrackingProblem
 
 FUZZ_PROFILE = os.environ.get("HYPOTHESIS_PROFILE") == "fuzz"
 N_PROPERTY = 5000 if FUZZ_PROFILE else 200

@@ -11,7 +11,6 @@ import pytest
 from helpers import sample_mesh, taylor_slope
 
 from preshape_cli.density import ExpressionTarget
-from preshape_cli.descent import TrackingProblem
 from preshape_cli.geometry import (
     boundary_point_mask,
     signed_cell_volumes,
@@ -19,6 +18,7 @@ from preshape_cli.geometry import (
     triangle_angles,
 )
 from preshape_cli.objective import Objective
+from preshape_cli.problem import TrackingProblem
 from preshape_cli.shape import AngleShape, MeanRatioShape, reference_edges
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
@@ -68,14 +68,13 @@ def test_taylor_second_order(name, seed):
 
 @pytest.mark.parametrize("name", MESHES, ids=["2d-triangles", "3d-tets", "3d-surface"])
 def test_taylor_second_order_away_from_the_input(name):
-    """At a perturbed iterate (weights still from X0) and with the count weighting."""
+    """At a perturbed iterate (weights still from X0)."""
     points0, cells = mesh(name)
     points = points0 + 0.2 * direction(points0, cells, 7)
-    for weighting in ("volume", "count"):
-        term = MeanRatioShape(points0, cells, weighting=weighting)
-        v = direction(points, cells, 3)
-        slope, r = taylor_slope(term.value, term.value_and_gradient, points, v)
-        assert slope == pytest.approx(2.0, abs=0.1), (weighting, slope, r)
+    term = MeanRatioShape(points0, cells)
+    v = direction(points, cells, 3)
+    slope, r = taylor_slope(term.value, term.value_and_gradient, points, v)
+    assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
 
 
 @pytest.mark.parametrize("term_class", [MeanRatioShape, AngleShape])
@@ -203,8 +202,6 @@ def test_inverted_cell_gives_infinity():
 def test_rejects_unsupported_cells():
     with pytest.raises(ValueError):
         MeanRatioShape(np.zeros((2, 2)), np.array([[0, 1]]))
-    with pytest.raises(ValueError, match="weighting"):
-        MeanRatioShape(EQUILATERAL, np.array([[0, 1, 2]]), weighting="max")
 
 
 # --- the angle barrier -------------------------------------------------------------------

@@ -9,8 +9,10 @@ from helpers import sample_mesh
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget
-from preshape_cli.descent import Options, TrackingProblem, run
+from preshape_cli.descent import run
 from preshape_cli.geometry import boundary_point_mask
+from preshape_cli.options import Options
+from preshape_cli.problem import TrackingProblem
 from preshape_cli.solvers import AMG_RTOL, CG_RTOL, SOLVERS, choose_solver, rigid_motions
 
 MESHES = ["distorted_square.msh", "cube.msh"]
@@ -63,3 +65,10 @@ def test_descent_is_the_same_with_every_solver(name):
         assert result.J == pytest.approx(direct.J, rel=0.02), solver
         assert result.history[0].grad_norm == pytest.approx(direct.history[0].grad_norm,
                                                             rel=1e-3), solver
+
+
+def test_every_solver_choice_has_a_factory():
+    from preshape_cli.options import SOLVER_CHOICES
+    from preshape_cli.solvers import SOLVERS
+
+    assert SOLVER_CHOICES == ("auto", *SOLVERS)

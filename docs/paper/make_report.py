@@ -214,7 +214,7 @@ def run_case(mesh, kwargs: dict, log_path: Path | None = None):
 
 def mesh_with_fields(result) -> MeshFile:
     """The result as a MeshFile with its output fields (for plot_mesh)."""
-    points, point_data, cell_data = output_fields(result.prepared, result)
+    points, point_data, cell_data = output_fields(result.prepared, result.points)
     return MeshFile(None, points, result.prepared.mesh.blocks, point_data, cell_data)
 
 

@@ -1,0 +1,228 @@
+"""The commands that inspect meshes: ``info``, ``quality``, ``plot``, ``sample`` and
+``derivative`` (registered on :data:`preshape_cli.cli.main`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from .cli import fail, main, problem_options
+from .cli_display import print_rows
+from .errors import EXIT_OK, InputError, PreshapeError
+
+
+@main.command()
+@click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def info(mesh_path, as_json, debug):
+    """Show what MESH holds: points, cells, bounding box, physical groups, fields, quality."""
+    from .mesh_io import read_mesh
+    from .mesh_quality import info_rows, mesh_info
+
+    try:
+        summary = mesh_info(read_mesh(mesh_path))
+    except PreshapeError as error:
+        fail(error, debug)
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        print_rows(info_rows(summary))
+    sys.exit(EXIT_OK)
+
+
+@main.command()
+@click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
+@click.option("--min-angle", type=click.FloatRange(0.0, 180.0), metavar="DEG",
+              help="Fail when the smallest angle (dihedral angle for tetrahedra) is below DEG.")
+@click.option("--min-radius-ratio", type=click.FloatRange(0.0, 1.0), metavar="R",
+              help="Fail when the smallest radius ratio (1 = regular) is below R.")
+@click.option("--max-density-error", type=click.FloatRange(min=0.0), metavar="E",
+              help="Fail when the 99th percentile of |density ratio - 1| against --target"
+                   " is above E.")
+@click.option("--target", metavar="EXPR",
+              help="Target density q(x, y, z) that --max-density-error compares with.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the report, thresholds and verdict as JSON on stdout.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, as_json,
+            debug):
+    """Report the shape quality of MESH and check thresholds (exit 1 if one fails).
+
+    Histograms of radius ratio and angles, min and percentiles per metric, then
+    PASS/FAIL per threshold. The density error compares the node density of MESH as
+    it is (preshape's g) with the target normalised on MESH, cell by cell.
+    """
+    from .errors import EXIT_QUALITY_FAILED, MeshError
+    from .mesh_io import read_mesh
+    from .mesh_quality import (
+        check_thresholds,
+        density_error,
+        quality_cells,
+        quality_report,
+        quality_rows,
+        text_histogram,
+    )
+
+    if max_density_error is not None and target is None:
+        raise click.UsageError("--max-density-error needs --target EXPR",
+                               ctx=click.get_current_context())
+    try:
+        mesh = read_mesh(mesh_path)
+        selected = quality_cells(mesh)
+        if selected is None:
+            found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
+            raise MeshError(f"{mesh_path}: mesh has no triangles or tetrahedra ({found}),"
+                            " quality needs them")
+        report = quality_report(*selected)
+        density = density_error(*selected, target) if target is not None else None
+        checks = check_thresholds(report, min_angle=min_angle,
+                                  min_radius_ratio=min_radius_ratio,
+                                  max_density_error=max_density_error, density=density)
+    except PreshapeError as error:
+        fail(error, debug)
+    passed = all(check["passed"] for check in checks)
+    if as_json:
+        out = {"path": str(mesh_path), **report}
+        if density is not None:
+            out["density"] = density
+        click.echo(json.dumps({**out, "thresholds": checks, "passed": passed}))
+    else:
+        kind = report["angle"]["kind"]
+        lines = [f"{mesh_path}: {report['cells']} {report['cell_type']} cells", "",
+                 "radius ratio (1 = regular)",
+                 text_histogram(report["histograms"]["radius_ratio"], fmt="{:.1f}"), "",
+                 f"{kind}s (degrees)",
+                 text_histogram(report["histograms"]["angle"], fmt="{:.0f}"), ""]
+        click.echo("\n".join(lines))
+        rows = quality_rows(report)[1:]
+        if density is not None:
+            ratio = density["ratio"]
+            rows.append(("density ratio", "  ".join(
+                f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in ratio.items())))
+            rows.append(("density error", f"p99 {density['error_p99']:.4g}"
+                                          f"  max {density['error_max']:.4g}"
+                                          f"  (|ratio - 1| against {target})"))
+        print_rows(rows)
+        click.echo("")
+        if not checks:
+            click.echo("thresholds: none given (--min-angle, --min-radius-ratio,"
+                       " --max-density-error)")
+        for check in checks:
+            value = "n/a" if check["value"] is None else f"{check['value']:.4g}"
+            click.echo(f"{'PASS' if check['passed'] else 'FAIL'}  {check['text']}"
+                       f" (is {value})")
+    sys.exit(EXIT_OK if passed else EXIT_QUALITY_FAILED)
+
+
+@main.command()
+@click.argument("paths", nargs=-1, metavar="[MESH] OUT", type=click.Path(path_type=Path))
+@click.option("--log", "log_path", type=click.Path(path_type=Path), metavar="LOG",
+              help="Plot J and ||U|| per iteration of an optimize --log file instead.")
+@click.option("--field", metavar="NAME",
+              help="Cell or point field to colour by [default: density_ratio if present].")
+@click.option("--edges/--no-edges", default=True, show_default=True, help="Draw cell edges.")
+@click.option("--size", nargs=2, type=click.IntRange(16, 8192), default=(1024, 768),
+              show_default=True, metavar="W H", help="Image size in pixels.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def plot(paths, log_path, field, edges, size, debug):
+    """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
+
+    Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
+    meshes cut in half. Works without a display (off-screen rendering).
+    """
+    ctx = click.get_current_context()
+    if log_path is not None:
+        if len(paths) != 1:
+            raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
+                                   ctx=ctx)
+        if field is not None:
+            raise click.UsageError("--field does not apply to --log plots", ctx=ctx)
+    elif len(paths) != 2:
+        raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
+    from .plotting import plot_log, plot_mesh
+
+    out = paths[-1]
+    try:
+        if log_path is not None:
+            plot_log(log_path, out, size=size)
+        else:
+            from .mesh_io import read_mesh
+
+            plot_mesh(read_mesh(paths[0]), out, field=field, show_edges=edges, size=size)
+    except PreshapeError as error:
+        fail(error, debug)
+    click.echo(f"wrote {out}", err=True)
+    sys.exit(EXIT_OK)
+
+
+@main.command()
+@click.argument("name", required=False, metavar="[NAME")
+@click.argument("out", required=False, metavar="OUT]", type=click.Path(path_type=Path))
+@click.option("--size", type=click.FloatRange(min=0.0, min_open=True), metavar="H",
+              help="Element size h [default: the sample's own].")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def sample(name, out, size, debug):
+    """List the sample meshes, or generate sample NAME into OUT (needs gmsh).
+
+    The format of OUT follows its extension (.msh by default).
+    """
+    from .gmsh_tools import SAMPLES, generate_sample
+
+    ctx = click.get_current_context()
+    if name is None:
+        if size is not None:
+            raise click.UsageError("--size needs NAME and OUT", ctx=ctx)
+        width = max(len(n) for n in SAMPLES)
+        for sample_name, entry in SAMPLES.items():
+            click.echo(f"{sample_name:<{width}}  {entry.description}"
+                       f" (size {entry.default_size:g})")
+        sys.exit(EXIT_OK)
+    if out is None:
+        raise click.UsageError(f"give OUT, the file to write: preshape sample {name} OUT",
+                               ctx=ctx)
+    try:
+        try:
+            generate_sample(name, out, size)
+        except ImportError as error:
+            raise InputError(f"generating samples needs gmsh ({error}), install it with"
+                             " pip install 'preshape[gmsh]'") from None
+    except PreshapeError as error:
+        fail(error, debug)
+    click.echo(f"wrote {out}", err=True)
+    sys.exit(EXIT_OK)
+
+
+
+@main.command()
+@click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
+@problem_options(("target", "target_field", "surface", "alpha_le", "alpha_l2", "mu_max",
+                  "mu_min"))
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def derivative(inputs, output, debug, **values):
+    """Write the pre-shape derivative of IN and its normal/tangential split to OUT.
+
+    Point fields: derivative_full (nodal DJ), gradient_full, gradient_tangential and
+    gradient_normal (their representations U in the elasticity metric; the last two
+    add up to the first). The paper's decomposition figure uses the sphere with a
+    target proportional to x.
+    """
+    import numpy as np
+
+    from .api import derivative as api_derivative
+    from .mesh_io import read_mesh, write_mesh
+
+    try:
+        prepared, fields = api_derivative(read_mesh(inputs), solver="direct", **values)
+        mesh = prepared.mesh
+        if mesh.points.shape[1] == 3:
+            fields = {k: np.column_stack([v, np.zeros((len(v), 3 - v.shape[1]))])
+                      for k, v in fields.items()}
+        write_mesh(output, mesh, mesh.points, fields, {})
+    except PreshapeError as error:
+        fail(error, debug)
+

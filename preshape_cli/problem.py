@@ -1,0 +1,262 @@
+"""The tracking problem: what the descent needs, independent of where the mesh came from.
+
+:class:`TrackingProblem` holds the input mesh X0, the tracked and metric cells, the
+fixed nodes, mu, the target and, for surfaces, the projection back onto the shape;
+``volume`` and ``surface`` build it and check the input cells first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .assembly import laplace_matrix
+from .boundary import BoundarySlider
+from .density import Target, check_target_on_mesh, initial_density
+from .errors import MeshError, plural
+from .geometry import (
+    boundary_point_mask,
+    cell_volumes,
+    map_rows,
+    orientation_changed,
+    reference_orientation,
+    signed_cell_volumes,
+)
+from .objective import DensityTracking
+from .options import Problem, check_value
+from .surface import (
+    SurfaceProjector,
+    check_surface,
+    enclosed_measure,
+    is_closed,
+    node_normals,
+    split_component,
+)
+
+
+@dataclass
+class TrackingProblem:
+    """What the descent needs, independent of where the mesh came from.
+
+    points0 : (N, d) the input mesh X0 (the model manifold).
+    tracked_cells : (M, k+1) cells on which the density is tracked.
+    metric_cells : (Mh, k'+1) cells on which the metric lives (the hold-all volume,
+        or the tracked cells themselves).
+    fixed : (N,) bool, nodes with zero displacement.
+    mu : (Mh,) Lamé parameter per metric cell.
+    target : the un-normalised target q.
+    component : for surfaces, which part of the derivative drives the descent.
+    projector : for surfaces, ``project(x) -> (closest, distance)`` onto the shape
+        the tracked nodes are put back on after every step, or None.
+    """
+
+    points0: np.ndarray
+    tracked_cells: np.ndarray
+    metric_cells: np.ndarray
+    fixed: np.ndarray
+    mu: np.ndarray
+    target: Target
+    component: str = "tangential"
+    projector: object | None = None
+    slider: BoundarySlider | None = None
+    #: The density term on the tracked cells, with g from the input mesh.
+    density: DensityTracking = field(init=False)
+    #: Cells whose orientation and volume the line search guards, and their input
+    #: orientations (the metric cells, plus the tracked cells of a surface in a hold-all).
+    check_cells: list[np.ndarray] = field(init=False)
+    references: list[np.ndarray] = field(init=False)
+    #: Surfaces only (None otherwise): the tracked nodes, a projector onto the input
+    #: triangulation, what shape deviation is measured against, whether the surface is
+    #: closed and the measure it encloses at the input (NaN if open).
+    surface_nodes: np.ndarray | None = field(init=False, default=None)
+    input_surface: SurfaceProjector | None = field(init=False, default=None)
+    shape_reference: object | None = field(init=False, default=None)
+    closed: bool = field(init=False, default=False)
+    enclosed0: float = field(init=False, default=float("nan"))
+
+    def __post_init__(self) -> None:
+        g = initial_density(self.points0, self.tracked_cells)
+        self.density = DensityTracking(self.points0, self.tracked_cells, g, self.target)
+        self.check_cells = [self.metric_cells]
+        if self.is_surface and self.tracked_cells is not self.metric_cells:
+            self.check_cells.append(self.tracked_cells)
+        self.references = [reference_orientation(self.points0, c) for c in self.check_cells]
+        if self.is_surface:
+            self.surface_nodes = np.unique(self.tracked_cells)
+            self.input_surface = SurfaceProjector(self.points0, self.tracked_cells)
+            self.shape_reference = self.input_surface
+            self.closed = is_closed(self.tracked_cells)
+            if self.closed:
+                self.enclosed0 = enclosed_measure(self.points0, self.tracked_cells)
+
+    @property
+    def is_surface(self) -> bool:
+        return self.tracked_cells.shape[1] == self.points0.shape[1]
+
+    @classmethod
+    def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
+               mu: float = Problem.default("mu"), boundary: str = Problem.default("boundary"),
+               feature_angle: float = Problem.default("feature_angle")):
+        """A volume mesh (triangles in 2D, tetrahedra in 3D).
+
+        ``boundary="fixed"`` keeps every boundary node in place (the paper);
+        ``"slide"`` lets boundary nodes move along the boundary and puts them back onto
+        the input boundary after each step, with feature nodes (corners, and edges
+        where the boundary turns by more than ``feature_angle`` degrees) fixed.
+        """
+        check_value("boundary", boundary, str, Problem.metadata("boundary"))
+        check_input_cells(points0, cells)
+        check_target_on_mesh(target, points0, cells)
+        # Nodes no cell refers to are kept where they are (and out of the metric).
+        unused = ~np.isin(np.arange(len(points0)), cells)
+        slider = None
+        if boundary == "slide":
+            slider = BoundarySlider(points0, cells, feature_angle)
+            fixed = slider.fixed_mask | unused
+        else:
+            fixed = boundary_point_mask(len(points0), cells) | unused
+        return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
+                   slider=slider)
+
+    @classmethod
+    def surface(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
+                holdall: np.ndarray | None = None, mu: float = Problem.default("mu"),
+                mu_max: float = Problem.default("mu_max"),
+                mu_min: float = Problem.default("mu_min"),
+                component: str = Problem.default("component"), projection: str = "mesh",
+                projector=None):
+        """A surface (triangles in 3D) or curve (segments in 2D) to track.
+
+        With ``holdall`` volume cells the metric lives on them, U = 0 on their outer
+        boundary and mu solves Laplace's equation with mu_max on the surface and mu_min
+        on the outer boundary (paper, numerical section). Without, the metric lives on
+        the surface itself with constant ``mu``. The surface's own boundary (of an open
+        surface) stays fixed. ``projection`` puts the tracked nodes back onto the input
+        triangulation (``mesh``), onto ``projector`` (``cad``) or nowhere (``none``).
+        """
+        check_value("component", component, str, Problem.metadata("component"))
+        check_value("projection", projection, str, Problem.metadata("projection"))
+        check_input_cells(points0, cells)
+        check_surface(cells)
+        check_target_on_mesh(target, points0, cells)
+        fixed = boundary_point_mask(len(points0), cells)
+        if holdall is None:
+            metric, mu_cells = cells, np.full(len(cells), float(mu))
+            fixed |= ~np.isin(np.arange(len(points0)), cells)
+        else:
+            check_input_cells(points0, holdall)
+            metric = holdall
+            outer = boundary_point_mask(len(points0), holdall)
+            fixed |= outer | ~np.isin(np.arange(len(points0)), holdall)
+            mu_nodes = laplace_mu(points0, holdall, np.unique(cells), np.flatnonzero(outer),
+                                  mu_max, mu_min)
+            mu_cells = mu_nodes[holdall].mean(axis=1)
+        problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
+        if projection == "mesh":
+            problem.projector = problem.input_surface
+        elif projection == "cad":
+            problem.projector = problem.shape_reference = projector
+        return problem
+
+    def split(self, gradient: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The part of the nodal derivative that drives the descent: its tangential
+        (or normal) part on surfaces, its boundary-tangential part with sliding."""
+        if self.slider is not None:
+            return self.slider.tangential(gradient, points)
+        if not self.is_surface or self.component == "full":
+            return gradient
+        return split_component(gradient, node_normals(points, self.tracked_cells),
+                               self.component)
+
+    def constrain(self, direction: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """A step direction made admissible: tangential at sliding boundary nodes."""
+        if self.slider is None:
+            return direction
+        return self.slider.tangential(direction, points)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Put the tracked nodes back onto the shape and sliding boundary nodes back onto
+        the input boundary (a copy; unchanged when there is neither)."""
+        if self.slider is not None:
+            return self.slider.project(points)
+        if self.projector is None:
+            return points
+        projected = points.copy()
+        projected[self.surface_nodes] = self.projector.project(points[self.surface_nodes])[0]
+        projected[self.fixed] = self.points0[self.fixed]
+        return projected
+
+    def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
+        """Largest distance of a tracked node from the input shape (the CAD model with
+        ``cad`` projection, else the input triangulation), and the relative change of
+        the enclosed volume (area for curves; NaN if open or a volume mesh)."""
+        if self.slider is not None:
+            return float(self.slider.distance(points).max(initial=0.0)), float("nan")
+        if not self.is_surface:
+            return 0.0, float("nan")
+        distance = float(self.shape_reference.distance(points[self.surface_nodes]).max())
+        if not self.closed:
+            return distance, float("nan")
+        enclosed = enclosed_measure(points, self.tracked_cells)
+        return distance, (enclosed - self.enclosed0) / abs(self.enclosed0)
+
+    def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
+        """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure."""
+        def bad(cells: np.ndarray, references: np.ndarray) -> np.ndarray:
+            return orientation_changed(points, cells, references, floor)
+
+        return int(sum(map_rows(bad, c, r).sum()
+                       for c, r in zip(self.check_cells, self.references)))
+
+    def density_errors(self, points: np.ndarray) -> np.ndarray:
+        """|density_ratio - 1| per tracked cell."""
+        return np.abs(self.density.cell_density_ratio(points) - 1.0)
+
+
+def laplace_mu(points: np.ndarray, cells: np.ndarray, surface_nodes: np.ndarray,
+               outer_nodes: np.ndarray, mu_max: float, mu_min: float) -> np.ndarray:
+    """Nodal mu (N,): -Laplace mu = 0, mu = mu_max on the surface, mu_min outside."""
+    import scipy.sparse.linalg as spla
+
+    stiffness = laplace_matrix(points, cells).tocsr()
+    mu = np.full(len(points), float(mu_min))
+    mu[surface_nodes] = mu_max
+    known = np.zeros(len(points), dtype=bool)
+    known[surface_nodes] = known[outer_nodes] = True
+    known |= np.bincount(cells.ravel(), minlength=len(points)) == 0
+    free = np.flatnonzero(~known)
+    if len(free):
+        rhs = -stiffness[free][:, np.flatnonzero(known)] @ mu[known]
+        mu[free] = spla.spsolve(stiffness[free][:, free].tocsc(), rhs)
+    return mu
+
+
+def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
+    """Refuse inverted or zero-volume cells in the input, counted and named."""
+    if not np.isfinite(points).all():
+        bad = int((~np.isfinite(points).all(axis=1)).sum())
+        raise MeshError(f"mesh has {plural(bad, 'node')} with NaN or infinite coordinates,"
+                        " fix the coordinates")
+    k = cells.shape[1] - 1
+    volumes = (signed_cell_volumes(points, cells) if k == points.shape[1]
+               else cell_volumes(points, cells))
+    # Degenerate relative to the cell's own size (longest edge^k), so that one huge or
+    # tiny cell does not hide collapsed ones: a regular simplex scores about 0.1-0.4, a
+    # sliver of aspect ratio 1e8 scores 1e-8 (and its Gram matrix is no longer
+    # invertible in floating point).
+    corners = np.take(points, cells, axis=0)
+    longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
+                      for i in range(k + 1) for j in range(i)], axis=0)
+    zero = ~(np.abs(volumes) > 1e-8 * longest**k)
+    negative = (volumes < 0) & ~zero
+    positive = (volumes > 0) & ~zero
+    if zero.any():
+        raise MeshError(f"mesh has {plural(int(zero.sum()), 'zero-volume cell')}"
+                        f" (first: cell {int(np.flatnonzero(zero)[0])}), remove or repair them")
+    if negative.any() and positive.any():
+        minority = negative if negative.sum() <= positive.sum() else positive
+        raise MeshError(f"mesh has {plural(int(minority.sum()), 'inverted cell')}"
+                        f" (first: cell {int(np.flatnonzero(minority)[0])}),"
+                        " repair the mesh first")
+

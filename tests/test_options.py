@@ -1,0 +1,48 @@
+"""The typed options: every bad value from Python is one OptionError naming the option."""
+
+import math
+
+import pytest
+
+from preshape_cli import optimize
+from preshape_cli.errors import EXIT_USAGE, OptionError, PreshapeError
+from preshape_cli.options import Options, Problem, split_keywords
+
+from .helpers import SAMPLES
+
+
+@pytest.mark.parametrize(("keywords", "named"), [
+    ({"solver": "nope"}, "solver (--solver)"),
+    ({"max_iter": -1}, "max_iter (--max-iter)"),
+    ({"max_iter": 2.5}, "max_iter (--max-iter)"),
+    ({"shape_weight": float("nan")}, "shape_weight (--shape-weight)"),
+    ({"step": math.inf}, "step (--step)"),
+    ({"min_angle": 90.0}, "min_angle (--min-angle)"),
+    ({"boundary": "loose"}, "boundary (--boundary)"),
+    ({"mu": 0.0}, "mu (--mu)"),
+    ({"target": 3}, "target (--target)"),
+])
+def test_api_rejects_a_bad_value_naming_the_option(keywords, named):
+    with pytest.raises(OptionError) as caught:
+        optimize(SAMPLES / "square.msh", **keywords)
+    assert isinstance(caught.value, PreshapeError)
+    assert str(caught.value).startswith(named)
+    assert caught.value.exit_code == EXIT_USAGE
+
+
+def test_unknown_keyword_lists_the_known_ones():
+    with pytest.raises(OptionError, match="unknown option bogus; known: alpha_l2, alpha_le"):
+        split_keywords({"bogus": 1})
+
+
+def test_conflicts_are_option_errors():
+    with pytest.raises(OptionError, match="either --target or --target-field"):
+        Problem(target="1", target_field="q")
+    with pytest.raises(OptionError, match="--projection cad needs --geometry"):
+        Problem(projection="cad")
+
+
+def test_keywords_split_between_problem_and_options():
+    problem, options = split_keywords({"target": "1+x", "mu": 2.0, "max_iter": 7})
+    assert (problem.target, problem.mu, options.max_iter) == ("1+x", 2.0, 7)
+    assert Problem.default("mu") == 1.0 and Options.default("max_iter") == 100
