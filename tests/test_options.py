@@ -3,12 +3,11 @@
 import math
 
 import pytest
+from helpers import SAMPLES
 
 from preshape_cli import optimize
 from preshape_cli.errors import EXIT_USAGE, OptionError, PreshapeError
 from preshape_cli.options import Options, Problem, split_keywords
-
-from .helpers import SAMPLES
 
 
 @pytest.mark.parametrize(("keywords", "named"), [
