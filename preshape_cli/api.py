@@ -115,7 +115,7 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
         return Prepared(mesh, selection, tracking)
     projector = None
     if problem.resolved_projection == "cad":
-        from .gmsh_tools import CadProjector
+        from .cad import CadProjector
 
         projector = CadProjector(problem.geometry, selection.points.shape[1])
     tracking = TrackingProblem.surface(

@@ -25,12 +25,26 @@ import ast
 import math
 import re
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-from preshape_cli.errors import ExpressionError
+from .dual import (
+    FUNCTIONS,
+    Array,
+    Evaluator,
+    Function,
+    add,
+    call,
+    constant,
+    dense_gradient,
+    divide,
+    multiply,
+    negate,
+    power,
+    power_constant,
+    variable,
+)
+from .errors import ExpressionError
 
 __all__ = [
     "CONSTANTS",
@@ -51,162 +65,6 @@ CONSTANTS = {"pi": math.pi, "e": math.e}
 #: Variable names, in gradient column order.
 VARIABLES = ("x", "y", "z")
 
-_LN10 = math.log(10.0)
-
-Array = np.ndarray
-#: One gradient component: an array (n,), a constant, or None for zero.
-Component = Array | float | None
-#: The gradient of a node: its components along x, y, z.
-Gradient = tuple[Component, Component, Component]
-#: ``forward(values, gradients)``: argument values ``(n,)`` and gradients (``None``
-#: when only values are wanted) -> result value and gradient (or ``None``).
-Forward = Callable[[Sequence[Array], Sequence[Gradient] | None], tuple[Array, Gradient | None]]
-#: A compiled node: ``evaluate((x, y, z), with_gradient)`` -> ``(v, dv or None)``.
-Evaluator = Callable[[tuple[Array, Array, Array], bool], tuple[Array, Gradient | None]]
-
-
-def _combine(*terms: tuple[Array | float, Gradient]) -> Gradient:
-    """sum_t coefficient_t * gradient_t, component by component, skipping zeros."""
-    out = []
-    for axis in range(3):
-        total = None
-        for coefficient, gradient in terms:
-            component = gradient[axis]
-            if component is None:
-                continue
-            part = coefficient * component
-            total = part if total is None else total + part
-        out.append(total)
-    return tuple(out)
-
-
-def _map(gradient: Gradient, function: Callable[[Array | float], Array]) -> Gradient:
-    """``function`` applied to each non-zero component."""
-    return tuple(None if c is None else function(c) for c in gradient)
-
-
-def dense_gradient(gradient: Gradient, n: int) -> Array:
-    """The (n, 3) array of a gradient triple (a transposed view of (3, n): each
-    component is written contiguously)."""
-    out = np.zeros((3, n))
-    for axis, component in enumerate(gradient):
-        if component is not None:
-            out[axis] = component
-    return out.T
-
-
-@dataclass(frozen=True)
-class Function:
-    """One function allowed in expressions.
-
-    Attributes
-    ----------
-    name : str
-        Canonical (numpy) name.
-    arity : int
-        Number of positional arguments.
-    forward : callable
-        ``forward(values, gradients) -> (value, gradient)``; ``gradients`` and the
-        returned gradient are ``None`` when only values are wanted.
-    """
-
-    name: str
-    arity: int
-    forward: Forward
-
-
-def _unary(name: str, f: Callable[[Array], Array], df: Callable[[Array, Array], Array]) -> Function:
-    """Build a one-argument function from its value ``f(u)`` and derivative ``df(u, f(u))``."""
-
-    def forward(
-        values: Sequence[Array], grads: Sequence[Gradient] | None
-    ) -> tuple[Array, Gradient | None]:
-        u = values[0]
-        v = f(u)
-        if grads is None:
-            return v, None
-        return v, _combine((df(u, v), grads[0]))
-
-    return Function(name, 1, forward)
-
-
-def _arctan2(
-    values: Sequence[Array], grads: Sequence[Gradient] | None
-) -> tuple[Array, Gradient | None]:
-    a, b = values
-    v = np.arctan2(a, b)
-    if grads is None:
-        return v, None
-    da, db = grads
-    r2 = a * a + b * b
-    return v, _combine((b / r2, da), (-a / r2, db))
-
-
-def _select(
-    pick: Callable[[Array, Array], Array], first: Callable[[Array, Array], Array]
-) -> Forward:
-    """Forward rule of minimum/maximum: the gradient of the chosen argument."""
-
-    def forward(
-        values: Sequence[Array], grads: Sequence[Gradient] | None
-    ) -> tuple[Array, Gradient | None]:
-        a, b = values
-        v = pick(a, b)
-        if grads is None:
-            return v, None
-        chosen = first(a, b)
-        return v, tuple(None if ga is None and gb is None
-                        else np.where(chosen, 0.0 if ga is None else ga, 0.0 if gb is None else gb)
-                        for ga, gb in zip(*grads))
-
-    return forward
-
-
-_SIN = _unary("sin", np.sin, lambda u, v: np.cos(u))
-_COS = _unary("cos", np.cos, lambda u, v: -np.sin(u))
-_TAN = _unary("tan", np.tan, lambda u, v: 1.0 + v * v)
-_ARCSIN = _unary("arcsin", np.arcsin, lambda u, v: 1.0 / np.sqrt(1.0 - u * u))
-_ARCCOS = _unary("arccos", np.arccos, lambda u, v: -1.0 / np.sqrt(1.0 - u * u))
-_ARCTAN = _unary("arctan", np.arctan, lambda u, v: 1.0 / (1.0 + u * u))
-_ARCTAN2 = Function("arctan2", 2, _arctan2)
-_SINH = _unary("sinh", np.sinh, lambda u, v: np.cosh(u))
-_COSH = _unary("cosh", np.cosh, lambda u, v: np.sinh(u))
-_TANH = _unary("tanh", np.tanh, lambda u, v: 1.0 - v * v)
-_EXP = _unary("exp", np.exp, lambda u, v: v)
-_LOG = _unary("log", np.log, lambda u, v: 1.0 / u)
-_LOG10 = _unary("log10", np.log10, lambda u, v: 1.0 / (u * _LN10))
-_SQRT = _unary("sqrt", np.sqrt, lambda u, v: 0.5 / v)
-_ABS = _unary("abs", np.abs, lambda u, v: np.sign(u))
-_MINIMUM = Function("minimum", 2, _select(np.minimum, np.less_equal))
-_MAXIMUM = Function("maximum", 2, _select(np.maximum, np.greater_equal))
-
-#: Registry of the functions allowed in expressions, by every accepted name
-#: (aliases such as ``asin`` share the :class:`Function` of ``arcsin``).
-FUNCTIONS: dict[str, Function] = {
-    "sin": _SIN,
-    "cos": _COS,
-    "tan": _TAN,
-    "arcsin": _ARCSIN,
-    "asin": _ARCSIN,
-    "arccos": _ARCCOS,
-    "acos": _ARCCOS,
-    "arctan": _ARCTAN,
-    "atan": _ARCTAN,
-    "arctan2": _ARCTAN2,
-    "atan2": _ARCTAN2,
-    "sinh": _SINH,
-    "cosh": _COSH,
-    "tanh": _TANH,
-    "exp": _EXP,
-    "log": _LOG,
-    "log10": _LOG10,
-    "sqrt": _SQRT,
-    "abs": _ABS,
-    "minimum": _MINIMUM,
-    "min": _MINIMUM,
-    "maximum": _MAXIMUM,
-    "max": _MAXIMUM,
-}
 
 _ALLOWED_NAMES = ", ".join((*VARIABLES, *CONSTANTS))
 _ALLOWED_FUNCTIONS = ", ".join(sorted(FUNCTIONS))
@@ -325,112 +183,6 @@ def _depth(tree: ast.Expression) -> tuple[int, ast.AST | None]:
     return deepest, culprit
 
 
-def _constant(c: float) -> Evaluator:
-    # A numpy scalar, not a float: 1/0 must give inf under np.errstate, not raise.
-    value = np.float64(c)
-
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        return value, ((None, None, None) if grad else None)
-
-    return evaluate
-
-
-def _variable(index: int) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        v = xyz[index]
-        if not grad:
-            return v, None
-        return v, tuple(1.0 if axis == index else None for axis in range(3))
-
-    return evaluate
-
-
-def _add(a: Evaluator, b: Evaluator, sign: float) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        w, dw = b(xyz, grad)
-        v = u + w if sign > 0 else u - w
-        return v, (_combine((1.0, du), (sign, dw)) if grad else None)
-
-    return evaluate
-
-
-def _multiply(a: Evaluator, b: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        w, dw = b(xyz, grad)
-        if not grad:
-            return u * w, None
-        return u * w, _combine((w, du), (u, dw))
-
-    return evaluate
-
-
-def _divide(a: Evaluator, b: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        w, dw = b(xyz, grad)
-        v = u / w
-        if not grad:
-            return v, None
-        return v, _combine((1.0 / w, du), (-v / w, dw))
-
-    return evaluate
-
-
-def _power_constant(a: Evaluator, c: float) -> Evaluator:
-    """``a ** c`` for a constant exponent: no log term, so negative bases work."""
-
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        v = np.power(u, c)
-        if not grad:
-            return v, None
-        if c == 0.0:
-            return v, (None, None, None)
-        return v, _combine((c * np.power(u, c - 1.0), du))
-
-    return evaluate
-
-
-def _power(a: Evaluator, b: Evaluator) -> Evaluator:
-    """General ``a ** b``: ``d(u**w) = w u**(w-1) du + log(u) u**w dw``."""
-
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        w, dw = b(xyz, grad)
-        v = np.power(u, w)
-        if not grad:
-            return v, None
-        # Each term only where its operand varies: u**(w-1) or log(u) may be inf/nan
-        # where the term does not matter (e.g. 0**x, (-2)**x).
-        factor = w * np.power(u, w - 1.0)
-        base = _map(du, lambda c: np.where(c != 0.0, factor * c, 0.0))
-        # d(u**w)/dw = u**w log(u) tends to 0 where u**w == 0 (u -> 0+, w > 0).
-        log_term = np.where(v == 0.0, 0.0, np.log(u) * v)
-        exponent = _map(dw, lambda c: np.where(c != 0.0, log_term * c, 0.0))
-        return v, _combine((1.0, base), (1.0, exponent))
-
-    return evaluate
-
-
-def _negate(a: Evaluator) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        u, du = a(xyz, grad)
-        return -u, (_combine((-1.0, du)) if grad else None)
-
-    return evaluate
-
-
-def _call(function: Function, arguments: list[Evaluator]) -> Evaluator:
-    def evaluate(xyz: tuple[Array, Array, Array], grad: bool) -> tuple[Array, Gradient | None]:
-        pairs = [argument(xyz, grad) for argument in arguments]
-        values = [v for v, _ in pairs]
-        grads = [dv for _, dv in pairs] if grad else None
-        return function.forward(values, grads)
-
-    return evaluate
-
 
 class _Compiler:
     """Check an AST node by node against the whitelist and compile it to closures."""
@@ -450,7 +202,7 @@ class _Compiler:
         if all(c is not None for _, c in parts):
             with np.errstate(all="ignore"):
                 value = float(np.ravel(evaluator((np.zeros(1),) * 3, False)[0])[0])
-            return _constant(value), value
+            return constant(value), value
         return evaluator, None
 
     def compile(self, node: ast.AST) -> tuple[Evaluator, float | None]:
@@ -478,7 +230,7 @@ class _Compiler:
                 number = float(value)
             except OverflowError:
                 raise self.refuse("number is too large", node) from None
-            return _constant(number), number
+            return constant(number), number
         if isinstance(value, bool):
             message = "boolean literals are not allowed"
         elif isinstance(value, str):
@@ -498,9 +250,9 @@ class _Compiler:
     def _name(self, node: ast.Name) -> tuple[Evaluator, float | None]:
         name = node.id
         if name in VARIABLES:
-            return _variable(VARIABLES.index(name)), None
+            return variable(VARIABLES.index(name)), None
         if name in CONSTANTS:
-            return _constant(CONSTANTS[name]), CONSTANTS[name]
+            return constant(CONSTANTS[name]), CONSTANTS[name]
         self._check_dunder(name, node)
         if name in FUNCTIONS:
             raise self.refuse(f"function {name!r} must be called, e.g. {name}(x)", node)
@@ -517,17 +269,17 @@ class _Compiler:
         right = self.compile(node.right)
         a, b = left[0], right[0]
         if isinstance(node.op, ast.Add):
-            evaluator = _add(a, b, 1.0)
+            evaluator = add(a, b, 1.0)
         elif isinstance(node.op, ast.Sub):
-            evaluator = _add(a, b, -1.0)
+            evaluator = add(a, b, -1.0)
         elif isinstance(node.op, ast.Mult):
-            evaluator = _multiply(a, b)
+            evaluator = multiply(a, b)
         elif isinstance(node.op, ast.Div):
-            evaluator = _divide(a, b)
+            evaluator = divide(a, b)
         elif right[1] is not None:
-            evaluator = _power_constant(a, right[1])
+            evaluator = power_constant(a, right[1])
         else:
-            evaluator = _power(a, b)
+            evaluator = power(a, b)
         return self._fold(evaluator, left, right)
 
     def _unary(self, node: ast.UnaryOp) -> tuple[Evaluator, float | None]:
@@ -536,7 +288,7 @@ class _Compiler:
         if not isinstance(node.op, ast.USub):
             raise self._operator_refusal(node)
         operand = self.compile(node.operand)
-        return self._fold(_negate(operand[0]), operand)
+        return self._fold(negate(operand[0]), operand)
 
     def _call(self, node: ast.Call) -> tuple[Evaluator, float | None]:
         callee = node.func
@@ -563,7 +315,7 @@ class _Compiler:
                 node,
             )
         arguments = [self.compile(argument) for argument in node.args]
-        evaluator = _call(function, [a for a, _ in arguments])
+        evaluator = call(function, [a for a, _ in arguments])
         return self._fold(evaluator, *arguments)
 
 
@@ -643,46 +395,24 @@ class Expression:
         z = points[:, 2] if points.shape[1] == 3 else np.zeros(points.shape[0])
         return x, y, z
 
-    def value(self, points: np.ndarray) -> np.ndarray:
-        """Values of the expression at ``points`` (no gradient is computed).
-
-        Parameters
-        ----------
-        points : numpy.ndarray
-            Shape ``(n, 2)`` or ``(n, 3)``; with 2 columns, ``z = 0``.
-
-        Returns
-        -------
-        numpy.ndarray
-            Shape ``(n,)``, float64; may contain non-finite entries.
-        """
-        xyz = self._columns(points)
-        with np.errstate(all="ignore"):
-            v, _ = self._evaluator(xyz, False)
-        return np.broadcast_to(np.asarray(v, dtype=np.float64), (len(xyz[0]),)).copy()
-
-    def value_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values and exact gradients (forward mode) of the expression at ``points``.
-
-        Parameters
-        ----------
-        points : numpy.ndarray
-            Shape ``(n, 2)`` or ``(n, 3)``; with 2 columns, ``z = 0``.
-
-        Returns
-        -------
-        value : numpy.ndarray
-            Shape ``(n,)``.
-        gradient : numpy.ndarray
-            Shape ``(n, 3)``: derivatives with respect to ``x``, ``y``, ``z`` (always
-            three columns, also for 2-column points).
-        """
+    def _evaluate(self, points: np.ndarray, gradient: bool):
         xyz = self._columns(points)
         n = len(xyz[0])
         with np.errstate(all="ignore"):
-            v, dv = self._evaluator(xyz, True)
+            v, dv = self._evaluator(xyz, gradient)
             value = np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
-        return value, dense_gradient(dv, n)
+        return value, (dense_gradient(dv, n) if gradient else None)
+
+    def value(self, points: np.ndarray) -> np.ndarray:
+        """Values (n,), float64, of the expression at ``points`` (n, 2) or (n, 3) (z = 0
+        with 2 columns); no gradient is computed; entries may be non-finite."""
+        return self._evaluate(points, False)[0]
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (n,) and exact gradients (n, 3) (forward mode) of the expression at
+        ``points`` (n, 2) or (n, 3): derivatives with respect to x, y, z, always three
+        columns, also for 2-column points."""
+        return self._evaluate(points, True)
 
     def __repr__(self) -> str:
         return self.source

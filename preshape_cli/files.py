@@ -58,6 +58,9 @@ def atomic_output(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except OutputError:
+        tmp.unlink(missing_ok=True)
+        raise
     except OSError as error:
         tmp.unlink(missing_ok=True)
         raise OutputError(f"{path}: cannot be written ({error.strerror or error}),"

@@ -1,4 +1,4 @@
-"""Sample meshes made with gmsh, and a small gmsh session helper.
+"""Sample meshes made with gmsh.
 
 Each sample is described by a gmsh script (``.geo``) in the ``sample_meshes/`` folder
 of the source tree, which is the single source of truth for its geometry, physical
@@ -21,14 +21,13 @@ import math
 import shutil
 import sys
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
-from preshape_cli.errors import InputError, MeshError, OutputError
+from .cad import gmsh_session, gmsh_version  # noqa: F401  (gmsh_version re-exported)
+from .errors import InputError, MeshError, OutputError
 
 #: Folder of the ``.geo`` scripts and the committed sample files (source tree only).
 SAMPLE_DIR = Path(__file__).resolve().parent.parent / "sample_meshes"
@@ -38,74 +37,6 @@ GMSH_FORMATS = frozenset({".msh", ".stl", ".vtk", ".mesh", ".inp", ".unv", ".bdf
 
 #: Gmsh name of the ONELAB parameter that holds the element size in every script.
 SIZE_PARAMETER = "Parameters/h"
-
-
-@contextmanager
-def gmsh_session(verbosity: int = 1) -> Iterator[ModuleType]:
-    """Run a block with gmsh initialized quietly and deterministically; always finalize.
-
-    Gmsh is initialized without reading the user's configuration files and without
-    touching the SIGINT handler; its terminal output is switched off, and it is set
-    up for reproducible output (one thread everywhere, fixed random seed).
-
-    Parameters
-    ----------
-    verbosity : int, optional
-        ``General.Verbosity`` (0 silent, 1 errors, 2 warnings, ..., 5 everything).
-
-    Yields
-    ------
-    module
-        The ``gmsh`` module, ready to use.
-
-    Raises
-    ------
-    RuntimeError
-        If a gmsh session is already active (gmsh is a process-wide singleton).
-    """
-    import gmsh
-
-    if gmsh.isInitialized():
-        raise RuntimeError("a gmsh session is already active; sessions cannot be nested")
-    gmsh.initialize(
-        argv=["preshape", "-v", str(int(verbosity))],
-        readConfigFiles=False,
-        interruptible=False,
-    )
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.Verbosity", int(verbosity))
-        for option in (
-            "General.NumThreads",
-            "Mesh.MaxNumThreads1D",
-            "Mesh.MaxNumThreads2D",
-            "Mesh.MaxNumThreads3D",
-        ):
-            gmsh.option.setNumber(option, 1)
-        gmsh.option.setNumber("Geometry.OCCParallel", 0)
-        gmsh.option.setNumber("Mesh.RandomSeed", 1)
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        gmsh.option.setNumber("Mesh.Binary", 0)
-        gmsh.option.setNumber("Mesh.SaveAll", 0)
-        # Parser variables and ONELAB parameters can outlive a finalize; start afresh.
-        gmsh.parser.clear()
-        gmsh.onelab.clear()
-        yield gmsh
-    finally:
-        gmsh.finalize()
-
-
-def gmsh_version() -> str:
-    """Return the version of the gmsh library, e.g. ``"4.15.2"``.
-
-    Returns
-    -------
-    str
-        ``General.Version`` of the loaded gmsh library.
-    """
-    with gmsh_session(verbosity=0) as gmsh:
-        return gmsh.option.getString("General.Version")
-
 
 # --------------------------------------------------------------------------- samples
 
@@ -463,138 +394,6 @@ def export_geometry(name: str, out_path: str | Path) -> None:
 # --------------------------------------------------------------------------- summary
 
 
-@dataclass(frozen=True)
-class MeshSummary:
-    """Counts of a mesh file, as read by meshio.
-
-    Attributes
-    ----------
-    nodes : int
-        Number of points.
-    cells : dict of str to int
-        Number of cells per meshio cell type (``"triangle"``, ``"tetra"``, ...).
-    groups : dict of str to tuple of (int, int)
-        Physical groups: name -> (dimension, number of cells).
-    """
-
-    nodes: int
-    cells: dict[str, int]
-    groups: dict[str, tuple[int, int]]
-
-
-def summarize_mesh(path: str | Path) -> MeshSummary:
-    """Count the nodes, cells per type and physical groups of a mesh file.
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        Any mesh file meshio reads.
-
-    Returns
-    -------
-    MeshSummary
-    """
-    import meshio
-    import numpy as np
-
-    # An explicit format: for .msh meshio would otherwise try ANSYS first and print.
-    suffix = Path(path).suffix.lower()
-    mesh = meshio.read(path, file_format={".msh": "gmsh", ".stl": "stl"}.get(suffix))
-    cells: dict[str, int] = {}
-    for block in mesh.cells:
-        cells[block.type] = cells.get(block.type, 0) + len(block.data)
-    groups: dict[str, tuple[int, int]] = {}
-    physical = mesh.cell_data.get("gmsh:physical")
-    for group, (tag, dim) in mesh.field_data.items():
-        count = 0
-        if physical is not None:
-            for block, ids in zip(mesh.cells, physical):
-                if block.dim == dim:
-                    count += int(np.count_nonzero(ids == tag))
-        groups[group] = (int(dim), count)
-    return MeshSummary(len(mesh.points), cells, groups)
-
-
-def _readme(rows: Sequence[tuple[Sample, MeshSummary]], version: str) -> str:
-    lines = [
-        "# Sample meshes",
-        "",
-        "Generated by `python -m preshape_cli.gmsh_tools` (`make samples`) from the gmsh",
-        "scripts in this folder; do not edit the mesh files by hand. Each `.geo` script is",
-        "the single source of truth for its sample (geometry, physical groups, mesh",
-        "options); the element size is the ONELAB parameter `Parameters/h`",
-        "(`DefineConstant[h = ...]`), which `preshape sample NAME OUT --size H` and",
-        "`gmsh NAME.geo -setnumber h H` override. Output is deterministic for a given gmsh",
-        "version (one thread, fixed random seed).",
-        "",
-        "| name | file | nodes | cells by type | physical groups (dim: cells) | gmsh | command |",
-        "|---|---|---:|---|---|---|---|",
-    ]
-    for sample, s in rows:
-        cells = ", ".join(f"{t} {n}" for t, n in s.cells.items())
-        groups = ", ".join(f"{g} ({d}: {n})" for g, (d, n) in s.groups.items()) or "none"
-        cmd = (
-            f"`python -m preshape_cli.gmsh_tools` or `preshape sample {sample.name} "
-            f"sample_meshes/{sample.file}`"
-        )
-        lines.append(
-            f"| {sample.name} | [{sample.file}]({sample.file}) ([{sample.geo}]({sample.geo})) "
-            f"| {s.nodes} | {cells} | {groups} | {version} | {cmd} |"
-        )
-    lines += [
-        "",
-        "Samples:",
-        "",
-        *[f"- `{s.name}` (default size {s.default_size:g}): {s.description}." for s, _ in rows],
-        "",
-        "Notes:",
-        "",
-        "- `distorted_square` is `square.geo` meshed exactly like `square`, then every",
-        "  node not on the boundary is moved by",
-        f"  `(x, y) -> (x + {DISTORTION_AMPLITUDE} * sin({DISTORTION_WAVENUMBER} * x), y)`",
-        "  (the paper's distortion; boundary nodes and connectivity are those of",
-        "  `square.msh`). A `.geo` script cannot move mesh nodes, so",
-        "  `preshape_cli/gmsh_tools.py` applies it; generation fails if a triangle inverts.",
-        "  Because the boundary nodes stay put while their neighbours move by up to 0.025,",
-        "  sizes of about 0.02 and below invert a few triangles next to the boundary and are",
-        "  refused (checked: 0.022 to 0.1 work).",
-        "- `sphere_in_cube`: OpenCASCADE fragment of the box and the ball, so the sphere is",
-        "  an internal surface whose triangles are faces of the tets on both sides. The",
-        "  script is the geometry file; `sphere_in_cube.brep` is the same geometry (after",
-        "  the fragment) exported by gmsh for CAD tools.",
-        "- Only elements of physical groups are written (gmsh `Mesh.SaveAll = 0`).",
-        "- Without preshape, `gmsh NAME.geo -2 -format msh41 -o NAME.msh` (`-1` for",
-        "  `circle`, `-3` for `cube` and `sphere_in_cube`) meshes a script by hand; with",
-        "  the same gmsh version it gives the same bytes as the committed file (checked",
-        "  for `square`, `circle` and `sphere_in_cube` with gmsh 4.15.2).",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def write_samples(directory: str | Path | None = None) -> list[tuple[Sample, MeshSummary]]:
-    """Regenerate every sample file (and ``sphere_in_cube.brep``) into ``directory``.
-
-    Parameters
-    ----------
-    directory : str or pathlib.Path, optional
-        Output folder; default ``sample_meshes/``.
-
-    Returns
-    -------
-    list of (Sample, MeshSummary)
-        One entry per sample, in registry order.
-    """
-    out_dir = Path(directory) if directory is not None else sample_dir()
-    rows = []
-    for sample in SAMPLES.values():
-        out = out_dir / sample.file
-        generate_sample(sample.name, out)
-        rows.append((sample, summarize_mesh(out)))
-    export_geometry("sphere_in_cube", out_dir / "sphere_in_cube.brep")
-    return rows
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Regenerate the sample files and ``sample_meshes/README.md``.
 
@@ -608,6 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         Exit code: 0 on success, 1 if ``--check`` finds a file that differs.
     """
+    from .sample_report import _readme, write_samples
+
     parser = argparse.ArgumentParser(
         prog="python -m preshape_cli.gmsh_tools",
         description="Regenerate all sample meshes in sample_meshes/ and its README.md.",
@@ -659,68 +460,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-
-class CadProjector:
-    """Closest-point projection onto the exact CAD surfaces (3D) or curves (2D) of a
-    geometry file, through gmsh's ``getClosestPoint``.
-
-    The gmsh session stays open for the projector's life (``close()`` ends it; it is
-    also ended at interpreter exit). Each point goes to the closest of all entities of
-    dimension ``dim - 1``.
-    """
-
-    def __init__(self, path: str | Path, dim: int):
-        import atexit
-
-        import gmsh
-
-        path = Path(path)
-        if not path.is_file():
-            raise InputError(f"{path}: geometry file not found, check the path")
-        if gmsh.isInitialized():
-            raise InputError("a gmsh session is already active, cannot open the geometry")
-        gmsh.initialize(argv=["preshape", "-v", "0"], readConfigFiles=False,
-                        interruptible=False)
-        gmsh.option.setNumber("General.Terminal", 0)
-        self._gmsh = gmsh
-        atexit.register(self.close)
-        try:
-            gmsh.open(str(path))
-            gmsh.model.geo.synchronize()
-            gmsh.model.occ.synchronize()
-        except Exception as error:
-            self.close()
-            raise InputError(f"{path}: gmsh cannot open the geometry ({error})") from None
-        self.dim = dim
-        self.entities = [tag for _, tag in gmsh.model.getEntities(dim - 1)]
-        if not self.entities:
-            self.close()
-            raise InputError(f"{path}: geometry has no {'surfaces' if dim == 3 else 'curves'}"
-                             " to project onto")
-
-    def project(self, x):
-        """Closest points (n, d) on the geometry and their distances (n,)."""
-        import numpy as np
-
-        n = len(x)
-        coords = np.zeros((n, 3))
-        coords[:, : self.dim] = x
-        best = None
-        best_distance = np.full(n, np.inf)
-        for tag in self.entities:
-            closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
-            closest = np.asarray(closest).reshape(n, 3)
-            distance = np.linalg.norm(closest - coords, axis=1)
-            better = distance < best_distance
-            best = closest if best is None else np.where(better[:, None], closest, best)
-            best_distance = np.minimum(distance, best_distance)
-        return best[:, : self.dim], best_distance
-
-    def distance(self, x):
-        """Distances (n,) of x from the geometry."""
-        return self.project(x)[1]
-
-    def close(self) -> None:
-        if self._gmsh is not None and self._gmsh.isInitialized():
-            self._gmsh.finalize()
-        self._gmsh = None

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, MeshError, OutputError
+from .files import atomic_output, check_output_file, folder_of
 
 #: Cell types preshape can track, by intrinsic dimension.
 SIMPLEX_TYPES = {"line": 1, "triangle": 2, "tetra": 3}
@@ -208,12 +209,8 @@ def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
     if file_format is None:
         raise OutputError(f"{path}: unknown output format {path.suffix or '(no extension)'!r},"
                           f" supported: {' '.join(supported_extensions())}")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OutputError(f"{path}: folder {folder} does not exist, create it first")
-    if path.is_dir():
-        raise OutputError(f"{path}: is a directory, give a file name for OUT")
-    return file_format, folder
+    check_output_file(path)
+    return file_format, folder_of(path)
 
 
 def write_mesh(
@@ -241,20 +238,16 @@ def write_mesh(
                 cells_data[key] = [np.zeros(len(b), dtype=int) for _, b in mesh.blocks]
     out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
                       field_data=mesh.field_data)
-    tmp = folder / f".{path.name}.preshape-{os.getpid()}.tmp{''.join(path.suffixes[-2:])}"
     kwargs = {"data_format": "XML"} if file_format == "xdmf" else {}
-    try:
-        with _silenced():
-            meshio.write(tmp, out, file_format=file_format, **kwargs)
-        os.replace(tmp, path)
-    except OSError as error:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot be written ({error.strerror or error}),"
-                          " check the folder's permissions and free space") from None
-    except Exception as error:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
-                          " try another output format such as .vtu") from None
+    with atomic_output(path, "".join(path.suffixes[-2:])) as tmp:
+        try:
+            with _silenced():
+                meshio.write(tmp, out, file_format=file_format, **kwargs)
+        except OSError:
+            raise
+        except Exception as error:
+            raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
+                              " try another output format such as .vtu") from None
 
 
 @dataclass

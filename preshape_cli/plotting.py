@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, MeshError, OutputError
+from .files import atomic_output, check_output_file
 from .mesh_io import MeshFile
 from .mesh_quality import top_simplices
 
@@ -49,10 +50,7 @@ def _check_output(out_path: str | os.PathLike) -> Path:
     if out.suffix.lower() not in IMAGE_FORMATS:
         raise OutputError(f"{out}: unknown image format {out.suffix or '(no extension)'!r},"
                           f" use one of {' '.join(IMAGE_FORMATS)}")
-    folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
-        raise OutputError(f"{out}: folder {folder} does not exist, create it first")
-    return out
+    return check_output_file(out, "the image")
 
 
 def _window_size(size) -> list[int]:
@@ -64,18 +62,14 @@ def _window_size(size) -> list[int]:
 
 def _screenshot(plotter, out: Path) -> None:
     """Render ``plotter`` to ``out`` atomically, then close it."""
-    folder = (out.parent if str(out.parent) else Path(".")).resolve()
-    tmp = folder / f".{out.name}.preshape-{os.getpid()}.tmp{out.suffix.lower()}"
     try:
-        plotter.screenshot(str(tmp))
-        os.replace(tmp, out)
-    except OSError as error:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{out}: cannot be written ({error.strerror or error}),"
-                          " check the folder's permissions and free space") from None
-    except Exception as error:  # vtk/PIL failures
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{out}: rendering failed ({error})") from None
+        with atomic_output(out.resolve(), out.suffix.lower()) as tmp:
+            try:
+                plotter.screenshot(str(tmp))
+            except OSError:
+                raise
+            except Exception as error:  # vtk/PIL failures
+                raise OutputError(f"{out}: rendering failed ({error})") from None
     finally:
         plotter.close()
 

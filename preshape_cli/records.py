@@ -1,8 +1,8 @@
-"""Iteration logs: JSON Lines (.jsonl) or CSV (.csv), flushed per record, atomic.
+"""Iteration logs: JSON Lines (.jsonl) or CSV (.csv), written as the run goes.
 
-The log is written to a temporary file beside its target, flushed after every
-iteration (so a crash leaves the partial log in the temporary file for inspection),
-and renamed onto the target when the writer is closed.
+The log is the target file itself, flushed after every record, so that ``tail -f``
+follows a run and a crash leaves the records written so far (only mesh outputs are
+atomic).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from .errors import OutputError
+from .files import check_output_file
 
 LOG_FORMATS = (".jsonl", ".csv")
 
@@ -34,14 +35,9 @@ class LogWriter:
         if suffix not in LOG_FORMATS:
             raise OutputError(f"{self.path}: unknown log format {suffix or '(none)'!r},"
                               f" use {' or '.join(LOG_FORMATS)}")
-        folder = self.path.parent
-        if not folder.is_dir():
-            raise OutputError(f"{self.path}: folder {folder} does not exist, create it first")
-        if self.path.is_dir():  # found now, not after the whole run when renaming onto it
-            raise OutputError(f"{self.path}: is a directory, give a log file name")
-        self.tmp = folder / f".{self.path.name}.preshape-{os.getpid()}.tmp"
+        check_output_file(self.path, "the log")
         try:
-            self.handle = self.tmp.open("w", newline="")
+            self.handle = self.path.open("w", newline="")
         except OSError as error:
             raise OutputError(f"{self.path}: cannot be written ({error.strerror}),"
                               " check the folder's permissions") from None
@@ -63,14 +59,12 @@ class LogWriter:
                               " check free space") from None
 
     def close(self) -> None:
-        """Flush, close and rename the temporary file onto the target."""
+        """Flush and close the log."""
         try:
             self.handle.close()
-            os.replace(self.tmp, self.path)
         except OSError as error:
-            self.tmp.unlink(missing_ok=True)
             raise OutputError(f"{self.path}: cannot be written ({error.strerror}),"
-                              " check the folder's permissions") from None
+                              " check free space") from None
 
     def __enter__(self) -> LogWriter:
         return self

@@ -17,7 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .errors import OutputError
+from .files import atomic_output, make_folder
 from .mesh_io import MeshFile, write_mesh
 
 #: The index file of a series, inside its directory.
@@ -59,14 +59,7 @@ class SeriesWriter:
         self.entries: list[tuple[int, str]] = []
         self._pending: tuple[int, np.ndarray, object] | None = None
         self.closed = False
-        if self.directory.exists() and not self.directory.is_dir():
-            raise OutputError(f"{self.directory}: exists and is not a directory,"
-                              " give a directory for --series")
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            raise OutputError(f"{self.directory}: cannot create the series directory"
-                              f" ({error.strerror or error}), check the path") from None
+        make_folder(self.directory, "series directory")
 
     @property
     def index_path(self) -> Path:
@@ -98,16 +91,9 @@ class SeriesWriter:
         if self._pending is not None:
             self._write(*self._pending)
             self._pending = None
-        path = self.index_path
-        tmp = self.directory / f".{INDEX_NAME}.preshape-{os.getpid()}.tmp"
-        try:
+        with atomic_output(self.index_path) as tmp:
             tmp.write_text(pvd_text(sorted(self.entries)))
-            os.replace(tmp, path)
-        except OSError as error:
-            tmp.unlink(missing_ok=True)
-            raise OutputError(f"{path}: cannot be written ({error.strerror or error}),"
-                              " check the folder's permissions and free space") from None
-        return path
+        return self.index_path
 
     def __enter__(self) -> SeriesWriter:
         return self

@@ -641,9 +641,8 @@ def test_interrupt_writes_last_iterate(tmp_path, signum):
         [str(PYTHON), "-m", "preshape_cli", "optimize", str(DISTORTED), str(out),
          "--max-iter", "100000", "--gtol", "0", "--ftol", "0", "--log", str(log), "-q"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    partial = tmp_path / f".L.jsonl.preshape-{process.pid}.tmp"
-    try:
-        started = wait_for(lambda: partial.exists() and partial.read_text().count("\n") >= 2
+    try:  # the log is written as the run goes: its records can be read while it runs
+        started = wait_for(lambda: log.exists() and log.read_text().count("\n") >= 2
                            or process.poll() is not None)
         assert started and process.poll() is None, "optimize ended before the signal"
         process.send_signal(signum)
@@ -750,25 +749,29 @@ def test_log_is_a_directory(tmp_path):
     out = tmp_path / "out.vtu"
     result = invoke(SQUARE, out, "--log", log, "--max-iter", "2")
     assert result.exit_code == EXIT_OUTPUT
-    assert result.stderr == f"preshape: error: {log}: is a directory, give a log file name\n"
+    assert result.stderr == f"preshape: error: {log}: is a directory, give a file name for the log\n"
     assert leftovers(tmp_path) == [] and not out.exists()
 
 
-def test_log_rename_fails_leaves_no_temp(tmp_path, monkeypatch):
-    real_replace = os.replace
+def test_log_is_written_as_the_run_goes(tmp_path):
+    """``tail -f`` follows a run: each record is in the log file once its iteration
+    ends, and a run that stops early leaves the records written so far."""
+    from preshape_cli.options import Options
+    from preshape_cli.records import read_log
+    from preshape_cli.runner import optimize_file
 
-    def replace(src, dst):
-        if str(dst).endswith(".jsonl"):
-            raise OSError(errno.EACCES, os.strerror(errno.EACCES))
-        return real_replace(src, dst)
-
-    monkeypatch.setattr(os, "replace", replace)
     log = tmp_path / "run.jsonl"
-    result = invoke(SQUARE, tmp_path / "out.vtu", "--log", log, "--max-iter", "2")
-    assert result.exit_code == EXIT_OUTPUT
-    assert result.stderr == (f"preshape: error: {log}: cannot be written (Permission denied),"
-                             " check the folder's permissions\n")
-    assert leftovers(tmp_path) == [] and not log.exists()
+    seen = []
+
+    def callback(record):
+        seen.append(len(read_log(log)))
+        return record.iteration == 3
+
+    summary = optimize_file(SQUARE, tmp_path / "out.vtu", options=Options(gtol=0, ftol=0),
+                            log=log, callback=callback)
+    assert seen == [1, 2, 3, 4]
+    assert summary.stop_reason == "interrupted"
+    assert [r["iteration"] for r in read_log(log)] == [0, 1, 2, 3]
 
 
 def test_cells_refer_to_missing_nodes(tmp_path):
