@@ -40,6 +40,7 @@ import math
 
 import numpy as np
 
+from .errors import MeshError
 from .geometry import cell_normals, facets
 from .surface import SurfaceProjector, node_normals
 
@@ -94,7 +95,7 @@ class BoundarySlider:
         cells = np.asarray(cells)
         n, d = points0.shape
         if cells.shape[1] != d + 1:
-            raise ValueError(f"boundary sliding needs volume cells with {d + 1} vertices,"
+            raise MeshError(f"boundary sliding needs volume cells with {d + 1} vertices,"
                              f" got {cells.shape[1]}")
         self.points0 = points0
         self.facets = oriented_boundary_facets(points0, cells)
@@ -102,7 +103,7 @@ class BoundarySlider:
         if groups is not None:
             groups = np.asarray(groups).reshape(-1)
             if len(groups) != n_facets:
-                raise ValueError(f"groups has {len(groups)} tags for {n_facets} boundary"
+                raise MeshError(f"groups has {len(groups)} tags for {n_facets} boundary"
                                  " facets")
         self.boundary_nodes = np.unique(self.facets)
 

@@ -12,7 +12,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
-from .errors import InputError
+from .errors import InputError, PreshapeError
+
+
+class GmshSessionError(PreshapeError, RuntimeError):
+    """A gmsh session was asked for while one is active (gmsh is a process-wide singleton)."""
 
 
 @contextmanager
@@ -41,7 +45,7 @@ def gmsh_session(verbosity: int = 1) -> Iterator[ModuleType]:
     import gmsh
 
     if gmsh.isInitialized():
-        raise RuntimeError("a gmsh session is already active; sessions cannot be nested")
+        raise GmshSessionError("a gmsh session is already active; sessions cannot be nested")
     gmsh.initialize(
         argv=["preshape", "-v", str(int(verbosity))],
         readConfigFiles=False,

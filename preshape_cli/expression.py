@@ -44,7 +44,7 @@ from .dual import (
     power_constant,
     variable,
 )
-from .errors import ExpressionError
+from .errors import ExpressionError, InputError
 
 __all__ = [
     "CONSTANTS",
@@ -390,7 +390,7 @@ class Expression:
     def _columns(points: np.ndarray) -> tuple[Array, Array, Array]:
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] not in (2, 3):
-            raise ValueError(f"points must have shape (n, 2) or (n, 3), got {points.shape}")
+            raise InputError(f"points must have shape (n, 2) or (n, 3), got {points.shape}")
         x, y = points[:, 0], points[:, 1]
         z = points[:, 2] if points.shape[1] == 3 else np.zeros(points.shape[0])
         return x, y, z

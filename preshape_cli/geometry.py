@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from .errors import MeshError
+
 #: Rows (cells, points) per block of the per-cell computations (:func:`row_blocks`,
 #: :func:`map_rows`). Whole-array temporaries of a 1e6-cell mesh run 5-8x slower per
 #: element than ones that stay in cache (page faults of fresh allocations, cache
@@ -78,7 +80,7 @@ def signed_cell_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     edges = edge_vectors(points, cells)
     k = edges.shape[2]
     if edges.shape[1] != k:
-        raise ValueError("signed volumes need full-dimensional cells (k = d)")
+        raise MeshError("signed volumes need full-dimensional cells (k = d)")
     return determinants(edges) / math.factorial(k)
 
 
@@ -155,7 +157,7 @@ def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     elif edges.shape[1:] == (2, 1):
         normal = np.stack([edges[:, 1, 0], -edges[:, 0, 0]], axis=1)
     else:
-        raise ValueError("normals need codimension-one cells")
+        raise MeshError("normals need codimension-one cells")
     return normal / np.linalg.norm(normal, axis=1, keepdims=True)
 
 
@@ -217,7 +219,7 @@ def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
             r_circ = norm(num) / (12.0 * volume)
             ratio = 3.0 * r_in / r_circ
         return np.nan_to_num(ratio)
-    raise ValueError(f"radius ratio is defined for k = 1, 2, 3, not {k}")
+    raise MeshError(f"radius ratio is defined for k = 1, 2, 3, not {k}")
 
 
 def triangle_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -260,7 +262,7 @@ def cell_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
         return triangle_angles(points, cells)
     if k == 3:
         return tetra_dihedral_angles(points, cells)
-    raise ValueError("angles are defined for triangles and tetrahedra")
+    raise MeshError("angles are defined for triangles and tetrahedra")
 
 
 def reference_orientation(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -307,7 +309,7 @@ def quadrature_rule(k: int) -> tuple[np.ndarray, np.ndarray]:
         a, b = 0.5854101966249685, 0.1381966011250105
         bary = np.full((4, 4), b) + np.eye(4) * (a - b)
     else:
-        raise ValueError(f"no quadrature rule for k = {k}")
+        raise MeshError(f"no quadrature rule for k = {k}")
     return bary, np.full(len(bary), 1.0 / len(bary))
 
 

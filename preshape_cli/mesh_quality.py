@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, OptionError
 from .geometry import cell_angles, cell_volumes, radius_ratio, signed_cell_volumes
 from .mesh_io import SIMPLEX_TYPES, MeshFile, select_cells
 
@@ -89,7 +89,7 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """
     k = cells.shape[1] - 1
     if k not in _JACOBIAN_REGULAR:
-        raise ValueError("the scaled Jacobian is defined for triangles and tetrahedra")
+        raise MeshError("the scaled Jacobian is defined for triangles and tetrahedra")
     corners = np.take(points, cells, axis=0)  # (M, k+1, d)
     lengths = np.linalg.norm(corners[:, :, None, :] - corners[:, None, :, :], axis=3)
     lengths += np.eye(k + 1)[None]  # the diagonal does not count in the product
@@ -239,7 +239,7 @@ def check_thresholds(report: dict, min_angle: float | None = None,
             f"smallest radius ratio >= {min_radius_ratio:g}")
     if max_density_error is not None:
         if density is None:
-            raise ValueError("max_density_error needs the density_error result")
+            raise OptionError("max_density_error needs the density_error result")
         add("max_density_error", density["error_p99"], max_density_error, False,
             f"p99 of |density ratio - 1| <= {max_density_error:g}")
     return checks

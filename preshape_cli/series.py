@@ -17,6 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from .errors import OptionError
 from .files import atomic_output, make_folder
 from .mesh_io import MeshFile, write_mesh
 
@@ -52,7 +53,7 @@ class SeriesWriter:
 
     def __init__(self, directory: str | os.PathLike, mesh: MeshFile, every: int = 1):
         if every < 1:
-            raise ValueError("every must be >= 1")
+            raise OptionError("every (--every) must be >= 1")
         self.directory = Path(directory)
         self.mesh = mesh
         self.every = int(every)

@@ -56,6 +56,7 @@ import math
 
 import numpy as np
 
+from .errors import MeshError, OptionError
 from .geometry import (
     IterateCache,
     cell_volumes,
@@ -79,7 +80,7 @@ def reference_edges(k: int) -> np.ndarray:
         return np.array([[1.0, 0.5, 0.5],
                          [0.0, math.sqrt(3.0) / 2.0, math.sqrt(3.0) / 6.0],
                          [0.0, 0.0, math.sqrt(2.0 / 3.0)]])
-    raise ValueError(f"the mean ratio is defined for triangles and tetrahedra, not k = {k}")
+    raise MeshError(f"the mean ratio is defined for triangles and tetrahedra, not k = {k}")
 
 
 def simplex_cells(points0: np.ndarray, cells: np.ndarray, term: str):
@@ -88,7 +89,7 @@ def simplex_cells(points0: np.ndarray, cells: np.ndarray, term: str):
     cells = np.asarray(cells)
     k, d = cells.shape[1] - 1, points0.shape[1]
     if k > d or k not in (2, 3):
-        raise ValueError(f"{term} needs triangles or tetrahedra in d >= k, got k = {k}, d = {d}")
+        raise MeshError(f"{term} needs triangles or tetrahedra in d >= k, got k = {k}, d = {d}")
     return cells, k, d
 
 
@@ -196,7 +197,7 @@ class MeanRatioShape:
             local[block, 0] = -d_edges.sum(axis=2)
             local[block, 1:] = np.swapaxes(d_edges, 1, 2)
         if bad:
-            raise ValueError(f"mean ratio gradient at an iterate with {bad}"
+            raise MeshError(f"mean ratio gradient at an iterate with {bad}"
                              " inverted or degenerate cells")
         return value, scatter_to_nodes(self.cells, local, len(points))
 
@@ -267,7 +268,7 @@ class AngleShape:
 
     def __init__(self, points0: np.ndarray, cells: np.ndarray, min_angle: float = 30.0):
         if not 0.0 < min_angle < 90.0:
-            raise ValueError(f"min_angle must be in (0, 90) degrees, not {min_angle!r}")
+            raise OptionError(f"min_angle must be in (0, 90) degrees, not {min_angle!r}")
         self.cells, self.k, self.d = simplex_cells(points0, cells, "the angle term")
         self.min_angle = float(min_angle)
         self.exponent = ANGLE_EXPONENT
@@ -315,7 +316,7 @@ class AngleShape:
             vol = _dot(a, bc)
             det = vol * vol
         else:
-            raise ValueError(f"no closed form for {j}-simplices in {e.shape[-1]}D")
+            raise MeshError(f"no closed form for {j}-simplices in {e.shape[-1]}D")
         ok = det > 0
         safe = np.where(ok, det, 1.0)
         log_r = 0.5 * np.log(safe)
@@ -417,7 +418,7 @@ class AngleShape:
         per_cell = self._per_cell(points)
         if not np.isfinite(per_cell).all():
             bad = int((~np.isfinite(per_cell)).sum())
-            raise ValueError(f"angle term gradient at an iterate with {bad}"
+            raise MeshError(f"angle term gradient at an iterate with {bad}"
                              " inverted or degenerate cells")
         value = float(self.weights @ per_cell)
         # Only cells with a corner below the threshold have a gradient: usually a few.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, OptionError
 from .geometry import cell_normals, cell_volumes, facets
 
 COMPONENTS = ("tangential", "full", "normal")
@@ -71,7 +71,7 @@ def split_component(gradient: np.ndarray, normals: np.ndarray, component: str) -
         return normal_part
     if component == "tangential":
         return gradient - normal_part
-    raise ValueError(f"component must be one of {COMPONENTS}, not {component!r}")
+    raise OptionError(f"component must be one of {COMPONENTS}, not {component!r}")
 
 
 def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
