@@ -122,3 +122,34 @@ def internal_error(error: BaseException):
     internal.exit_code = EXIT_INTERNAL
     internal.__cause__ = error
     return internal
+
+
+def print_quality(mesh_path, report: dict, density: dict | None, checks: list[dict],
+                  target: str | None) -> None:
+    """The text of ``preshape quality``: histograms, statistics, PASS/FAIL lines."""
+    from .mesh_quality import quality_rows, text_histogram
+
+    kind = report["angle"]["kind"]
+    lines = [f"{mesh_path}: {report['cells']} {report['cell_type']} cells", "",
+             "radius ratio (1 = regular)",
+             text_histogram(report["histograms"]["radius_ratio"], fmt="{:.1f}"), "",
+             f"{kind}s (degrees)",
+             text_histogram(report["histograms"]["angle"], fmt="{:.0f}"), ""]
+    click.echo("\n".join(lines))
+    rows = quality_rows(report)[1:]
+    if density is not None:
+        ratio = density["ratio"]
+        rows.append(("density ratio", "  ".join(
+            f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in ratio.items())))
+        rows.append(("density error", f"p99 {density['error_p99']:.4g}"
+                                      f"  max {density['error_max']:.4g}"
+                                      f"  (|ratio - 1| against {target})"))
+    print_rows(rows)
+    click.echo("")
+    if not checks:
+        click.echo("thresholds: none given (--min-angle, --min-radius-ratio,"
+                   " --max-density-error)")
+    for check in checks:
+        value = "n/a" if check["value"] is None else f"{check['value']:.4g}"
+        click.echo(f"{'PASS' if check['passed'] else 'FAIL'}  {check['text']}"
+                   f" (is {value})")

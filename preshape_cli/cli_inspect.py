@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from .cli import fail, main, problem_options
-from .cli_display import print_rows
+from .cli_display import print_quality, print_rows
 from .errors import EXIT_OK, InputError, PreshapeError
 
 
@@ -63,8 +63,6 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
         density_error,
         quality_cells,
         quality_report,
-        quality_rows,
-        text_histogram,
     )
 
     if max_density_error is not None and target is None:
@@ -91,30 +89,7 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
             out["density"] = density
         click.echo(json.dumps({**out, "thresholds": checks, "passed": passed}))
     else:
-        kind = report["angle"]["kind"]
-        lines = [f"{mesh_path}: {report['cells']} {report['cell_type']} cells", "",
-                 "radius ratio (1 = regular)",
-                 text_histogram(report["histograms"]["radius_ratio"], fmt="{:.1f}"), "",
-                 f"{kind}s (degrees)",
-                 text_histogram(report["histograms"]["angle"], fmt="{:.0f}"), ""]
-        click.echo("\n".join(lines))
-        rows = quality_rows(report)[1:]
-        if density is not None:
-            ratio = density["ratio"]
-            rows.append(("density ratio", "  ".join(
-                f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in ratio.items())))
-            rows.append(("density error", f"p99 {density['error_p99']:.4g}"
-                                          f"  max {density['error_max']:.4g}"
-                                          f"  (|ratio - 1| against {target})"))
-        print_rows(rows)
-        click.echo("")
-        if not checks:
-            click.echo("thresholds: none given (--min-angle, --min-radius-ratio,"
-                       " --max-density-error)")
-        for check in checks:
-            value = "n/a" if check["value"] is None else f"{check['value']:.4g}"
-            click.echo(f"{'PASS' if check['passed'] else 'FAIL'}  {check['text']}"
-                       f" (is {value})")
+        print_quality(mesh_path, report, density, checks, target)
     sys.exit(EXIT_OK if passed else EXIT_QUALITY_FAILED)
 
 

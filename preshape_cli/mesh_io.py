@@ -1,4 +1,5 @@
-"""Reading and writing meshes: the only module that imports meshio.
+"""Reading and writing meshes through meshio (the sample generator also uses meshio
+for the formats gmsh does not write).
 
 Reading turns every meshio failure into an :class:`InputError` that says what went
 wrong; writing goes to a temporary file in the target's folder that is renamed over

@@ -1,6 +1,6 @@
 """The pre-shape parameterization tracking objective J and its exact derivative DJ.
 
-Discrete form (DESIGN §2, paper ``Eq_FinalGeneralParamTrackingProblem``) on P1
+Discrete form (paper ``Eq_FinalGeneralParamTrackingProblem``) on P1
 simplices with a quadrature rule whose points move with the cell:
 
     J(X) = 1/2 sum_C sum_p w_p |C|(X) (g(p) rho_C - f(x_p))^2,

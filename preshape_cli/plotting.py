@@ -214,12 +214,11 @@ def plot_log(log_path: str | os.PathLike, out_path: str | os.PathLike,
     pv = _pyvista()
     chart = pv.Chart2D(x_label="iteration", y_label="J, grad_norm")
     colours = {"J": "#1f4e8c", "grad_norm": "#c0392b"}
-    labels = {"J": "J", "grad_norm": "grad_norm"}
     for key, (x, y) in series.items():
         if len(x) == 1:  # a single point: a line needs two
-            chart.scatter(x, y, color=colours[key], label=labels[key], size=8)
+            chart.scatter(x, y, color=colours[key], label=key, size=8)
         elif len(x):
-            chart.line(x, y, color=colours[key], width=2.0, label=labels[key])
+            chart.line(x, y, color=colours[key], width=2.0, label=key)
     chart.y_axis.log_scale = True
     chart.title = f"{Path(log_path).name}: {len(records)} records"
     plotter = pv.Plotter(off_screen=True, window_size=window)

@@ -11,7 +11,24 @@ import numpy as np
 
 from preshape_cli.mesh_io import read_mesh, select_cells
 
-SAMPLES = Path(__file__).resolve().parent.parent / "sample_meshes"
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "sample_meshes"
+
+
+def invoke(*args):
+    """Run ``preshape ARGS`` in-process (arguments str()-ed); the run must end through
+    SystemExit or normally, with no traceback on stdout or stderr."""
+    from click.testing import CliRunner
+
+    from preshape_cli.cli import main
+
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    for text in (result.stdout, result.stderr):
+        assert "Traceback" not in text, text
+    # a SystemExit is how a command ends; anything else escaped the error handling
+    assert result.exception is None or isinstance(result.exception, SystemExit), (
+        repr(result.exception), result.stderr)
+    return result
 
 
 @functools.cache

@@ -10,20 +10,9 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from click.testing import CliRunner
+from helpers import SAMPLES, invoke
 
-from preshape_cli.cli import main
 from preshape_cli.series import SeriesWriter, pvd_text, step_name
-
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
-
-
-def invoke(*args):
-    result = CliRunner().invoke(main, [str(a) for a in args])
-    assert "Traceback" not in result.stderr, result.stderr
-    assert result.exception is None or isinstance(result.exception, SystemExit), (
-        repr(result.exception), result.stderr)
-    return result
 
 
 @pytest.fixture(scope="module")

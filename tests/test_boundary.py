@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ from preshape_cli.density import ExpressionTarget
 from preshape_cli.geometry import boundary_facets, cell_normals, signed_cell_volumes
 from preshape_cli.problem import TrackingProblem
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 
 

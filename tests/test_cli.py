@@ -12,28 +12,18 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import SAMPLES, invoke
 
 import preshape_cli
 from preshape_cli.cli import main
 from preshape_cli.descent import LOG_FIELDS
 from preshape_cli.mesh_io import read_mesh, select_cells, supported_extensions
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"
 SUMMARY_KEYS = {"input", "output", "nodes", "cells", "iterations", "stop_reason", "J0", "J",
                 "density_ratio_p01", "density_ratio_p50", "density_ratio_p99",
                 "min_quality_before", "min_quality_after", "seconds"}
 ITERATION_LINE = re.compile(r"^\s*(\d+)\s+\S+e[+-]\d+\s+\S+\s+\S+\s+\d+\s+\S+$")
-
-
-def invoke(*args) -> object:
-    result = CliRunner().invoke(main, [str(a) for a in args])
-    for text in (result.stdout, result.stderr):
-        assert "Traceback" not in text, text
-    # a SystemExit is how the command ends; anything else escaped the error handling
-    assert result.exception is None or isinstance(result.exception, SystemExit), (
-        repr(result.exception), result.stderr)
-    return result
 
 
 def error_of(result) -> str:
@@ -435,8 +425,10 @@ def test_grid_mesh_is_accepted(tmp_path):
     points, cells = grid_mesh()
     given = tmp_path / "grid.vtu"
     meshio.write(given, meshio.Mesh(points, [("triangle", cells)]))
-    result = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1", "-q")
-    assert result.exit_code in (0, 6, 7), result.stderr
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1", "-q", "--json")
+    # a regular grid already has the uniform density: U = 0 at the input
+    assert result.exit_code == 0, result.stderr
+    assert json.loads(result.stdout)["stop_reason"] == "stationary"
 
 
 def test_inverted_triangle(tmp_path):

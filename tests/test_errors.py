@@ -21,6 +21,8 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import ROOT, SAMPLES
+from helpers import invoke as invoke_command
 
 from preshape_cli.cli import main
 from preshape_cli.errors import (
@@ -35,8 +37,6 @@ from preshape_cli.errors import (
 )
 from preshape_cli.mesh_io import supported_extensions
 
-ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT / "sample_meshes"
 SQUARE = SAMPLES / "square.msh"
 DISTORTED = SAMPLES / "distorted_square.msh"
 SUPPORTED = " ".join(supported_extensions())
@@ -50,13 +50,8 @@ FAN_CELLS = np.array([[0, 1, 4], [1, 3, 4], [3, 2, 4], [2, 0, 4]])
 
 
 def invoke(*args: str, quiet: bool = True):
-    """Run ``preshape optimize ARGS [-q]`` in-process; check there is no traceback."""
-    result = CliRunner().invoke(main, ["optimize", *map(str, args), *(["-q"] if quiet else [])])
-    assert "Traceback" not in result.stderr
-    assert "Traceback" not in result.stdout
-    assert result.exception is None or isinstance(result.exception, SystemExit), \
-        repr(result.exception)
-    return result
+    """Run ``preshape optimize ARGS [-q]`` in-process."""
+    return invoke_command("optimize", *args, *(["-q"] if quiet else []))
 
 
 def error_line(result) -> str:
@@ -749,7 +744,8 @@ def test_log_is_a_directory(tmp_path):
     out = tmp_path / "out.vtu"
     result = invoke(SQUARE, out, "--log", log, "--max-iter", "2")
     assert result.exit_code == EXIT_OUTPUT
-    assert result.stderr == f"preshape: error: {log}: is a directory, give a file name for the log\n"
+    assert result.stderr == (f"preshape: error: {log}: is a directory,"
+                             " give a file name for the log\n")
     assert leftovers(tmp_path) == [] and not out.exists()
 
 

@@ -23,7 +23,7 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from helpers import WallTimeout, wall_limit
+from helpers import SAMPLES, WallTimeout, wall_limit
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -51,7 +51,7 @@ N_TARGETS = 1000 if FUZZ_PROFILE else 100
 WALL_LIMIT = 10.0
 
 ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT / "sample_meshes"
+
 SQUARE = SAMPLES / "square.msh"
 SAMPLE_FILES = ["square.msh", "distorted_square.msh", "cube.msh", "circle.msh",
                 "sphere_surface.stl"]

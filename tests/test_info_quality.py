@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import math
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
+from helpers import SAMPLES
+from helpers import invoke as run
 
-from preshape_cli.cli import main
 from preshape_cli.errors import EXIT_INPUT, EXIT_MESH, EXIT_QUALITY_FAILED, EXIT_USAGE
 from preshape_cli.mesh_io import MeshFile, read_mesh, write_mesh
 from preshape_cli.mesh_quality import (
@@ -25,14 +24,8 @@ from preshape_cli.mesh_quality import (
     text_histogram,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
-SAMPLES = ROOT / "sample_meshes"
 SQUARE = str(SAMPLES / "square.msh")
 DISTORTED = str(SAMPLES / "distorted_square.msh")
-
-
-def run(*args: str):
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
 EQUILATERAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3) / 2]])

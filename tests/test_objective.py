@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import sample_mesh, taylor_slope
+from helpers import TAYLOR_T, sample_mesh, taylor_slope
 
 from preshape_cli.assembly import MetricAssembler
 from preshape_cli.density import ExpressionTarget, FieldTarget, initial_density
@@ -17,14 +16,10 @@ from preshape_cli.options import Options
 from preshape_cli.problem import TrackingProblem
 from preshape_cli.shape import AngleShape, MeanRatioShape
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE_2D = "distorted_square.msh"
 CUBE_3D = "cube.msh"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 TARGET_3D = "1+0.5*sin(2*pi*x)*cos(pi*y)+0.3*z"
-
-#: t = 10^-1 ... 10^-7 (V is scaled to the shortest edge, so t is a fraction of it).
-TAYLOR_T = 10.0 ** -np.arange(1, 8)
 
 
 mesh = sample_mesh

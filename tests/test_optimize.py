@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SAMPLES
 
 from preshape_cli.api import optimize
 from preshape_cli.descent import StopReason
 from preshape_cli.geometry import boundary_point_mask, triangle_angles
 from preshape_cli.mesh_io import read_mesh, select_cells
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 SQUARE = SAMPLES / "distorted_square.msh"
 CUBE = SAMPLES / "cube.msh"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"

@@ -18,12 +18,8 @@ from preshape_cli.plotting import plot_mesh
 
 pytest.importorskip("pyvista")
 
-ROOT = Path(__file__).resolve().parent.parent
-SAMPLES = ROOT / "sample_meshes"
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+from helpers import ROOT, SAMPLES
+from helpers import invoke as run
 
 
 def png_size(path: Path) -> tuple[int, int]:

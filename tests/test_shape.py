@@ -4,11 +4,10 @@ tests), invariances, zero on good cells, +inf on inverted ones."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import sample_mesh, taylor_slope
+from helpers import TAYLOR_T, sample_mesh, taylor_slope
 
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.geometry import (
@@ -21,11 +20,8 @@ from preshape_cli.objective import Objective
 from preshape_cli.problem import TrackingProblem
 from preshape_cli.shape import AngleShape, MeanRatioShape, reference_edges
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
 TARGET_2D = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 TARGET_3D = "1+0.5*sin(2*pi*x)*cos(pi*y)+0.3*z"
-#: t = 10^-1 ... 10^-7 of the shortest edge (V is scaled to it).
-TAYLOR_T = 10.0 ** -np.arange(1, 8)
 
 EQUILATERAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3.0) / 2.0]])
 REGULAR_TET = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0],

@@ -9,6 +9,7 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import SAMPLES
 
 from preshape_cli.api import prepare
 from preshape_cli.cli import main
@@ -16,7 +17,6 @@ from preshape_cli.geometry import cell_normals
 from preshape_cli.mesh_io import read_mesh
 from preshape_cli.surface import node_normals, split_component
 
-SAMPLES = Path(__file__).resolve().parent.parent / "sample_meshes"
 SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
 
 
