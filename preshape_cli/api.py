@@ -100,17 +100,24 @@ def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None 
             surface: str | None = None, mu: float = 1.0, mu_max: float = 30.0,
             mu_min: float = 5.0, component: str = "tangential",
             projection: str | None = None, geometry: str | os.PathLike | None = None,
-            boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0) -> Prepared:
+            boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
+            regions: str = "auto", interfaces: str = "slide") -> Prepared:
     """Select the tracked cells of ``mesh`` and build the tracking problem.
 
     ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    ``regions`` (volume meshes): ``auto``, ``none`` or cell field name(s) whose tags
+    define regions; ``interfaces``: ``slide`` or ``fixed`` (:mod:`.regions`).
     """
     selection = select_cells(mesh, surface)
     check_memory(selection)
     q = make_target(mesh, selection, target, target_field)
     if not selection.is_surface:
+        from .regions import find_regions  # regions: interfaces as internal boundaries
+
         problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu,
-                                         boundary=boundary, feature_angle=feature_angle)
+                                         boundary=boundary, feature_angle=feature_angle,
+                                         regions=find_regions(mesh, selection, regions),
+                                         interfaces=interfaces)
         return Prepared(mesh, selection, problem)
     if projection is None:
         projection = "cad" if geometry is not None else "mesh"
@@ -149,6 +156,7 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
              component: str = "tangential", projection: str | None = None,
              geometry: str | os.PathLike | None = None, mu_max: float = 30.0,
              mu_min: float = 5.0, boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
+             regions: str = "auto", interfaces: str = "slide",
              callback=None, **options) -> OptimizeResult:
     """Optimize a mesh's node positions for the target density.
 
@@ -166,6 +174,10 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     boundary : ``slide`` (default; volume meshes: boundary nodes move along the boundary,
         corners and feature edges beyond ``feature_angle`` stay) or ``fixed`` (every
         boundary node stays, the paper's method).
+    regions : ``auto`` (every known cell tag field), ``none`` or cell field name(s):
+        their combined tags define regions whose interfaces act as internal boundaries.
+    interfaces : ``slide`` (default; interface nodes move along their interface) or
+        ``fixed``.
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **options : fields of :class:`~preshape_cli.descent.Options`.
     """
@@ -174,7 +186,7 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     prepared = prepare(mesh, target, target_field, surface=surface, mu=opts.mu,
                        mu_max=mu_max, mu_min=mu_min, component=component,
                        projection=projection, geometry=geometry, boundary=boundary,
-                       feature_angle=feature_angle)
+                       feature_angle=feature_angle, regions=regions, interfaces=interfaces)
     return run_prepared(prepared, opts, callback)
 
 

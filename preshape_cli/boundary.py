@@ -26,6 +26,16 @@ around node i, all in its patch), the tangential projection of a nodal vector fi
 and :meth:`BoundarySlider.project` maps each sliding node to its closest point on the
 INPUT facets of its own patch, so a node never crosses a feature edge or corner.
 
+*Interfaces* (:mod:`preshape_cli.regions`) are internal boundaries: facets shared by
+two cells of different regions, and tagged lower-dimensional cells inside the domain,
+join the outer boundary facets as *constraint facets* (``interface_facets``, each with a
+group label), so a node's constraint is the set of patches it touches: none (free), one
+(slides on it), two or more, or a feature ridge (fixed; in 2D the node where an
+interface meets the boundary or three regions meet, in 3D the lines where an interface
+meets the boundary). Both sides of an interface see the same node, so nothing opens.
+``fixed_nodes`` (e.g. Medit corners) stay; ``boundary="fixed"`` / ``interfaces="fixed"``
+hold every outer boundary / interface node in place.
+
 *Flat* patches (all facets in one line or plane to 1e-12 of the patch size: the sides
 of a polygon, the faces of a box) are projected onto that plane, ``x - ((x - p).n) n``,
 one vectorised step for all of them. That is the closest point on the patch for every
@@ -40,8 +50,12 @@ import math
 
 import numpy as np
 
+from .errors import InputError
 from .geometry import cell_normals, facets
 from .surface import SurfaceProjector, node_normals
+
+#: How the nodes of the outer boundary and of interfaces may move.
+CONSTRAINT_MODES = ("slide", "fixed")
 
 
 def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -73,20 +87,34 @@ class BoundarySlider:
     feature_angle : degrees; facet normals turning by more than this across a ridge
         make it a feature (corner in 2D, feature edge in 3D).
     groups : (F,) optional integer tag per boundary facet, in the order of
-        :func:`geometry.boundary_facets` ``(cells)`` (= ``self.facets``); nodes where
-        the tag changes are fixed and patches never mix tags.
+        :func:`geometry.boundary_facets` ``(cells)`` (= ``self.facets[:F]``); nodes
+        where the tag changes are fixed and patches never mix tags.
+    interface_facets : (I, d) optional internal constraint facets (interfaces, embedded
+        curves/surfaces), each oriented consistently within its group.
+    interface_groups : (I,) optional integer tag per interface facet (e.g. per region
+        pair); never mixed with the outer ``groups``.
+    fixed_nodes : optional node indices that stay where they are (corners, required).
+    boundary, interfaces : ``"slide"`` or ``"fixed"`` (every node of the outer boundary /
+        of the interfaces stays).
 
     Attributes
     ----------
-    facets : (F, d) outward-oriented boundary facets.
-    patch : (F,) patch index of each boundary facet, 0 .. n_patches-1.
+    facets : (F + I, d) constraint facets: the outward-oriented boundary facets, then the
+        interface facets.
+    patch : (F + I,) patch index of each constraint facet, 0 .. n_patches-1.
     boundary_nodes, sliding_nodes, fixed_nodes : sorted node index arrays;
-        ``fixed_nodes`` are the feature nodes (boundary nodes only).
+        ``boundary_nodes`` are the nodes of the constraint facets (``outer_nodes`` of
+        the outer boundary, ``interface_nodes`` of the interfaces), ``fixed_nodes`` the
+        feature and required nodes.
     node_patch : (N,) patch of each sliding node, -1 elsewhere.
     """
 
     def __init__(self, points0: np.ndarray, cells: np.ndarray, feature_angle: float = 30.0,
-                 groups: np.ndarray | None = None):
+                 groups: np.ndarray | None = None, *,
+                 interface_facets: np.ndarray | None = None,
+                 interface_groups: np.ndarray | None = None,
+                 fixed_nodes: np.ndarray | None = None,
+                 boundary: str = "slide", interfaces: str = "slide"):
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
@@ -96,6 +124,10 @@ class BoundarySlider:
         if cells.shape[1] != d + 1:
             raise ValueError(f"boundary sliding needs volume cells with {d + 1} vertices,"
                              f" got {cells.shape[1]}")
+        for name, mode in (("boundary", boundary), ("interfaces", interfaces)):
+            if mode not in CONSTRAINT_MODES:
+                raise InputError(f"{name} must be one of {', '.join(CONSTRAINT_MODES)},"
+                                 f" not {mode!r}")
         self.points0 = points0
         self.facets = oriented_boundary_facets(points0, cells)
         n_facets = len(self.facets)
@@ -104,6 +136,13 @@ class BoundarySlider:
             if len(groups) != n_facets:
                 raise ValueError(f"groups has {len(groups)} tags for {n_facets} boundary"
                                  " facets")
+        self.n_outer_facets = n_facets
+        self.outer_nodes = np.unique(self.facets)
+        if interface_facets is not None and len(interface_facets):
+            self.facets, groups = self._join_interfaces(groups, interface_facets,
+                                                        interface_groups)
+            n_facets = len(self.facets)
+        self.interface_nodes = np.unique(self.facets[self.n_outer_facets:])
         self.boundary_nodes = np.unique(self.facets)
 
         # Ridges: row r*d + i of facets(self.facets) belongs to boundary facet r.
@@ -140,6 +179,7 @@ class BoundarySlider:
         on_boundary = np.zeros(n, dtype=bool)
         on_boundary[self.boundary_nodes] = True
         fixed |= on_boundary & (lo != hi)
+        fixed |= self._required_mask(fixed_nodes, boundary, interfaces)
         self.fixed_mask = fixed
         self.sliding_mask = on_boundary & ~fixed
         self.fixed_nodes = np.flatnonzero(fixed)
@@ -147,6 +187,43 @@ class BoundarySlider:
         self.node_patch = np.where(self.sliding_mask, lo, -1)
         self._projectors: dict[int, SurfaceProjector] = {}
         self._flat_planes(normals)
+
+    def _join_interfaces(self, groups: np.ndarray | None, interface_facets: np.ndarray,
+                         interface_groups: np.ndarray | None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """The constraint facets (F + I, d): the outer boundary facets, then the
+        interface facets (I, d) as given (oriented by the caller); and one group label per
+        facet (F + I,) that keeps the outer ``groups`` (F,) and the ``interface_groups``
+        (I,) apart (a label is the row of (is interface, group) among the unique rows)."""
+        interface_facets = np.asarray(interface_facets, dtype=self.facets.dtype)
+        n_outer, n_inner = len(self.facets), len(interface_facets)
+        if interface_facets.ndim != 2 or interface_facets.shape[1] != self.facets.shape[1]:
+            raise ValueError(f"interface facets need {self.facets.shape[1]} vertices each,"
+                             f" got shape {interface_facets.shape}")
+        outer_groups = np.zeros(n_outer, dtype=np.int64) if groups is None else groups
+        inner_groups = (np.zeros(n_inner, dtype=np.int64) if interface_groups is None
+                        else np.asarray(interface_groups).reshape(-1))
+        if len(inner_groups) != n_inner:
+            raise ValueError(f"interface_groups has {len(inner_groups)} tags for {n_inner}"
+                             " interface facets")
+        key = np.column_stack([np.repeat([0, 1], [n_outer, n_inner]),
+                               np.concatenate([outer_groups, inner_groups])])
+        joined = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+        return np.concatenate([self.facets, interface_facets]), joined
+
+    def _required_mask(self, fixed_nodes: np.ndarray | None, boundary: str,
+                       interfaces: str) -> np.ndarray:
+        """(N,) bool: the nodes held in place whatever the geometry: ``fixed_nodes``, every
+        outer boundary node with ``boundary="fixed"``, every interface node with
+        ``interfaces="fixed"``."""
+        required = np.zeros(len(self.points0), dtype=bool)
+        if fixed_nodes is not None:
+            required[np.asarray(fixed_nodes, dtype=np.int64)] = True
+        if boundary == "fixed":
+            required[self.outer_nodes] = True
+        if interfaces == "fixed":
+            required[self.interface_nodes] = True
+        return required
 
     def _flat_planes(self, normals: np.ndarray) -> None:
         """Find the flat patches; per sliding node of one, its plane's point and unit

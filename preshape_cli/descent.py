@@ -24,9 +24,9 @@ from functools import partial
 import numpy as np
 
 from .assembly import MetricAssembler, laplace_matrix
-from .boundary import BoundarySlider
+from .boundary import CONSTRAINT_MODES, BoundarySlider
 from .density import Target, check_target_on_mesh, initial_density
-from .errors import ConvergenceError, MeshError
+from .errors import ConvergenceError, InputError, MeshError
 from .geometry import (
     boundary_point_mask,
     cell_volumes,
@@ -150,13 +150,17 @@ class TrackingProblem:
 
     @classmethod
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0,
-               boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0):
+               boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
+               regions=None, interfaces: str = "slide"):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
         ``"slide"`` lets boundary nodes move along the boundary and puts them back onto
         the input boundary after each step, with feature nodes (corners, and edges
         where the boundary turns by more than ``feature_angle`` degrees) fixed.
+        ``regions`` (a :class:`~preshape_cli.regions.Regions`) adds its interfaces as
+        internal boundaries: their nodes slide on them (``interfaces="slide"``, also with
+        ``boundary="fixed"``) or stay (``"fixed"``).
         """
         if boundary not in BOUNDARY_MODES:
             raise ValueError(f"boundary must be one of {BOUNDARY_MODES}, not {boundary!r}")
@@ -165,7 +169,16 @@ class TrackingProblem:
         # Nodes no cell refers to are kept where they are (and out of the metric).
         unused = ~np.isin(np.arange(len(points0)), cells)
         slider = None
-        if boundary == "slide":
+        # --- regions: interfaces are internal boundaries (preshape_cli.regions) ---
+        if interfaces not in CONSTRAINT_MODES:
+            raise InputError(f"interfaces must be one of {', '.join(CONSTRAINT_MODES)},"
+                             f" not {interfaces!r}")
+        if regions is not None and not regions.is_empty:
+            slider = BoundarySlider(points0, cells, feature_angle, boundary=boundary,
+                                    interfaces=interfaces, **regions.slider_arguments())
+            fixed = slider.fixed_mask | unused
+        # --- end regions ---
+        elif boundary == "slide":
             slider = BoundarySlider(points0, cells, feature_angle)
             fixed = slider.fixed_mask | unused
         else:

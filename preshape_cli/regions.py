@@ -1,0 +1,504 @@
+"""Regions, interfaces and features: what a real mesh encodes beyond its cells.
+
+A volume mesh (triangles in 2D, tetrahedra in 3D; cells (M, d+1)) often carries integer
+tags per cell that split it into *regions* (materials, subdomains): gmsh's
+``gmsh:physical`` and ``gmsh:geometrical`` (several gmsh entities under one physical tag
+still meet along real interfaces), Medit's ``medit:ref``, VTK's ``CellEntityIds``,
+scikit-fem's ``skfem:s:NAME`` indicator fields, and others (``KNOWN_TAG_FIELDS``). The
+region of a cell is its combination of all these tags: the rows of the stacked tag
+columns (M, c), numbered by ``np.unique(..., axis=0, return_inverse=True)``.
+
+From the regions and the tagged lower-dimensional cells of the mesh (segments in 2D,
+triangles in 3D) come the *constraint facets* that join the outer boundary in
+:class:`~preshape_cli.boundary.BoundarySlider`:
+
+- *interface facets*: facets (segments in 2D, triangles in 3D) shared by two tracked
+  cells of different regions, labelled by their (region a, region b) pair, a < b, and
+  oriented so that their normal points from region a into region b;
+- *embedded facets*: tagged lower-dimensional cells strictly inside the domain (shared
+  by two cells of one region), oriented consistently along each connected sheet;
+- *boundary patch labels*: tagged lower-dimensional cells on the outer boundary give
+  their tag to the boundary facet they cover, so the junctions of differently tagged
+  boundary patches are features.
+
+Medit files also list ``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges``,
+which meshio skips; :func:`read_medit_features` reads them. Corners, required vertices and
+the nodes of required edges are fixed; in 3D the nodes of ridges (sharp feature edges)
+are fixed too. In mmg, a ridge is an edge tagged ``MG_GEO``: in 2D that is an edge of a
+boundary or interface curve, which already is a constraint facet (its endpoints are not
+corners: mmg lists those in ``Corners``), so 2D ridges add nothing.
+
+Everything is vectorised over cells and nodes; nothing here prints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MeshError
+from .geometry import boundary_facets, cell_normals, cell_volumes, facets, signed_cell_volumes
+
+#: Integer cell fields that tag regions (and boundary/interface patches), by reader.
+KNOWN_TAG_FIELDS = ("gmsh:physical", "gmsh:geometrical", "medit:ref", "CellEntityIds",
+                    "su2:tag", "netgen:index", "tetgen:ref", "avsucd:material",
+                    "nastran:ref", "ugrid:ref", "cell_tags")
+#: scikit-fem writes each named subdomain as a 0/1 indicator cell field with this prefix.
+SUBDOMAIN_PREFIX = "skfem:s:"
+#: ``regions=`` values that are not field names.
+REGION_MODES = ("auto", "none")
+INTERFACE_MODES = ("slide", "fixed")
+#: Lower-dimensional cell type of a volume cell type.
+FACET_TYPES = {"triangle": "line", "tetra": "triangle"}
+
+
+@dataclass
+class MeditFeatures:
+    """What a Medit ``.mesh`` file marks beyond its cells (0-based node indices).
+
+    corners : (C,) nodes of the ``Corners`` section.
+    required_vertices : (Q,) nodes of ``RequiredVertices``.
+    ridges : (R, 2) node pairs of the ``Edges`` listed in ``Ridges``.
+    required_edges : (S, 2) node pairs of the ``Edges`` listed in ``RequiredEdges``.
+    """
+
+    corners: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    required_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    ridges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    required_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+
+    def fixed_nodes(self, dim: int) -> np.ndarray:
+        """Sorted nodes (K,) that must stay: corners, required vertices, the nodes of
+        required edges and, in 3D (``dim`` = 3), the nodes of ridges."""
+        parts = [self.corners, self.required_vertices, self.required_edges.ravel()]
+        if dim == 3:
+            parts.append(self.ridges.ravel())
+        return np.unique(np.concatenate(parts)).astype(np.int64)
+
+
+def read_medit_features(path: str | Path) -> MeditFeatures:
+    """``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges`` of an ASCII
+    Medit ``.mesh`` file (indices are 1-based in the file, 0-based here).
+
+    The file is split into whitespace-separated tokens; a keyword is a token starting
+    with a letter, followed by its entry count and the entries (numbers only), so
+    sections this function does not know are skipped up to the next keyword. ``Ridges``
+    and ``RequiredEdges`` index the ``Edges`` section (``a b ref`` per edge). Binary
+    ``.meshb`` files and files without these sections give empty features.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".mesh":
+        return MeditFeatures()
+    try:
+        text = path.read_text(errors="replace")
+    except OSError as error:
+        raise InputError(f"{path}: cannot be read ({error.strerror}), check its permissions"
+                         ) from None
+    lines = [line.split("#", 1)[0] for line in text.splitlines()]
+    tokens = np.array(" ".join(lines).split())
+    if len(tokens) == 0:
+        return MeditFeatures()
+    keyword_at = np.flatnonzero(np.char.isalpha(tokens.astype("<U1")))
+    keywords = {str(tokens[i]): i for i in keyword_at}
+
+    def section(name: str, width: int) -> np.ndarray:
+        """The (count, width) integer entries after keyword ``name`` (empty if absent)."""
+        if name not in keywords:
+            return np.zeros((0, width), dtype=np.int64)
+        at = keywords[name]
+        try:
+            count = int(tokens[at + 1])
+            values = tokens[at + 2: at + 2 + count * width].astype(float).astype(np.int64)
+        except (IndexError, ValueError):
+            raise MeshError(f"{path}: the {name} section is malformed, check the file"
+                            ) from None
+        if len(values) != count * width:
+            raise MeshError(f"{path}: the {name} section has {len(values) // width} of its"
+                            f" {count} entries, the file is truncated")
+        return values.reshape(count, width)
+
+    edges = section("Edges", 3)[:, :2] - 1
+
+    def edge_rows(name: str) -> np.ndarray:
+        index = section(name, 1).ravel() - 1
+        if len(index) and (index.min() < 0 or index.max() >= len(edges)):
+            raise MeshError(f"{path}: {name} refers to edges outside 1..{len(edges)},"
+                            " the file is corrupt")
+        return edges[index]
+
+    return MeditFeatures(corners=section("Corners", 1).ravel() - 1,
+                         required_vertices=section("RequiredVertices", 1).ravel() - 1,
+                         ridges=edge_rows("Ridges"), required_edges=edge_rows("RequiredEdges"))
+
+
+def tag_field_names(mesh, regions: str = "auto") -> list[str]:
+    """The cell fields (cell data or cell sets) whose combination defines the regions.
+
+    ``"auto"``: every field of ``KNOWN_TAG_FIELDS`` and every ``skfem:s:NAME`` field the
+    mesh has; ``"none"``: no field; otherwise one field name or several, comma-separated,
+    each of which must exist (MeshError naming the fields that do).
+    """
+    if regions == "none":
+        return []
+    available = [*mesh.cell_data, *(name for name in mesh.cell_sets if name.startswith(
+        SUBDOMAIN_PREFIX) and name not in mesh.cell_data)]
+    if regions == "auto":
+        return [name for name in available
+                if name in KNOWN_TAG_FIELDS or name.startswith(SUBDOMAIN_PREFIX)]
+    names = [name.strip() for name in str(regions).split(",") if name.strip()]
+    missing = [name for name in names if name not in mesh.cell_data
+               and name not in mesh.cell_sets]
+    if not names or missing:
+        fields = ", ".join(sorted(set(mesh.cell_data) | set(mesh.cell_sets))) or "none"
+        raise MeshError(f"cell field {', '.join(missing) or repr(regions)} does not exist"
+                        f" (cell fields: {fields}), use one of them, auto or none")
+    return names
+
+
+def tag_columns(mesh, block_index: list[np.ndarray | None], names: list[str],
+                strict: bool = False) -> np.ndarray:
+    """Integer tags (M, c) of the cells picked by ``block_index`` (for each block of the
+    file, the indices of its picked cells, or None), one column per field of ``names``.
+
+    A cell-data field gives its value per cell; a cell set gives 1 for its cells and 0
+    for the others (the indicator). Fields that are not integer-valued are left out, or
+    refused with ``strict`` (MeshError).
+    """
+    picked = [(b, index) for b, index in enumerate(block_index) if index is not None]
+    n_cells = sum(len(index) for _, index in picked)
+    columns = []
+    for name in names:
+        if name in mesh.cell_data:
+            values = [np.asarray(mesh.cell_data[name][b]).reshape(len(mesh.blocks[b][1]), -1)
+                      [index] for b, index in picked]
+            column = np.concatenate(values) if values else np.zeros((0, 1))
+            if column.shape[1] != 1:
+                if strict:
+                    raise MeshError(f"cell field {name!r} has {column.shape[1]} components,"
+                                    " regions need one integer tag per cell")
+                continue
+            column = column[:, 0]
+        else:
+            indicators = []
+            for b, index in picked:
+                member = np.zeros(len(mesh.blocks[b][1]), dtype=np.int64)
+                member[np.asarray(mesh.cell_sets[name][b], dtype=np.int64)] = 1
+                indicators.append(member[index])
+            column = np.concatenate(indicators) if indicators else np.zeros(0)
+        numeric = np.issubdtype(column.dtype, np.number) or column.dtype == bool
+        integral = numeric and bool(np.all(np.isfinite(column))) and bool(
+            np.all(column == np.round(column)))
+        if not integral:
+            if strict:
+                raise MeshError(f"cell field {name!r} is not integer-valued, regions need"
+                                " one integer tag per cell")
+            continue
+        columns.append(column.astype(np.int64))
+    if not columns:
+        return np.zeros((n_cells, 0), dtype=np.int64)
+    return np.stack(columns, axis=1)
+
+
+def combine_tags(columns: np.ndarray) -> np.ndarray:
+    """Region index (M,) 0..R-1 of each row of tag columns (M, c): equal rows, equal
+    region, numbered in the sorted order of the rows (all 0 when c = 0)."""
+    if columns.shape[1] == 0:
+        return np.zeros(len(columns), dtype=np.int64)
+    return np.unique(columns, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
+def match_rows(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """For each row of ``rows`` (A, k), the index of an equal row of ``table`` (B, k), or
+    -1 (the last one when ``table`` repeats a row). Rows are compared as given: sort each
+    row first to match facets regardless of vertex order."""
+    if len(table) == 0 or len(rows) == 0:
+        return np.full(len(rows), -1, dtype=np.int64)
+    _, inverse = np.unique(np.concatenate([table, rows]), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    lookup = np.full(int(inverse.max()) + 1, -1, dtype=np.int64)
+    lookup[inverse[:len(table)]] = np.arange(len(table))
+    return lookup[inverse[len(table):]]
+
+
+def labels_at(match: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``labels[match]`` (A,) where ``match`` (A,) (from :func:`match_rows`) is >= 0, -1
+    elsewhere."""
+    out = np.full(len(match), -1, dtype=np.int64)
+    hit = match >= 0
+    out[hit] = labels[match[hit]]
+    return out
+
+
+def orient_away(points: np.ndarray, facet_rows: np.ndarray, opposite: np.ndarray
+                ) -> np.ndarray:
+    """Facets (F, d) reordered so that each normal (:func:`geometry.cell_normals`) points
+    away from the node ``opposite`` (F,) (the last two vertices swapped where it does
+    not)."""
+    oriented = facet_rows.copy()
+    if len(oriented) == 0:
+        return oriented
+    normal = cell_normals(points, oriented)
+    towards = np.einsum("fd,fd->f", points[opposite] - points[oriented[:, 0]], normal) > 0
+    oriented[towards, -2:] = oriented[towards][:, [-1, -2]]
+    return oriented
+
+
+def interior_facet_cells(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The facets shared by exactly two cells (M, d+1) of a conforming mesh.
+
+    Returns sorted facet rows (I, d), and for each the two (cell, local opposite vertex)
+    rows of :func:`geometry.facets` ``(cells)`` that hold it, as row indices (I,) and (I,)
+    (row ``m*(d+1) + i`` is the facet of cell m opposite its local vertex i).
+    """
+    all_facets = facets(cells)
+    _, inverse, counts = np.unique(all_facets, axis=0, return_inverse=True,
+                                   return_counts=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    two = np.flatnonzero(counts == 2)
+    first, second = order[offsets[two]], order[offsets[two] + 1]
+    return all_facets[first], first, second
+
+
+def interface_facets(points: np.ndarray, cells: np.ndarray, cell_region: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Facets between cells (M, d+1) of different regions (``cell_region`` (M,)).
+
+    Returns the facets (I, d) (segments in 2D, triangles in 3D), each oriented with its
+    normal pointing from the lower region into the higher one, and their (lower,
+    higher) region pairs (I, 2).
+    """
+    k1 = cells.shape[1]
+    rows, first, second = interior_facet_cells(cells)
+    region_a, region_b = cell_region[first // k1], cell_region[second // k1]
+    between = region_a != region_b
+    low_row = np.where(region_a < region_b, first, second)[between]
+    opposite = cells[low_row // k1, low_row % k1]
+    oriented = orient_away(points, rows[between], opposite)
+    pairs = np.sort(np.stack([region_a[between], region_b[between]], axis=1), axis=1)
+    return oriented, pairs.astype(np.int64)
+
+
+def orient_consistently(sheet: np.ndarray) -> np.ndarray:
+    """Facets (F, k) (segments or triangles) reordered so that neighbours across every
+    ridge shared by exactly two of them induce opposite orientations on it (one
+    orientation per connected, orientable sheet).
+
+    Ridge ``i`` of a facet (the facet without its vertex i) gets the sign (-1)^i times the
+    parity of its remaining vertices' order; two facets agree across a ridge when the
+    signs differ. The flips s_f in {0, 1} with s_a xor s_b = [signs equal] for every
+    pair are read off the connected components of the double cover (2F nodes: f kept,
+    f flipped): a facet is flipped when its flipped copy has the smaller component label.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n, k = sheet.shape
+    if n == 0:
+        return sheet.copy()
+    local = np.array([[j for j in range(k) if j != i] for i in range(k)])
+    ridges = sheet[:, local]  # (F, k, k-1), ridge i of each facet
+    parity = np.ones((n, k), dtype=np.int64)
+    if k == 3:
+        parity = np.where(ridges[:, :, 0] < ridges[:, :, 1], 1, -1)
+    sign = (parity * (-1) ** np.arange(k)).ravel()
+    sorted_ridges = np.sort(ridges.reshape(n * k, k - 1), axis=1)
+    _, inverse, counts = np.unique(sorted_ridges, axis=0, return_inverse=True,
+                                   return_counts=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    two = np.flatnonzero(counts == 2)
+    row_a, row_b = order[offsets[two]], order[offsets[two] + 1]
+    fa, fb = row_a // k, row_b // k
+    disagree = (sign[row_a] == sign[row_b]).astype(np.int64)
+    source = np.concatenate([fa, fa + n])
+    target = np.concatenate([fb + n * disagree, fb + n * (1 - disagree)])
+    graph = coo_matrix((np.ones(len(source)), (source, target)), shape=(2 * n, 2 * n))
+    labels = connected_components(graph, directed=False)[1]
+    flip = labels[n:] < labels[:n]
+    out = sheet.copy()
+    out[flip, -2:] = out[flip][:, [-1, -2]]
+    return out
+
+
+@dataclass
+class Regions:
+    """Regions, interfaces and features of a volume mesh, as the boundary slider needs.
+
+    cell_region : (M,) region index 0..n_regions-1 of each tracked cell.
+    boundary_groups : (F,) patch label of each outer boundary facet, in the order of
+        :func:`geometry.boundary_facets` ``(cells)`` (-1: untagged), or None.
+    interface_facets : (I, d) interface facets (normal from the lower region to the
+        higher) followed by embedded facets (oriented per sheet).
+    interface_groups : (I,) patch label of each of them: equal for equal (region pair,
+        lower-dimensional tag).
+    interface_pairs : (I, 2) (lower, higher) region of each interface facet; (-1, -1)
+        for embedded facets.
+    fixed_nodes : (K,) nodes that must stay (Medit corners, required entities, 3D ridges).
+    fields : the cell fields the regions come from.
+    """
+
+    cell_region: np.ndarray
+    boundary_groups: np.ndarray | None
+    interface_facets: np.ndarray
+    interface_groups: np.ndarray
+    interface_pairs: np.ndarray
+    fixed_nodes: np.ndarray
+    fields: list[str]
+
+    @property
+    def n_regions(self) -> int:
+        return int(self.cell_region.max(initial=-1)) + 1
+
+    @property
+    def n_interface_facets(self) -> int:
+        """Facets between two regions (embedded facets not counted)."""
+        return int((self.interface_pairs[:, 0] >= 0).sum())
+
+    @property
+    def n_embedded_facets(self) -> int:
+        return int((self.interface_pairs[:, 0] < 0).sum())
+
+    @property
+    def is_empty(self) -> bool:
+        """True when it constrains nothing beyond today's outer boundary."""
+        return (self.boundary_groups is None and len(self.interface_facets) == 0
+                and len(self.fixed_nodes) == 0)
+
+    def slider_arguments(self) -> dict:
+        """Keyword arguments of :class:`~preshape_cli.boundary.BoundarySlider`."""
+        return {"groups": self.boundary_groups, "interface_facets": self.interface_facets,
+                "interface_groups": self.interface_groups, "fixed_nodes": self.fixed_nodes}
+
+
+def find_regions(mesh, selection, regions: str = "auto") -> Regions:
+    """Regions, interfaces and features of the tracked volume cells of ``selection``
+    (a :class:`~preshape_cli.mesh_io.Selection` of ``mesh``, a
+    :class:`~preshape_cli.mesh_io.MeshFile`); see the module docstring.
+
+    ``regions``: ``"auto"`` (every known tag field), ``"none"`` (nothing: an empty
+    :class:`Regions`) or cell field name(s), comma-separated.
+    """
+    points, cells = selection.points, selection.cells
+    n, d = points.shape
+    k1 = cells.shape[1]
+    if k1 != d + 1:
+        raise MeshError("regions need volume cells (triangles in 2D, tetrahedra in 3D)")
+    names = tag_field_names(mesh, regions)
+    cell_region = combine_tags(tag_columns(mesh, selection.block_index, names,
+                                           strict=regions not in REGION_MODES))
+    empty = Regions(cell_region, None, np.zeros((0, d), dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), names)
+    if regions == "none":
+        return empty
+
+    # Tagged lower-dimensional cells: sorted rows and one label per tag combination.
+    volume_type = "triangle" if d == 2 else "tetra"
+    facet_type = FACET_TYPES[volume_type]
+    lower_index = [np.arange(len(data)) if cell_type == facet_type and len(data) else None
+                   for cell_type, data in mesh.blocks]
+    lower = [mesh.blocks[b][1][index] for b, index in enumerate(lower_index)
+             if index is not None]
+    lower_cells = (np.sort(np.concatenate(lower), axis=1) if lower
+                   else np.zeros((0, d), dtype=np.int64))
+    lower_names = [name for name in names if name in mesh.cell_data]
+    lower_label = combine_tags(tag_columns(mesh, lower_index, lower_names))
+
+    outer = boundary_facets(cells)
+    on_outer = match_rows(outer, lower_cells)
+    boundary_groups = None
+    if len(lower_cells) and (on_outer >= 0).any():
+        boundary_groups = labels_at(on_outer, lower_label)
+        if len(np.unique(boundary_groups)) == 1:
+            boundary_groups = None  # one label everywhere: no junction to keep
+
+    between, pairs = interface_facets(points, cells, cell_region)
+    on_interface = match_rows(np.sort(between, axis=1), lower_cells)
+    interface_label = labels_at(on_interface, lower_label)
+
+    # Embedded: lower-dimensional cells on an interior facet within one region.
+    inner_rows, first, second = interior_facet_cells(cells)
+    inner = match_rows(lower_cells, inner_rows)
+    same_region = np.zeros(len(lower_cells), dtype=bool)
+    hit = inner >= 0
+    same_region[hit] = (cell_region[first[inner[hit]] // k1]
+                        == cell_region[second[inner[hit]] // k1])
+    embedded_rows = np.flatnonzero(same_region)
+    embedded_rows = embedded_rows[np.unique(lower_cells[embedded_rows], axis=0,
+                                            return_index=True)[1]] if len(embedded_rows) \
+        else embedded_rows
+    embedded = orient_consistently(lower_cells[embedded_rows])
+
+    constraint = np.concatenate([between, embedded]).astype(np.int64)
+    key = np.concatenate([
+        np.column_stack([pairs, interface_label]),
+        np.column_stack([np.full((len(embedded), 2), -1), lower_label[embedded_rows]]),
+    ]).astype(np.int64)
+    groups = (np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+              if len(key) else np.zeros(0, dtype=np.int64))
+    all_pairs = np.concatenate([pairs, np.full((len(embedded), 2), -1)]).astype(np.int64)
+
+    fixed = np.zeros(0, dtype=np.int64)
+    if mesh.path is not None:
+        fixed = read_medit_features(mesh.path).fixed_nodes(d)
+        if len(fixed) and fixed.max() >= n:
+            raise MeshError(f"{mesh.path}: Corners or required entities refer to nodes"
+                            f" outside 1..{n}, the file is corrupt")
+    return Regions(cell_region, boundary_groups, constraint, groups, all_pairs, fixed, names)
+
+
+# --- reporting: plain numbers for summaries and tests ------------------------------
+
+
+def region_summary(regions: Regions, slider=None) -> dict[str, int]:
+    """Counts for a summary: regions, interface facets, embedded facets, Medit fixed
+    nodes and, given the :class:`~preshape_cli.boundary.BoundarySlider`, its fixed
+    (feature) and sliding nodes."""
+    summary = {"regions": regions.n_regions, "interface_facets": regions.n_interface_facets,
+               "embedded_facets": regions.n_embedded_facets,
+               "required_nodes": int(len(regions.fixed_nodes))}
+    if slider is not None:
+        summary["fixed_nodes"] = int(len(slider.fixed_nodes))
+        summary["sliding_nodes"] = int(len(slider.sliding_nodes))
+    return summary
+
+
+def region_measures(points: np.ndarray, cells: np.ndarray, cell_region: np.ndarray
+                    ) -> np.ndarray:
+    """Area (2D) or volume (3D) (R,) of each region: the sum of its cells' measures."""
+    return np.bincount(cell_region, weights=cell_volumes(points, cells),
+                       minlength=int(cell_region.max(initial=-1)) + 1)
+
+
+def region_measure_change(points0: np.ndarray, points: np.ndarray, cells: np.ndarray,
+                          region: np.ndarray) -> float:
+    """Largest relative change |V_r(X) - V_r(X0)| / V_r(X0) of a region's area/volume.
+
+    ``points0``, ``points`` (N, d); ``cells`` (M, d+1); ``region`` (M,). Signed cell
+    volumes are summed relative to the input orientation, so an inverted cell counts
+    against its region instead of adding to it.
+    """
+    sign = np.sign(signed_cell_volumes(points0, cells))
+    before = np.bincount(region, weights=np.abs(signed_cell_volumes(points0, cells)))
+    after = np.bincount(region, weights=sign * signed_cell_volumes(points, cells),
+                        minlength=len(before))
+    used = before > 0
+    return float(np.max(np.abs(after[used] - before[used]) / before[used], initial=0.0))
+
+
+def interface_distance(points0: np.ndarray, points: np.ndarray, facets_: np.ndarray
+                       ) -> float:
+    """Largest distance of the nodes of interface facets (I, d) at ``points`` (N, d) from
+    those facets at ``points0`` (the input interface), 0 without facets."""
+    from .surface import SurfaceProjector
+
+    if len(facets_) == 0:
+        return 0.0
+    nodes = np.unique(facets_)
+    distance = SurfaceProjector(points0, facets_).project(points[nodes])[1]
+    return float(distance.max())
