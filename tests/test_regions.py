@@ -1,0 +1,382 @@
+"""Regions as internal boundaries: region detection, interfaces, Medit features, and the
+invariants of optimized multi-material meshes (interfaces stay, region measures stay)."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from preshape_cli import optimize, read_mesh, write_result
+from preshape_cli.api import prepare
+from preshape_cli.boundary import BoundarySlider
+from preshape_cli.errors import InputError, MeshError
+from preshape_cli.geometry import signed_cell_volumes
+from preshape_cli.mesh_io import MeshFile, select_cells
+from preshape_cli.regions import (
+    find_regions,
+    interface_distance,
+    orient_consistently,
+    read_medit_features,
+    region_measure_change,
+    region_summary,
+)
+
+DATA = Path(__file__).resolve().parent / "data"
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
+MULTIMAT = DATA / "mmg_multimat2d.mesh"
+INTERFACE = DATA / "skfem_interface.msh"
+CUUBAT = DATA / "skfem_cuubat.msh"
+
+
+def gaussian(centre, width: float = 20.0) -> str:
+    """A Gaussian refinement target 1 + 8 exp(-width |x - centre|^2) as an expression."""
+    terms = "+".join(f"({axis}-{c})**2" for axis, c in zip("xyz", centre))
+    return f"1+8*exp(-{width}*({terms}))"
+
+
+# --- meshes drawn for the purpose (gmsh OCC, fragment: one physical group per part) ---
+
+
+def draw(path: Path, dim: int, parts, size: float) -> Path:
+    """Mesh the OCC shapes made by ``parts(occ)`` (a list of (dim, tag) lists, one per
+    material), fragmented so that they share their interfaces; each material is a
+    physical group 1, 2, ... of dimension ``dim``."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        occ = gmsh.model.occ
+        materials = parts(occ)
+        _, children = occ.fragment(materials[0], [e for part in materials[1:] for e in part])
+        occ.synchronize()
+        for number, child in enumerate(children, start=1):
+            gmsh.model.addPhysicalGroup(dim, [t for _, t in child], number)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.model.mesh.generate(dim)
+        gmsh.write(str(path))
+    return path
+
+
+def draw_embedded_segment(path: Path) -> Path:
+    """A unit square of triangles with the segment (0.2, 0.5)-(0.8, 0.5) embedded in it
+    as physical curve 7 (the surface is physical 1)."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        occ = gmsh.model.occ
+        square = occ.addRectangle(0, 0, 0, 1, 1)
+        segment = occ.addLine(occ.addPoint(0.2, 0.5, 0), occ.addPoint(0.8, 0.5, 0))
+        _, children = occ.fragment([(2, square)], [(1, segment)])
+        occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [t for _, t in children[0]], 1)
+        gmsh.model.addPhysicalGroup(1, [t for _, t in children[1]], 7)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.05)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def drawn(tmp_path_factory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("regions")
+    return {
+        "square_in_square": draw(folder / "square_in_square.msh", 2, lambda occ: [
+            [(2, occ.addRectangle(0, 0, 0, 1, 1))],
+            [(2, occ.addRectangle(0.3, 0.35, 0, 0.4, 0.3))]], 0.05),
+        "circle_in_square": draw(folder / "circle_in_square.msh", 2, lambda occ: [
+            [(2, occ.addRectangle(0, 0, 0, 1, 1))],
+            [(2, occ.addDisk(0.5, 0.5, 0, 0.25, 0.25))]], 0.05),
+        "two_boxes": draw(folder / "two_boxes.msh", 3, lambda occ: [
+            [(3, occ.addBox(0, 0, 0, 0.5, 1, 1))],
+            [(3, occ.addBox(0.5, 0, 0, 0.5, 1, 1))]], 0.15),
+        "embedded_segment": draw_embedded_segment(folder / "embedded_segment.msh"),
+    }
+
+
+@functools.cache
+def run(path: str, target: str, **kwargs):
+    """optimize() once per (mesh, target, options); the result is shared by tests."""
+    return optimize(path, target=target, **kwargs)
+
+
+def median_edge(points: np.ndarray, cells: np.ndarray) -> float:
+    return float(np.median(np.linalg.norm(points[cells[:, 0]] - points[cells[:, 1]], axis=1)))
+
+
+# --- region detection on each tag kind ------------------------------------------------
+
+
+def two_triangles_mesh(**data) -> MeshFile:
+    """Two triangles of a unit square, split along the diagonal (0,0)-(1,1)."""
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    return MeshFile(path=None, points=points,
+                    blocks=[("triangle", np.array([[0, 1, 2], [0, 2, 3]]))], **data)
+
+
+@pytest.mark.parametrize("data, expected", [
+    ({"cell_data": {"CellEntityIds": [np.array([[7], [9]])]}}, 2),
+    ({"cell_data": {"skfem:s:left": [np.array([0, 1])]}}, 2),
+    ({"cell_sets": {"skfem:s:left": [np.array([1])]}}, 2),
+    ({"cell_data": {"medit:ref": [np.array([3, 3])]}}, 1),
+    ({"cell_data": {"quality": [np.array([0.5, 0.7])]}}, 1),  # not a tag field
+])
+def test_region_tag_kinds(data, expected):
+    mesh = two_triangles_mesh(**data)
+    regions = find_regions(mesh, select_cells(mesh))
+    assert regions.n_regions == expected
+    assert regions.n_interface_facets == (1 if expected == 2 else 0)
+    if expected == 2:
+        np.testing.assert_array_equal(np.sort(regions.interface_facets, axis=1), [[0, 2]])
+
+
+def test_explicit_region_field_and_none():
+    mesh = two_triangles_mesh(cell_data={"mat": [np.array([1, 2])],
+                                         "gmsh:physical": [np.array([5, 5])]})
+    selection = select_cells(mesh)
+    assert find_regions(mesh, selection).n_regions == 1  # "mat" is not a known tag field
+    assert find_regions(mesh, selection, "mat").n_regions == 2
+    assert find_regions(mesh, selection, "mat,gmsh:physical").n_regions == 2
+    assert find_regions(mesh, selection, "none").is_empty
+    with pytest.raises(MeshError, match=r"cell field nope does not exist \(cell fields:"
+                                        r" gmsh:physical, mat\)"):
+        find_regions(mesh, selection, "nope")
+    bad = two_triangles_mesh(cell_data={"mat": [np.array([0.5, 1.0])]})
+    with pytest.raises(MeshError, match="cell field 'mat' is not integer-valued"):
+        find_regions(bad, select_cells(bad), "mat")
+
+
+def test_gmsh_physical_and_geometrical_combine():
+    """scikit-fem's interface.msh: one physical tag (12) over two gmsh surfaces; the
+    geometrical tags make them two regions meeting along the tagged line y = 0.5."""
+    mesh = read_mesh(INTERFACE)
+    selection = select_cells(mesh)
+    regions = find_regions(mesh, selection)
+    assert regions.n_regions == 2
+    assert regions.n_interface_facets == 8
+    assert np.all(selection.points[np.unique(regions.interface_facets), 1] == 0.5)
+    only_physical = find_regions(mesh, selection, "gmsh:physical")
+    assert only_physical.n_regions == 1 and only_physical.n_interface_facets == 0
+    # The 8 tagged lines lie on the interface: they label it, they are not embedded.
+    assert regions.n_embedded_facets == 0
+
+
+def test_medit_refs_and_corners():
+    mesh = read_mesh(MULTIMAT)
+    regions = find_regions(mesh, select_cells(mesh))
+    summary = region_summary(regions)
+    assert summary == {"regions": 5, "interface_facets": 168, "embedded_facets": 0,
+                       "required_nodes": 16}
+
+
+def test_read_medit_features(tmp_path):
+    path = tmp_path / "features.mesh"
+    path.write_text("MeshVersionFormatted 2\nDimension 3\nVertices\n4\n0 0 0 1\n1 0 0 1\n"
+                    "0 1 0 1\n0 0 1 1\n# a comment line\nEdges\n3\n1 2 0\n2 3 5\n3 4 0\n"
+                    "Ridges\n1\n2\nRequiredEdges\n1\n3\nCorners\n2\n1 4\n"
+                    "RequiredVertices\n1\n3\nTetrahedra\n1\n1 2 3 4 0\nEnd\n")
+    features = read_medit_features(path)
+    np.testing.assert_array_equal(features.corners, [0, 3])
+    np.testing.assert_array_equal(features.required_vertices, [2])
+    np.testing.assert_array_equal(features.ridges, [[1, 2]])
+    np.testing.assert_array_equal(features.required_edges, [[2, 3]])
+    np.testing.assert_array_equal(features.fixed_nodes(3), [0, 1, 2, 3])
+    np.testing.assert_array_equal(features.fixed_nodes(2), [0, 2, 3])  # 2D: ridges slide
+    path.write_text(path.read_text().replace("Ridges\n1\n2", "Ridges\n1\n9"))
+    with pytest.raises(MeshError, match="Ridges refers to edges outside 1..3"):
+        read_medit_features(path)
+
+
+def test_orient_consistently_closes_a_polygon():
+    """Segments of a closed polygon given with random orientations come back as a cycle:
+    every node starts one segment and ends one."""
+    ring = np.stack([np.arange(12), (np.arange(12) + 1) % 12], axis=1)
+    flip = np.random.default_rng(3).random(12) < 0.5
+    ring[flip] = ring[flip][:, ::-1]
+    oriented = orient_consistently(ring)
+    np.testing.assert_array_equal(np.sort(oriented, axis=1), np.sort(ring, axis=1))
+    np.testing.assert_array_equal(np.bincount(oriented[:, 0], minlength=12), np.ones(12))
+    np.testing.assert_array_equal(np.bincount(oriented[:, 1], minlength=12), np.ones(12))
+
+
+@pytest.mark.parametrize("name", ["square.msh", "lshape.msh", "cube.msh"])
+def test_meshes_without_regions_keep_todays_sets(name):
+    """Single-region sample meshes (boundary curves tagged per side): the same fixed and
+    sliding nodes and patches as the plain boundary slider, with and without regions."""
+    mesh = read_mesh(SAMPLES / name)
+    selection = select_cells(mesh)
+    plain = BoundarySlider(selection.points, selection.cells)
+    for regions in ("auto", "none"):
+        slider = prepare(mesh, regions=regions).problem.slider
+        np.testing.assert_array_equal(slider.fixed_nodes, plain.fixed_nodes)
+        np.testing.assert_array_equal(slider.sliding_nodes, plain.sliding_nodes)
+        np.testing.assert_array_equal(slider.patch, plain.patch)
+        np.testing.assert_array_equal(slider.facets, plain.facets)
+
+
+def test_bad_interfaces_mode():
+    mesh = read_mesh(INTERFACE)
+    with pytest.raises(InputError, match="interfaces must be one of slide, fixed, not 'glue'"):
+        prepare(mesh, interfaces="glue")
+
+
+# --- optimized meshes: interfaces and region measures stay ----------------------------
+
+
+def check_result(result, path: Path, regions: str = "auto", straight: bool = True):
+    """The invariants of an optimized multi-region mesh; returns the interface nodes'
+    largest displacement and the region measure change."""
+    mesh = read_mesh(path)
+    selection = select_cells(mesh)
+    found = find_regions(mesh, selection, regions)
+    points0, points, cells = selection.points, result.points, selection.cells
+    np.testing.assert_array_equal(result.problem.tracked_cells, cells)
+    assert np.all(signed_cell_volumes(points, cells) * signed_cell_volumes(points0, cells) > 0)
+    h = median_edge(points0, cells)
+    change = region_measure_change(points0, points, cells, found.cell_region)
+    distance = interface_distance(points0, points, found.interface_facets)
+    if straight:
+        assert distance <= 1e-9 * h
+        assert change <= 1e-6
+    nodes = np.unique(found.interface_facets)
+    moved = float(np.abs(points[nodes] - points0[nodes]).max())
+    return moved, change, distance
+
+
+#: Narrow Gaussians (width 200): with materials kept, nodes cannot flow between regions
+#: or around inclusions, so J0/J of a wide one is limited (module docstring of regions).
+SQUARE_TARGET = gaussian((0.5, 0.15), width=200)
+
+
+def test_square_inclusion(drawn):
+    path = drawn["square_in_square"]
+    result = run(str(path), SQUARE_TARGET)
+    moved, _, _ = check_result(result, path)
+    assert moved > 0.01  # the interface nodes do slide
+    assert result.J0 / result.J >= 5
+    mesh = read_mesh(path)
+    x = result.points[np.unique(find_regions(mesh, select_cells(mesh)).interface_facets)]
+    off_sides = np.minimum(np.abs(x[:, :1] - [0.3, 0.7]).min(axis=1),
+                           np.abs(x[:, 1:] - [0.35, 0.65]).min(axis=1))
+    assert off_sides.max() <= 1e-12
+
+
+def test_circular_inclusion(drawn):
+    """A curved interface: its nodes stay on the input polygon; the inclusion's area
+    changes only by the corners its sliding nodes cut (the polygon is not the circle)."""
+    path = drawn["circle_in_square"]
+    result = run(str(path), gaussian((0.5, 0.5), width=200))
+    moved, change, distance = check_result(result, path, straight=False)
+    h = median_edge(result.problem.points0, result.problem.tracked_cells)
+    assert distance <= 1e-9 * h
+    assert moved > 0.01
+    assert change <= 5e-3  # 3.3e-3 measured: corner cutting of the polygon (DESIGN 8)
+    assert result.J0 / result.J >= 3
+
+
+def test_box_split_by_a_plane(drawn):
+    path = drawn["two_boxes"]
+    result = run(str(path), gaussian((0.4, 0.5, 0.5)))
+    moved, _, _ = check_result(result, path)
+    assert moved > 0.01
+    assert result.J0 / result.J >= 4
+    interface = find_regions(read_mesh(path), select_cells(read_mesh(path))).interface_facets
+    assert np.all(result.points[np.unique(interface), 0] == 0.5)
+
+
+MULTIMAT_TARGET = gaussian((0.19, 0.1), width=200)
+
+
+def test_multimat_keeps_its_materials(tmp_path):
+    """mmg's multi-mat.mesh: 5 materials; interfaces stay, areas stay, density improves,
+    and the written file has the input's cells."""
+    result = run(str(MULTIMAT), MULTIMAT_TARGET)
+    moved, _, _ = check_result(result, MULTIMAT)
+    assert moved > 0.01
+    assert result.J0 / result.J >= 5
+    corners = read_medit_features(MULTIMAT).corners
+    np.testing.assert_array_equal(result.points[corners], result.problem.points0[corners])
+    out = tmp_path / "multimat.vtu"
+    write_result(out, result)
+    written = read_mesh(out)
+    triangles = [block for kind, block in written.blocks if kind == "triangle"]
+    np.testing.assert_array_equal(np.concatenate(triangles), select_cells(
+        read_mesh(MULTIMAT)).cells)
+
+
+def test_multimat_without_regions_loses_them():
+    """The witness that the checks above can fail: with regions off, interface nodes
+    leave their interfaces and materials change area."""
+    result = run(str(MULTIMAT), MULTIMAT_TARGET, regions="none")
+    mesh = read_mesh(MULTIMAT)
+    selection = select_cells(mesh)
+    found = find_regions(mesh, selection)
+    assert interface_distance(selection.points, result.points, found.interface_facets) > 1e-3
+    assert region_measure_change(selection.points, result.points, selection.cells,
+                                 found.cell_region) > 1e-3
+
+
+@pytest.mark.parametrize("path, centre", [(INTERFACE, (0.1, 0.4)),
+                                          (CUUBAT, (0.6, 0.5, 0.5))])
+def test_scikit_fem_interfaces(path, centre):
+    result = run(str(path), gaussian(centre))
+    moved, _, _ = check_result(result, path)
+    assert moved > 0.01
+    assert result.J0 / result.J >= 2
+
+
+def test_embedded_segment(drawn):
+    """A tagged segment inside one region is an internal boundary too: its nodes slide
+    along it, its two end nodes (ridges of one facet) stay."""
+    path = drawn["embedded_segment"]
+    mesh = read_mesh(path)
+    found = find_regions(mesh, select_cells(mesh))
+    assert found.n_regions == 1 and found.n_embedded_facets >= 10
+    result = run(str(path), gaussian((0.5, 0.3)))
+    points0, points = result.problem.points0, result.points
+    nodes = np.unique(found.interface_facets)
+    assert np.all(points[nodes, 1] == 0.5)
+    ends = nodes[np.isin(points0[nodes, 0], (0.2, 0.8))]
+    assert len(ends) == 2
+    np.testing.assert_array_equal(points[ends], points0[ends])
+    assert np.abs(points[nodes] - points0[nodes]).max() > 0.01
+    assert np.all(points[nodes, 0] >= 0.2) and np.all(points[nodes, 0] <= 0.8)
+    assert result.J0 / result.J >= 2
+
+
+# --- interfaces="fixed" and boundary="fixed" ------------------------------------------
+
+
+@pytest.mark.parametrize("boundary", ["slide", "fixed"])
+def test_fixed_interfaces_stay(drawn, boundary):
+    path = drawn["square_in_square"]
+    result = run(str(path), SQUARE_TARGET, interfaces="fixed", boundary=boundary)
+    slider = result.problem.slider
+    points0, points = result.problem.points0, result.points
+    nodes = slider.interface_nodes
+    np.testing.assert_array_equal(points[nodes], points0[nodes])
+    outer = slider.outer_nodes
+    if boundary == "fixed":
+        np.testing.assert_array_equal(points[outer], points0[outer])
+    else:
+        assert np.abs(points[outer] - points0[outer]).max() > 0.01
+    assert result.J0 / result.J >= 2
+
+
+def test_fixed_boundary_sliding_interfaces(drawn):
+    """boundary="fixed" holds the outer boundary; interface nodes still slide on theirs."""
+    path = drawn["square_in_square"]
+    result = run(str(path), SQUARE_TARGET, boundary="fixed")
+    slider = result.problem.slider
+    points0, points = result.problem.points0, result.points
+    np.testing.assert_array_equal(points[slider.outer_nodes], points0[slider.outer_nodes])
+    moved, _, _ = check_result(result, path)
+    assert moved > 0.01
+
+
+def test_copied_meshes_have_provenance():
+    sources = (DATA / "SOURCES.md").read_text()
+    for path in (MULTIMAT, INTERFACE, CUUBAT):
+        assert path.exists()
+        assert path.name in sources
