@@ -173,7 +173,7 @@ class TrackingProblem:
         if interfaces not in CONSTRAINT_MODES:
             raise InputError(f"interfaces must be one of {', '.join(CONSTRAINT_MODES)},"
                              f" not {interfaces!r}")
-        if regions is not None and not regions.is_empty:
+        if regions is not None and regions.needs_slider(boundary, interfaces):
             slider = BoundarySlider(points0, cells, feature_angle, boundary=boundary,
                                     interfaces=interfaces, **regions.slider_arguments())
             fixed = slider.fixed_mask | unused
@@ -183,6 +183,8 @@ class TrackingProblem:
             fixed = slider.fixed_mask | unused
         else:
             fixed = boundary_point_mask(len(points0), cells) | unused
+        if regions is not None and slider is None:  # regions: nodes held without a slider
+            fixed[regions.held_nodes(interfaces)] = True
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
                    slider=slider)
 

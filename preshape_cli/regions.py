@@ -369,6 +369,19 @@ class Regions:
         return (self.boundary_groups is None and len(self.interface_facets) == 0
                 and len(self.fixed_nodes) == 0)
 
+    def needs_slider(self, boundary: str, interfaces: str) -> bool:
+        """Whether any node slides on a patch these regions define or label: the outer
+        boundary with ``boundary="slide"``, interfaces with ``interfaces="slide"``."""
+        return ((boundary == "slide" and not self.is_empty)
+                or (interfaces == "slide" and len(self.interface_facets) > 0))
+
+    def held_nodes(self, interfaces: str) -> np.ndarray:
+        """Nodes (K,) that stay: ``fixed_nodes``, and with ``interfaces="fixed"`` every
+        node of an interface or embedded facet."""
+        if interfaces != "fixed":
+            return self.fixed_nodes
+        return np.union1d(self.fixed_nodes, self.interface_facets.ravel()).astype(np.int64)
+
     def slider_arguments(self) -> dict:
         """Keyword arguments of :class:`~preshape_cli.boundary.BoundarySlider`."""
         return {"groups": self.boundary_groups, "interface_facets": self.interface_facets,

@@ -13,7 +13,7 @@ from preshape_cli import optimize, read_mesh, write_result
 from preshape_cli.api import prepare
 from preshape_cli.boundary import BoundarySlider
 from preshape_cli.errors import InputError, MeshError
-from preshape_cli.geometry import signed_cell_volumes
+from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
 from preshape_cli.mesh_io import MeshFile, select_cells
 from preshape_cli.regions import (
     find_regions,
@@ -352,14 +352,18 @@ def test_embedded_segment(drawn):
 def test_fixed_interfaces_stay(drawn, boundary):
     path = drawn["square_in_square"]
     result = run(str(path), SQUARE_TARGET, interfaces="fixed", boundary=boundary)
-    slider = result.problem.slider
-    points0, points = result.problem.points0, result.points
-    nodes = slider.interface_nodes
+    problem = result.problem
+    points0, points = problem.points0, result.points
+    mesh = read_mesh(path)
+    nodes = np.unique(find_regions(mesh, select_cells(mesh)).interface_facets)
     np.testing.assert_array_equal(points[nodes], points0[nodes])
-    outer = slider.outer_nodes
-    if boundary == "fixed":
+    outer = np.flatnonzero(boundary_point_mask(len(points0), problem.tracked_cells))
+    if boundary == "fixed":  # nothing slides: the paper's fixed set plus the interfaces
+        assert problem.slider is None
+        np.testing.assert_array_equal(np.flatnonzero(problem.fixed), np.union1d(outer, nodes))
         np.testing.assert_array_equal(points[outer], points0[outer])
     else:
+        np.testing.assert_array_equal(problem.slider.interface_nodes, nodes)
         assert np.abs(points[outer] - points0[outer]).max() > 0.01
     assert result.J0 / result.J >= 2
 
