@@ -28,6 +28,14 @@ are fixed too. In mmg, a ridge is an edge tagged ``MG_GEO``: in 2D that is an ed
 boundary or interface curve, which already is a constraint facet (its endpoints are not
 corners: mmg lists those in ``Corners``), so 2D ridges add nothing.
 
+What keeping regions costs: a region's nodes stay in it and its measure stays, so the
+target's mass per region cannot be matched when it differs from the input's (J cannot
+fall below ``1/2 sum_r (G_r - F_r)^2 / |r|``, G_r and F_r the integrals of g and f over
+region r), and nodes cannot flow around an inclusion, whose interface nodes only slide
+along its sides. On mmg's multi-mat mesh a wide Gaussian (``1+8*exp(-20*r^2)``) reaches
+J0/J 1.5-3 with the default angle term, the same as with the inclusions cut out as
+holes; a narrow one (``exp(-200*r^2)``) reaches 8.
+
 Everything is vectorised over cells and nodes; nothing here prints.
 """
 
@@ -170,6 +178,12 @@ def tag_columns(mesh, block_index: list[np.ndarray | None], names: list[str],
     n_cells = sum(len(index) for _, index in picked)
     columns = []
     for name in names:
+        per_block = mesh.cell_data.get(name, mesh.cell_sets.get(name))
+        if per_block is None or len(per_block) != len(mesh.blocks):
+            if strict:
+                raise MeshError(f"cell field {name!r} has {len(per_block or [])} blocks for"
+                                f" the mesh's {len(mesh.blocks)}, the file is inconsistent")
+            continue
         if name in mesh.cell_data:
             values = [np.asarray(mesh.cell_data[name][b]).reshape(len(mesh.blocks[b][1]), -1)
                       [index] for b, index in picked]
@@ -442,9 +456,9 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
     same_region[hit] = (cell_region[first[inner[hit]] // k1]
                         == cell_region[second[inner[hit]] // k1])
     embedded_rows = np.flatnonzero(same_region)
-    embedded_rows = embedded_rows[np.unique(lower_cells[embedded_rows], axis=0,
-                                            return_index=True)[1]] if len(embedded_rows) \
-        else embedded_rows
+    if len(embedded_rows):  # one facet per cell, however often the file repeats it
+        embedded_rows = embedded_rows[np.unique(lower_cells[embedded_rows], axis=0,
+                                                return_index=True)[1]]
     embedded = orient_consistently(lower_cells[embedded_rows])
 
     constraint = np.concatenate([between, embedded]).astype(np.int64)
@@ -459,7 +473,7 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
     fixed = np.zeros(0, dtype=np.int64)
     if mesh.path is not None:
         fixed = read_medit_features(mesh.path).fixed_nodes(d)
-        if len(fixed) and fixed.max() >= n:
+        if len(fixed) and (fixed.min() < 0 or fixed.max() >= n):
             raise MeshError(f"{mesh.path}: Corners or required entities refer to nodes"
                             f" outside 1..{n}, the file is corrupt")
     return Regions(cell_region, boundary_groups, constraint, groups, all_pairs, fixed, names)
