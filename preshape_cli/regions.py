@@ -51,8 +51,8 @@ from .geometry import boundary_facets, cell_normals, cell_volumes, facets, signe
 
 #: Integer cell fields that tag regions (and boundary/interface patches), by reader.
 KNOWN_TAG_FIELDS = ("gmsh:physical", "gmsh:geometrical", "medit:ref", "CellEntityIds",
-                    "su2:tag", "netgen:index", "tetgen:ref", "avsucd:material",
-                    "nastran:ref", "ugrid:ref", "cell_tags")
+                    "MaterialIds", "su2:tag", "netgen:index", "tetgen:ref",
+                    "avsucd:material", "nastran:ref", "ugrid:ref", "cell_tags")
 #: scikit-fem writes each named subdomain as a 0/1 indicator cell field with this prefix.
 SUBDOMAIN_PREFIX = "skfem:s:"
 #: ``regions=`` values that are not field names.
@@ -172,7 +172,9 @@ def tag_columns(mesh, block_index: list[np.ndarray | None], names: list[str],
 
     A cell-data field gives its value per cell; a cell set gives 1 for its cells and 0
     for the others (the indicator). Fields that are not integer-valued are left out, or
-    refused with ``strict`` (MeshError).
+    refused with ``strict`` (MeshError); without ``strict``, so are fields with more
+    distinct values than half the cells (of 8 or more), which number cells rather than
+    tag them.
     """
     picked = [(b, index) for b, index in enumerate(block_index) if index is not None]
     n_cells = sum(len(index) for _, index in picked)
@@ -209,6 +211,8 @@ def tag_columns(mesh, block_index: list[np.ndarray | None], names: list[str],
                 raise MeshError(f"cell field {name!r} is not integer-valued, regions need"
                                 " one integer tag per cell")
             continue
+        if not strict and len(column) >= 8 and len(np.unique(column)) > len(column) // 2:
+            continue  # a numbering (cell ids), not tags: it would make each cell a region
         columns.append(column.astype(np.int64))
     if not columns:
         return np.zeros((n_cells, 0), dtype=np.int64)

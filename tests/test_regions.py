@@ -131,6 +131,17 @@ def test_region_tag_kinds(data, expected):
         np.testing.assert_array_equal(np.sort(regions.interface_facets, axis=1), [[0, 2]])
 
 
+def test_cell_numbering_is_not_a_tag():
+    """A known tag field holding one value per cell (cell ids) is ignored by auto."""
+    mesh = read_mesh(INTERFACE)
+    selection = select_cells(mesh)
+    sizes = [len(block) for _, block in mesh.blocks]
+    ids = np.split(np.arange(sum(sizes)), np.cumsum(sizes)[:-1])
+    mesh.cell_data = {"CellEntityIds": ids}
+    assert find_regions(mesh, selection).n_regions == 1
+    assert find_regions(mesh, selection, "CellEntityIds").n_regions == len(selection.cells)
+
+
 def test_explicit_region_field_and_none():
     mesh = two_triangles_mesh(cell_data={"mat": [np.array([1, 2])],
                                          "gmsh:physical": [np.array([5, 5])]})
