@@ -226,6 +226,23 @@ def test_meshes_without_regions_keep_todays_sets(name):
         np.testing.assert_array_equal(slider.facets, plain.facets)
 
 
+def test_boundary_patch_labels_make_junctions():
+    """Tagged boundary lines label the boundary facets: where the bottom side of the
+    square changes tag (at x = 0.5) the node is a feature, as the corners are."""
+    mesh = read_mesh(SAMPLES / "square.msh")
+    points = mesh.points
+    tags = [np.array(t) for t in mesh.cell_data["gmsh:geometrical"]]
+    for b, (kind, block) in enumerate(mesh.blocks):
+        if kind == "line" and np.all(points[block, 1] == 0.0):
+            tags[b] = np.where(points[block, 0].max(axis=1) <= 0.5, 99, tags[b])
+    mesh.cell_data["gmsh:geometrical"] = tags
+    slider = prepare(mesh).problem.slider
+    fixed = points[slider.fixed_nodes, :2]
+    assert len(fixed) == 5
+    assert np.isclose(fixed, [0.5, 0.0], atol=1e-12).all(axis=1).any()
+    assert len(prepare(mesh, regions="none").problem.slider.fixed_nodes) == 4
+
+
 def test_bad_interfaces_mode():
     mesh = read_mesh(INTERFACE)
     with pytest.raises(InputError, match="interfaces must be one of slide, fixed, not 'glue'"):
