@@ -90,12 +90,14 @@ def read_medit_features(path: str | Path) -> MeditFeatures:
     """``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges`` of an ASCII
     Medit ``.mesh`` file (indices are 1-based in the file, 0-based here).
 
-    The file is split into whitespace-separated tokens; a keyword is a token starting
-    with a letter, followed by its entry count and the entries (numbers only), so
-    sections this function does not know are skipped up to the next keyword. ``Ridges``
-    and ``RequiredEdges`` index the ``Edges`` section (``a b ref`` per edge). Binary
-    ``.meshb`` files and files without these sections give empty features.
+    Only these sections (and ``Edges``, which ``Ridges`` and ``RequiredEdges`` index:
+    ``a b ref`` per edge) are parsed: each keyword is found as a whole word outside
+    ``#`` comments, followed by its entry count and the entries, read with one bounded
+    split each. Binary ``.meshb`` files and files without these sections give empty
+    features.
     """
+    import re
+
     path = Path(path)
     if path.suffix.lower() != ".mesh":
         return MeditFeatures()
@@ -104,21 +106,21 @@ def read_medit_features(path: str | Path) -> MeditFeatures:
     except OSError as error:
         raise InputError(f"{path}: cannot be read ({error.strerror}), check its permissions"
                          ) from None
-    lines = [line.split("#", 1)[0] for line in text.splitlines()]
-    tokens = np.array(" ".join(lines).split())
-    if len(tokens) == 0:
-        return MeditFeatures()
-    keyword_at = np.flatnonzero(np.char.isalpha(tokens.astype("<U1")))
-    keywords = {str(tokens[i]): i for i in keyword_at}
+    if "#" in text:
+        text = re.sub(r"#[^\n]*", " ", text)
+    names = ("Edges", "Corners", "RequiredVertices", "Ridges", "RequiredEdges")
+    found = {match.group(1): match.end() for match in re.finditer(
+        r"(?<![A-Za-z])(" + "|".join(names) + r")(?![A-Za-z])", text)}
 
     def section(name: str, width: int) -> np.ndarray:
         """The (count, width) integer entries after keyword ``name`` (empty if absent)."""
-        if name not in keywords:
+        if name not in found:
             return np.zeros((0, width), dtype=np.int64)
-        at = keywords[name]
+        head = text[found[name]:].split(maxsplit=1)
         try:
-            count = int(tokens[at + 1])
-            values = tokens[at + 2: at + 2 + count * width].astype(float).astype(np.int64)
+            count = int(head[0])
+            entries = head[1].split(maxsplit=count * width)[:count * width] if count else []
+            values = np.array(entries, dtype=float).astype(np.int64)
         except (IndexError, ValueError):
             raise MeshError(f"{path}: the {name} section is malformed, check the file"
                             ) from None
@@ -127,11 +129,12 @@ def read_medit_features(path: str | Path) -> MeditFeatures:
                             f" {count} entries, the file is truncated")
         return values.reshape(count, width)
 
-    edges = section("Edges", 3)[:, :2] - 1
-
     def edge_rows(name: str) -> np.ndarray:
         index = section(name, 1).ravel() - 1
-        if len(index) and (index.min() < 0 or index.max() >= len(edges)):
+        if not len(index):
+            return np.zeros((0, 2), dtype=np.int64)
+        edges = section("Edges", 3)[:, :2] - 1
+        if index.min() < 0 or index.max() >= len(edges):
             raise MeshError(f"{path}: {name} refers to edges outside 1..{len(edges)},"
                             " the file is corrupt")
         return edges[index]
