@@ -23,10 +23,12 @@ triangles in 3D) come the *constraint facets* that join the outer boundary in
 
 Medit files also list ``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges``,
 which meshio skips; :func:`read_medit_features` reads them. Corners, required vertices and
-the nodes of required edges are fixed; in 3D the nodes of ridges (sharp feature edges)
-are fixed too. In mmg, a ridge is an edge tagged ``MG_GEO``: in 2D that is an edge of a
-boundary or interface curve, which already is a constraint facet (its endpoints are not
-corners: mmg lists those in ``Corners``), so 2D ridges add nothing.
+the nodes of required edges are fixed (mmg marks both ends of a required edge required);
+in 3D the nodes of ridges (edges mmg tags ``MG_GEO``, sharp feature lines) are fixed too.
+mmg2d's reader takes ``Corners``, ``RequiredVertices``, ``Edges`` and ``RequiredEdges``
+but no ``Ridges``: in 2D an edge is a piece of a boundary or interface curve, which
+already is a constraint facet, and the curve's corners are listed in ``Corners``; so 2D
+ridges add nothing (their endpoints are not junctions).
 
 What keeping regions costs: a region's nodes stay in it and its measure stays, so the
 target's mass per region cannot be matched when it differs from the input's (J cannot
