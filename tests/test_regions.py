@@ -78,6 +78,25 @@ def draw_embedded_segment(path: Path) -> Path:
     return path
 
 
+def draw_embedded_square(path: Path) -> Path:
+    """A unit box of tetrahedra with the square [0.25, 0.75]^2 x {0.5} embedded in it as
+    physical surface 7 (the volume is physical 1)."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        occ = gmsh.model.occ
+        box = occ.addBox(0, 0, 0, 1, 1, 1)
+        square = occ.addRectangle(0.25, 0.25, 0.5, 0.5, 0.5)
+        _, children = occ.fragment([(3, box)], [(2, square)])
+        occ.synchronize()
+        gmsh.model.addPhysicalGroup(3, [t for _, t in children[0]], 1)
+        gmsh.model.addPhysicalGroup(2, [t for _, t in children[1]], 7)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.12)
+        gmsh.model.mesh.generate(3)
+        gmsh.write(str(path))
+    return path
+
+
 @pytest.fixture(scope="module")
 def drawn(tmp_path_factory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("regions")
@@ -92,6 +111,7 @@ def drawn(tmp_path_factory) -> dict[str, Path]:
             [(3, occ.addBox(0, 0, 0, 0.5, 1, 1))],
             [(3, occ.addBox(0.5, 0, 0, 0.5, 1, 1))]], 0.15),
         "embedded_segment": draw_embedded_segment(folder / "embedded_segment.msh"),
+        "embedded_square": draw_embedded_square(folder / "embedded_square.msh"),
     }
 
 
@@ -371,6 +391,27 @@ def test_embedded_segment(drawn):
     assert np.abs(points[nodes] - points0[nodes]).max() > 0.01
     assert np.all(points[nodes, 0] >= 0.2) and np.all(points[nodes, 0] <= 0.8)
     assert result.J0 / result.J >= 2
+
+
+def test_embedded_square_in_a_box(drawn):
+    """3D: a tagged square inside the box; its nodes slide in its plane and stay inside
+    it, its rim (edges of one facet) stays."""
+    path = drawn["embedded_square"]
+    mesh = read_mesh(path)
+    found = find_regions(mesh, select_cells(mesh))
+    assert found.n_regions == 1 and found.n_embedded_facets >= 20
+    result = run(str(path), gaussian((0.4, 0.5, 0.4)))
+    points0, points = result.problem.points0, result.points
+    nodes = np.unique(found.interface_facets)
+    assert np.all(points[nodes, 2] == 0.5)
+    rim = nodes[np.isin(points0[nodes, :2], (0.25, 0.75)).any(axis=1)]
+    np.testing.assert_array_equal(points[rim], points0[rim])
+    inner = np.setdiff1d(nodes, rim)
+    np.testing.assert_array_equal(np.intersect1d(inner, result.problem.slider.sliding_nodes),
+                                  inner)
+    assert np.abs(points[nodes] - points0[nodes]).max() > 0.01
+    assert np.all((points[nodes, :2] >= 0.25) & (points[nodes, :2] <= 0.75))
+    assert result.J0 / result.J >= 4
 
 
 # --- interfaces="fixed" and boundary="fixed" ------------------------------------------
