@@ -246,6 +246,14 @@ def test_meshes_without_regions_keep_todays_sets(name):
         np.testing.assert_array_equal(slider.facets, plain.facets)
 
 
+def test_meshes_without_regions_give_todays_result_bit_for_bit():
+    path = str(SAMPLES / "distorted_square.msh")
+    auto = optimize(path, target="1+x", max_iter=10)
+    none = optimize(path, target="1+x", max_iter=10, regions="none")
+    np.testing.assert_array_equal(auto.points, none.points)
+    assert auto.J == none.J
+
+
 def test_boundary_patch_labels_make_junctions():
     """Tagged boundary lines label the boundary facets: where the bottom side of the
     square changes tag (at x = 0.5) the node is a feature, as the corners are."""
