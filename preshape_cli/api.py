@@ -20,6 +20,7 @@ from .errors import ConvergenceError, InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
 from .options import Options, Problem, split_keywords
 from .problem import TrackingProblem
+from .regions import find_regions
 
 
 @dataclass
@@ -109,9 +110,11 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
     check_memory(selection)
     q = make_target(mesh, selection, problem.target, problem.target_field)
     if not selection.is_surface:
-        tracking = TrackingProblem.volume(selection.points, selection.cells, q, mu=problem.mu,
-                                          boundary=problem.boundary,
-                                          feature_angle=problem.feature_angle)
+        tracking = TrackingProblem.volume(
+            selection.points, selection.cells, q, mu=problem.mu, boundary=problem.boundary,
+            feature_angle=problem.feature_angle,
+            regions=find_regions(mesh, selection, problem.regions),
+            interfaces=problem.interfaces)
         return Prepared(mesh, selection, tracking)
     projector = None
     if problem.resolved_projection == "cad":
@@ -157,7 +160,8 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **keywords : fields of :class:`~preshape_cli.options.Problem` (``target``,
         ``target_field``, ``surface``, ``component``, ``projection``, ``geometry``,
-        ``mu``, ``mu_max``, ``mu_min``, ``boundary``, ``feature_angle``) and of
+        ``mu``, ``mu_max``, ``mu_min``, ``boundary``, ``feature_angle``, ``regions``,
+        ``interfaces``) and of
         :class:`~preshape_cli.options.Options` (``method``, ``shape_weight``, ...), each
         validated: a bad value raises an ``OptionError`` that names it.
     """

@@ -167,6 +167,15 @@ class Problem(Validated):
     feature_angle: float = option(
         30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
               " feature that stays fixed.", low=0.0, high=180.0)
+    regions: str = option(
+        "auto", "Volume meshes: the integer cell tags that split the mesh into regions"
+                " (materials) whose interfaces are kept: auto (gmsh physical and"
+                " geometrical tags, medit:ref, CellEntityIds, skfem:s:NAME, ...), none, or"
+                " FIELD[,FIELD] of cell data.", metavar="auto|none|FIELD")
+    interfaces: str = option(
+        "slide", "Volume meshes: nodes on interfaces between regions (and on tagged curves"
+                 " or surfaces inside the domain) slide along them, or stay fixed.",
+        choices=BOUNDARY_MODES)
 
     def __post_init__(self) -> None:
         super().__post_init__()

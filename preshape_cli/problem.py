@@ -97,25 +97,36 @@ class TrackingProblem:
     @classmethod
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
                mu: float = Problem.default("mu"), boundary: str = Problem.default("boundary"),
-               feature_angle: float = Problem.default("feature_angle")):
+               feature_angle: float = Problem.default("feature_angle"), regions=None,
+               interfaces: str = Problem.default("interfaces")):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
         ``"slide"`` lets boundary nodes move along the boundary and puts them back onto
         the input boundary after each step, with feature nodes (corners, and edges
         where the boundary turns by more than ``feature_angle`` degrees) fixed.
+        ``regions`` (a :class:`~preshape_cli.regions.Regions`) adds its interfaces as
+        internal boundaries: their nodes slide on them (``interfaces="slide"``, also with
+        ``boundary="fixed"``) or stay (``"fixed"``).
         """
-        check_value("boundary", boundary, str, Problem.metadata("boundary"))
+        for name, value in (("boundary", boundary), ("interfaces", interfaces)):
+            check_value(name, value, str, Problem.metadata(name))
         check_input_cells(points0, cells)
         check_target_on_mesh(target, points0, cells)
         # Nodes no cell refers to are kept where they are (and out of the metric).
         unused = ~np.isin(np.arange(len(points0)), cells)
         slider = None
-        if boundary == "slide":
+        if regions is not None and regions.needs_slider(boundary, interfaces):
+            slider = BoundarySlider(points0, cells, feature_angle, boundary=boundary,
+                                    interfaces=interfaces, **regions.slider_arguments())
+            fixed = slider.fixed_mask | unused
+        elif boundary == "slide":
             slider = BoundarySlider(points0, cells, feature_angle)
             fixed = slider.fixed_mask | unused
         else:
             fixed = boundary_point_mask(len(points0), cells) | unused
+        if regions is not None and slider is None:  # nodes held without a slider
+            fixed[regions.held_nodes(interfaces)] = True
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
                    slider=slider)
 
