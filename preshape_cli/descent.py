@@ -87,6 +87,7 @@ class IterationRecord:
     inverted_cells: int
     shape_deviation: float
     volume_change: float
+    region_change: float
     seconds: float
     assembly_seconds: float = 0.0
     solve_seconds: float = 0.0
@@ -203,6 +204,7 @@ class Descent:
                                        problem.tracked_cells).min()),
             inverted_cells=problem.count_bad_cells(points, 0.0),
             shape_deviation=deviation, volume_change=volume_change,
+            region_change=problem.region_change(points),
             seconds=time.perf_counter() - self.start, assembly_seconds=assembly_seconds,
             solve_seconds=solve_seconds, line_search_seconds=self.line_seconds,
             points=points)

@@ -285,7 +285,31 @@ def mesh_info(mesh: MeshFile) -> dict:
     selected = quality_cells(mesh)
     if selected is not None:
         info["quality"] = quality_report(*selected)
+    regions = region_info(mesh)
+    if regions is not None:
+        info["regions"] = regions
     return info
+
+
+def region_info(mesh: MeshFile) -> dict | None:
+    """The regions of a volume mesh as ``optimize`` sees them with ``--regions auto``:
+    their count, the tag fields they come from, interface and embedded facets and
+    Medit's required nodes; None for surfaces and meshes preshape cannot track."""
+    from .errors import PreshapeError
+    from .mesh_io import select_cells
+    from .regions import find_regions
+
+    try:
+        selection = select_cells(mesh)
+        if selection.is_surface:
+            return None
+        regions = find_regions(mesh, selection)
+    except PreshapeError:
+        return None
+    return {"count": regions.n_regions, "fields": regions.fields,
+            "interface_facets": regions.n_interface_facets,
+            "embedded_facets": regions.n_embedded_facets,
+            "required_nodes": int(len(regions.fixed_nodes))}
 
 
 def _number(value) -> str:
@@ -313,6 +337,13 @@ def info_rows(info: dict) -> list[tuple[str, str]]:
                                           info["point_fields"].items()) or "none"))
     rows.append(("cell fields", ", ".join(f"{k} {tuple(v)}" for k, v in
                                          info["cell_fields"].items()) or "none"))
+    regions = info.get("regions")
+    if regions is not None:
+        rows.append(("regions", f"{regions['count']} (from {', '.join(regions['fields'])})"
+                     if regions["fields"] else "1 (no tag fields)"))
+        rows.append(("interfaces", f"{regions['interface_facets']} facets between regions,"
+                                   f" {regions['embedded_facets']} embedded,"
+                                   f" {regions['required_nodes']} required nodes"))
     report = info.get("quality")
     if report is None:
         rows.append(("quality", "no triangles or tetrahedra"))

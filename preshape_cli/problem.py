@@ -60,6 +60,9 @@ class TrackingProblem:
     component: str = "tangential"
     projector: object | None = None
     slider: BoundarySlider | None = None
+    #: Volume meshes: the :class:`~preshape_cli.regions.Regions` of the tracked cells
+    #: (None: one region).
+    regions: object | None = None
     #: The density term on the tracked cells, with g from the input mesh.
     density: DensityTracking = field(init=False)
     #: Cells whose orientation and volume the line search guards, and their input
@@ -128,7 +131,7 @@ class TrackingProblem:
         if regions is not None and slider is None:  # nodes held without a slider
             fixed[regions.held_nodes(interfaces)] = True
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
-                   slider=slider)
+                   slider=slider, regions=regions)
 
     @classmethod
     def surface(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
@@ -199,18 +202,48 @@ class TrackingProblem:
         return projected
 
     def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
-        """Largest distance of a tracked node from the input shape (the CAD model with
-        ``cad`` projection, else the input triangulation), and the relative change of
-        the enclosed volume (area for curves; NaN if open or a volume mesh)."""
-        if self.slider is not None:
-            return float(self.slider.distance(points).max(initial=0.0)), float("nan")
+        """Largest distance of a tracked node (volume meshes: a sliding boundary or
+        interface node) from the input shape (the CAD model with ``cad`` projection,
+        else the input), and the relative change of the enclosed measure (volume
+        meshes: of the domain; curves: the area; NaN for an open surface)."""
         if not self.is_surface:
-            return 0.0, float("nan")
+            distance = (float(self.slider.distance(points).max(initial=0.0))
+                        if self.slider is not None else 0.0)
+            return distance, self.domain_change(points)
         distance = float(self.shape_reference.distance(points[self.surface_nodes]).max())
         if not self.closed:
             return distance, float("nan")
         enclosed = enclosed_measure(points, self.tracked_cells)
         return distance, (enclosed - self.enclosed0) / abs(self.enclosed0)
+
+    def domain_change(self, points: np.ndarray) -> float:
+        """Relative change of the measure of a volume mesh's domain, signed."""
+        volumes = signed_cell_volumes(points, self.tracked_cells) * np.sign(self.references[0])
+        before = float(np.sum(self.density.volumes0))
+        return (float(np.sum(volumes)) - before) / before
+
+    def region_change(self, points: np.ndarray) -> float:
+        """Largest relative change of a region's area/volume (volume meshes; the whole
+        domain without regions), NaN for surfaces."""
+        if self.is_surface:
+            return float("nan")
+        from .regions import region_measure_change
+
+        region = (self.regions.cell_region if self.regions is not None
+                  else np.zeros(len(self.tracked_cells), dtype=np.int64))
+        return region_measure_change(self.points0, points, self.tracked_cells, region)
+
+    def constraint_counts(self) -> dict[str, int]:
+        """Regions, interface facets (between regions, and embedded tagged curves or
+        surfaces) and feature nodes (fixed boundary or interface nodes) of the problem."""
+        regions = self.regions
+        return {
+            "regions": regions.n_regions if regions is not None else 1,
+            "interface_facets": (regions.n_interface_facets + regions.n_embedded_facets
+                                 if regions is not None else 0),
+            "feature_nodes": int(len(self.slider.fixed_nodes)) if self.slider is not None
+            else 0,
+        }
 
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
         """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure."""

@@ -48,6 +48,10 @@ class RunSummary:
     inverted_cells: int
     shape_deviation: float
     volume_change: float
+    region_change: float
+    regions: int
+    interface_facets: int
+    feature_nodes: int
     seconds: float
     exit_code: int
     series: str | None = None
@@ -87,7 +91,8 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         min_quality_before=result.history[0].min_quality,
         min_quality_after=float(fields["radius_ratio"].min()),
         inverted_cells=last.inverted_cells, shape_deviation=last.shape_deviation,
-        volume_change=last.volume_change, seconds=seconds,
+        volume_change=last.volume_change, region_change=last.region_change,
+        **result.problem.constraint_counts(), seconds=seconds,
         exit_code=result.stop_reason.exit_code, series=series, result=result)
 
 
