@@ -34,7 +34,7 @@ from .options import Options, Problem, field_type, flag_name, split_keywords
 
 
 def fail(error: BaseException, debug: bool) -> None:
-    """Print one error line (and the expression caret) and exit with its code."""
+    """Print the one error line and exit with its code."""
     if debug:
         import traceback
 

@@ -102,15 +102,11 @@ def print_rows(rows: list[tuple[str, str]], title: str | None = None) -> None:
 
 def error_text(error: BaseException, path=None) -> str:
     """``preshape: error: <what>`` (prefixed with the mesh ``path`` in a batch, unless
-    the message names it already), then the expression caret lines if any."""
+    the message names it already): one line."""
     message = str(error)
     if path is not None and not message.startswith(f"{path}:"):
         message = f"{path}: {message}"
-    text = f"preshape: error: {message}"
-    caret = getattr(error, "caret", None)
-    if callable(caret) and caret():
-        text += "\n" + caret()
-    return text
+    return f"preshape: error: {message}"
 
 
 def internal_error(error: BaseException):

@@ -67,7 +67,8 @@ class ExpressionError(InputError):
     """A target expression that is refused, or a target that is not finite and > 0.
 
     ``column`` is the 0-based column of the offending character in ``source`` when
-    the error points at one; ``str(error)`` then shows the source with a caret.
+    the error points at one; ``str(error)`` is then one line with the reason, the
+    1-based column and the source (a log that keeps the last line keeps all three).
     """
 
     exit_code = EXIT_EXPRESSION
@@ -82,12 +83,6 @@ class ExpressionError(InputError):
         if self.source is None or self.column is None:
             return self.message
         return f"{self.message} at column {self.column + 1}: {self.source!r}"
-
-    def caret(self) -> str:
-        """Two lines: the source and a caret under the offending column ('' if none)."""
-        if self.source is None or self.column is None:
-            return ""
-        return f"  {self.source}\n  {' ' * self.column}^"
 
 
 class ConvergenceError(PreshapeError, RuntimeError):

@@ -27,7 +27,7 @@ ITERATION_LINE = re.compile(r"^\s*(\d+)\s+\S+e[+-]\d+\s+\S+\s+\S+\s+\d+\s+\S+$")
 
 
 def error_of(result) -> str:
-    """The stderr of a failed run, which must be one ``preshape: error:`` line (+ caret)."""
+    """The stderr of a failed run, which must be one ``preshape: error:`` line."""
     assert result.stdout == ""
     return result.stderr
 
@@ -306,13 +306,11 @@ def test_garbage_file(tmp_path, suffix):
     assert lines[0].endswith(", check that the file is complete")
 
 
-def test_bad_expression_has_caret(tmp_path):
+def test_bad_expression_is_one_line_with_column_and_source(tmp_path):
     result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1 + foo", "-q")
     assert result.exit_code == 5
     assert error_of(result).splitlines() == [
         "preshape: error: unknown name 'foo'; allowed: x, y, z, pi, e at column 5: '1 + foo'",
-        "  1 + foo",
-        "      ^",
     ]
     assert not (tmp_path / "out.vtu").exists()
 
@@ -320,7 +318,7 @@ def test_bad_expression_has_caret(tmp_path):
 def test_bad_expression_without_quiet_ends_with_the_error(tmp_path):
     result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1 + foo")
     assert result.exit_code == 5
-    assert result.stderr.splitlines()[-3].startswith("preshape: error: unknown name 'foo'")
+    assert result.stderr.splitlines()[-1].startswith("preshape: error: unknown name 'foo'")
 
 
 @pytest.mark.parametrize("command", ["true", "touch pwned"])
@@ -331,8 +329,6 @@ def test_forbidden_expression(tmp_path, monkeypatch, command):
     assert result.exit_code == 5
     assert error_of(result).splitlines() == [
         f"preshape: error: attribute access is not allowed at column 1: {source!r}",
-        f"  {source}",
-        "  ^",
     ]
     assert not (tmp_path / "pwned").exists()
 

@@ -494,12 +494,10 @@ REFUSED = [
 
 @pytest.mark.parametrize("source, message, column", REFUSED,
                          ids=[f"refused{i}" for i in range(len(REFUSED))])
-def test_refused_target_with_caret(tmp_path, source, message, column):
+def test_refused_target_is_one_line_with_column(tmp_path, source, message, column):
     result = invoke(SQUARE, tmp_path / "out.vtu", "--target", source)
     assert result.exit_code == EXIT_EXPRESSION
-    lines = result.stderr.splitlines()
-    assert lines == [f"preshape: error: {message} at column {column + 1}: {source!r}",
-                     f"  {source}", "  " + " " * column + "^"]
+    assert result.stderr == f"preshape: error: {message} at column {column + 1}: {source!r}\n"
     assert not (tmp_path / "out.vtu").exists()
 
 
@@ -711,8 +709,7 @@ def test_odd_target_text(tmp_path, source, message, column):
     result = invoke(SQUARE, tmp_path / "out.vtu", "--target", source)
     assert result.exit_code == EXIT_EXPRESSION
     assert result.stderr.splitlines() == [
-        f"preshape: error: {message} at column {column + 1}: {source!r}",
-        f"  {source}", "  " + " " * column + "^"]
+        f"preshape: error: {message} at column {column + 1}: {source!r}"]
 
 
 @pytest.mark.parametrize("source", ["1e999", "2**1000000"])

@@ -459,10 +459,9 @@ def test_multiline_column_is_an_offset_into_the_source():
     assert source[info.value.column :].startswith("foo")
 
 
-def test_caret():
+def test_error_is_one_line_with_column_and_source():
     with pytest.raises(ExpressionError) as info:
         Expression.parse("1 + foo")
-    assert info.value.caret() == "  1 + foo\n      ^"
     assert str(info.value) == "unknown name 'foo'; allowed: x, y, z, pi, e at column 5: '1 + foo'"
 
 
