@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -12,7 +14,8 @@ from click.testing import CliRunner
 from preshape_cli.cli import main
 from preshape_cli.errors import EXIT_CODES
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
 
 
 def between(text: str, name: str) -> str:
@@ -71,3 +74,44 @@ def test_python_api_snippet_runs(example_cwd, capsys):
     assert printed[0] in ("gtol", "ftol", "stationary")
     assert float(printed[3]) < float(printed[2])
     assert (example_cwd / "out" / "api.vtu").is_file()
+
+
+def tutorial_commands() -> list[str]:
+    section = README.read_text().split("## Tutorial", 1)[1]
+    match = re.search(r"```\n(.*?)```", section, flags=re.S)
+    assert match, "no code block in the tutorial"
+    return [line for line in match.group(1).splitlines() if line.strip()]
+
+
+def activation_line() -> str:
+    section = README.read_text().split("## Set-up", 1)[1].split("## Tutorial", 1)[0]
+    lines = [line for line in re.findall(r"```\n(.*?)```", section, flags=re.S)[-1]
+             .splitlines() if line.strip()]
+    assert lines == [". .venv/bin/activate"], lines
+    return lines[0]
+
+
+@pytest.mark.skipif(not (ROOT / ".venv" / "bin" / "activate").exists(),
+                    reason="the tutorial runs in the project's .venv (make test creates it)")
+def test_tutorial_runs_verbatim_and_prints_the_quoted_numbers(tmp_path):
+    """The tutorial block, pasted into a shell after the activation line, prints what
+    the README quotes."""
+    (tmp_path / "sample_meshes").symlink_to(ROOT / "sample_meshes", target_is_directory=True)
+    (tmp_path / ".venv").symlink_to(ROOT / ".venv", target_is_directory=True)
+    outputs = []
+    for command in tutorial_commands():
+        script = f"{activation_line()}\n{command}\n"
+        done = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=300, env={**os.environ, "NO_COLOR": "1"})
+        outputs.append((command, done.returncode, done.stdout + done.stderr))
+    codes = [code for _, code, _ in outputs]
+    assert codes == [0, 0, 1, 0, 0, 0, 0], outputs
+    info, before, run, after = (text for _, _, text in outputs[1:5])
+    assert re.search(r"^points\s+2211$", info, flags=re.M)
+    assert "density error    p99 3.783" in before and "FAIL" in before
+    assert re.search(r"converged: relative decrease of J fell below ftol after \d+"
+                     r" iterations, J 3\.3635e-01 -> ", run)
+    p99 = float(re.search(r"density error    p99 (\S+)", after).group(1))
+    assert 0.35 <= p99 <= 0.45 and "PASS" in after  # "p99 about 0.4"
+    assert (tmp_path / "out" / "graded.png").is_file()
+    assert (tmp_path / "out" / "graded-log.png").is_file()
