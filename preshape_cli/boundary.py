@@ -51,7 +51,7 @@ import math
 import numpy as np
 
 from .errors import MeshError
-from .geometry import cell_normals, facets
+from .geometry import cell_normals, facets, paired_rows
 from .options import Problem, check_value
 from .surface import SurfaceProjector, node_normals
 
@@ -115,12 +115,9 @@ class BoundarySlider:
                  interface_groups: np.ndarray | None = None,
                  fixed_nodes: np.ndarray | None = None,
                  boundary: str = "slide", interfaces: str = "slide"):
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         points0 = np.asarray(points0, dtype=float)
         cells = np.asarray(cells)
-        n, d = points0.shape
+        d = points0.shape[1]
         if cells.shape[1] != d + 1:
             raise MeshError(f"boundary sliding needs volume cells with {d + 1} vertices,"
                              f" got {cells.shape[1]}")
@@ -128,46 +125,59 @@ class BoundarySlider:
             check_value(name, mode, str, Problem.metadata(name))
         self.points0 = points0
         self.facets = oriented_boundary_facets(points0, cells)
-        n_facets = len(self.facets)
+        self.n_outer_facets = len(self.facets)
         if groups is not None:
             groups = np.asarray(groups).reshape(-1)
-            if len(groups) != n_facets:
-                raise MeshError(f"groups has {len(groups)} tags for {n_facets} boundary"
-                                 " facets")
-        self.n_outer_facets = n_facets
+            if len(groups) != self.n_outer_facets:
+                raise MeshError(f"groups has {len(groups)} tags for {self.n_outer_facets}"
+                                " boundary facets")
         self.outer_nodes = np.unique(self.facets)
         if interface_facets is not None and len(interface_facets):
             self.facets, groups = self._join_interfaces(groups, interface_facets,
                                                         interface_groups)
-            n_facets = len(self.facets)
         self.interface_nodes = np.unique(self.facets[self.n_outer_facets:])
         self.boundary_nodes = np.unique(self.facets)
 
-        # Ridges: row r*d + i of facets(self.facets) belongs to boundary facet r.
-        ridge_rows = facets(self.facets)
-        _, ridge_of_row, ridge_counts = np.unique(ridge_rows, axis=0, return_inverse=True,
-                                                  return_counts=True)
-        ridge_of_row = ridge_of_row.reshape(-1)
-        order = np.argsort(ridge_of_row, kind="stable")
-        offsets = np.concatenate([[0], np.cumsum(ridge_counts)[:-1]])
-        two = np.flatnonzero(ridge_counts == 2)
-        fa = order[offsets[two]] // d
-        fb = order[offsets[two] + 1] // d
         normals = cell_normals(points0, self.facets)
+        feature_nodes = self._find_patches(normals, feature_angle, groups)
+        self._classify_nodes(feature_nodes | self._required_mask(fixed_nodes, boundary,
+                                                                 interfaces))
+        self._projectors: dict[int, SurfaceProjector] = {}
+        self._flat_planes(normals)
+
+    def _find_patches(self, normals: np.ndarray, feature_angle: float,
+                      groups: np.ndarray | None) -> np.ndarray:
+        """Join constraint facets across smooth ridges into patches (``n_patches``,
+        ``patch``); return the (N,) mask of the nodes of feature ridges.
+
+        A ridge (row r*d + i of ``facets(self.facets)`` belongs to facet r) is smooth
+        when exactly two facets share it, their normals (F, d) turn by at most
+        ``feature_angle`` degrees and their ``groups`` labels agree."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        d = self.facets.shape[1]
+        ridge_rows = facets(self.facets)
+        pairs = paired_rows(ridge_rows)
+        fa, fb = pairs.first // d, pairs.second // d
         cos_turn = np.einsum("fd,fd->f", normals[fa], normals[fb])
         smooth = cos_turn >= math.cos(math.radians(feature_angle))
         if groups is not None:
             smooth &= groups[fa] == groups[fb]
-        feature = np.ones(len(ridge_counts), dtype=bool)
-        feature[two[smooth]] = False
-
+        feature = np.ones(len(pairs.counts), dtype=bool)
+        feature[pairs.two[smooth]] = False
+        n_facets = len(self.facets)
         graph = coo_matrix((np.ones(int(smooth.sum())), (fa[smooth], fb[smooth])),
                            shape=(n_facets, n_facets))
         self.n_patches, self.patch = connected_components(graph, directed=False)
+        feature_nodes = np.zeros(len(self.points0), dtype=bool)
+        feature_nodes[ridge_rows[feature[pairs.inverse]].ravel()] = True
+        return feature_nodes
 
-        # Feature nodes: on a feature ridge, or touching facets of two or more patches.
-        fixed = np.zeros(n, dtype=bool)
-        fixed[ridge_rows[feature[ridge_of_row]].ravel()] = True
+    def _classify_nodes(self, fixed: np.ndarray) -> None:
+        """Fixed and sliding nodes from the ``fixed`` (N,) mask plus the nodes whose
+        facets lie in two or more patches; ``node_patch`` of each sliding node."""
+        n, d = self.points0.shape
         node_rows = self.facets.ravel()
         patch_rows = np.repeat(self.patch, d)
         lo = np.full(n, self.n_patches)
@@ -176,15 +186,12 @@ class BoundarySlider:
         np.maximum.at(hi, node_rows, patch_rows)
         on_boundary = np.zeros(n, dtype=bool)
         on_boundary[self.boundary_nodes] = True
-        fixed |= on_boundary & (lo != hi)
-        fixed |= self._required_mask(fixed_nodes, boundary, interfaces)
+        fixed = fixed | (on_boundary & (lo != hi))
         self.fixed_mask = fixed
         self.sliding_mask = on_boundary & ~fixed
         self.fixed_nodes = np.flatnonzero(fixed)
         self.sliding_nodes = np.flatnonzero(self.sliding_mask)
         self.node_patch = np.where(self.sliding_mask, lo, -1)
-        self._projectors: dict[int, SurfaceProjector] = {}
-        self._flat_planes(normals)
 
     def _join_interfaces(self, groups: np.ndarray | None, interface_facets: np.ndarray,
                          interface_groups: np.ndarray | None
@@ -196,13 +203,13 @@ class BoundarySlider:
         interface_facets = np.asarray(interface_facets, dtype=self.facets.dtype)
         n_outer, n_inner = len(self.facets), len(interface_facets)
         if interface_facets.ndim != 2 or interface_facets.shape[1] != self.facets.shape[1]:
-            raise ValueError(f"interface facets need {self.facets.shape[1]} vertices each,"
+            raise MeshError(f"interface facets need {self.facets.shape[1]} vertices each,"
                              f" got shape {interface_facets.shape}")
         outer_groups = np.zeros(n_outer, dtype=np.int64) if groups is None else groups
         inner_groups = (np.zeros(n_inner, dtype=np.int64) if interface_groups is None
                         else np.asarray(interface_groups).reshape(-1))
         if len(inner_groups) != n_inner:
-            raise ValueError(f"interface_groups has {len(inner_groups)} tags for {n_inner}"
+            raise MeshError(f"interface_groups has {len(inner_groups)} tags for {n_inner}"
                              " interface facets")
         key = np.column_stack([np.repeat([0, 1], [n_outer, n_inner]),
                                np.concatenate([outer_groups, inner_groups])])

@@ -8,6 +8,7 @@ k = d-1: surface triangles or curve segments). Nothing here loops over cells.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -166,6 +167,27 @@ def facets(cells: np.ndarray) -> np.ndarray:
     k1 = cells.shape[1]
     local = np.array([[j for j in range(k1) if j != i] for i in range(k1)])
     return np.sort(cells[:, local].reshape(-1, k1 - 1), axis=1)
+
+
+class RowPairs(NamedTuple):
+    """Rows of an integer table grouped by equal keys (:func:`paired_rows`)."""
+
+    inverse: np.ndarray  # (R,) index of each row's key among the unique keys
+    counts: np.ndarray  # (U,) rows per unique key
+    two: np.ndarray  # (P,) the unique keys held by exactly two rows
+    first: np.ndarray  # (P,) the first of the two rows of each such key
+    second: np.ndarray  # (P,) the second one
+
+
+def paired_rows(rows: np.ndarray) -> RowPairs:
+    """Group the rows (R, c) of ``rows`` by equal keys, and for the keys held by exactly
+    two rows (a facet shared by two cells, a ridge by two facets) name both rows."""
+    _, inverse, counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    two = np.flatnonzero(counts == 2)
+    return RowPairs(inverse, counts, two, order[offsets[two]], order[offsets[two] + 1])
 
 
 def boundary_facets(cells: np.ndarray) -> np.ndarray:

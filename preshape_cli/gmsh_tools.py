@@ -16,7 +16,6 @@ starting the CLI) stays fast and works without gmsh.
 from __future__ import annotations
 
 import argparse
-import filecmp
 import math
 import shutil
 import sys
@@ -407,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         Exit code: 0 on success, 1 if ``--check`` finds a file that differs.
     """
-    from .sample_report import _readme, write_samples
+    from .sample_report import check_samples, readme_text, write_samples
 
     parser = argparse.ArgumentParser(
         prog="python -m preshape_cli.gmsh_tools",
@@ -432,27 +431,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     directory = sample_dir()
     version = gmsh_version()
     if args.check:
-        with tempfile.TemporaryDirectory(prefix="preshape-samples-") as tmp:
-            rows = write_samples(tmp)
-            readme = Path(tmp) / "README.md"
-            readme.write_text(_readme(rows, version), encoding="utf-8")
-            names = [s.file for s, _ in rows] + ["sphere_in_cube.brep", "README.md"]
-            stale = [
-                n
-                for n in names
-                if not (directory / n).is_file()
-                or not filecmp.cmp(Path(tmp) / n, directory / n, shallow=False)
-            ]
-        for name in stale:
-            print(f"differs: sample_meshes/{name}")
-        print("samples up to date" if not stale else f"{len(stale)} file(s) differ")
-        return 1 if stale else 0
+        return check_samples(directory, version)
     rows = write_samples(directory)
     for sample, s in rows:
         cells = ", ".join(f"{n} {t}" for t, n in s.cells.items())
         print(f"wrote sample_meshes/{sample.file}: {s.nodes} nodes, {cells}")
     print("wrote sample_meshes/sphere_in_cube.brep")
-    (directory / "README.md").write_text(_readme(rows, version), encoding="utf-8")
+    (directory / "README.md").write_text(readme_text(rows, version), encoding="utf-8")
     print(f"wrote sample_meshes/README.md (gmsh {version})")
     return 0
 

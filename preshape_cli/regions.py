@@ -43,13 +43,19 @@ Everything is vectorised over cells and nodes; nothing here prints.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError, MeshError
-from .geometry import boundary_facets, cell_normals, cell_volumes, facets, signed_cell_volumes
+from .errors import MeshError
+from .geometry import (
+    boundary_facets,
+    cell_normals,
+    facets,
+    paired_rows,
+    signed_cell_volumes,
+)
+from .medit import read_medit_features
 
 #: Integer cell fields that tag regions (and boundary/interface patches), by reader.
 KNOWN_TAG_FIELDS = ("gmsh:physical", "gmsh:geometrical", "medit:ref", "CellEntityIds",
@@ -62,88 +68,6 @@ REGION_MODES = ("auto", "none")
 INTERFACE_MODES = ("slide", "fixed")
 #: Lower-dimensional cell type of a volume cell type.
 FACET_TYPES = {"triangle": "line", "tetra": "triangle"}
-
-
-@dataclass
-class MeditFeatures:
-    """What a Medit ``.mesh`` file marks beyond its cells (0-based node indices).
-
-    corners : (C,) nodes of the ``Corners`` section.
-    required_vertices : (Q,) nodes of ``RequiredVertices``.
-    ridges : (R, 2) node pairs of the ``Edges`` listed in ``Ridges``.
-    required_edges : (S, 2) node pairs of the ``Edges`` listed in ``RequiredEdges``.
-    """
-
-    corners: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    required_vertices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    ridges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
-    required_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
-
-    def fixed_nodes(self, dim: int) -> np.ndarray:
-        """Sorted nodes (K,) that must stay: corners, required vertices, the nodes of
-        required edges and, in 3D (``dim`` = 3), the nodes of ridges."""
-        parts = [self.corners, self.required_vertices, self.required_edges.ravel()]
-        if dim == 3:
-            parts.append(self.ridges.ravel())
-        return np.unique(np.concatenate(parts)).astype(np.int64)
-
-
-def read_medit_features(path: str | Path) -> MeditFeatures:
-    """``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges`` of an ASCII
-    Medit ``.mesh`` file (indices are 1-based in the file, 0-based here).
-
-    Only these sections (and ``Edges``, which ``Ridges`` and ``RequiredEdges`` index:
-    ``a b ref`` per edge) are parsed: each keyword is found as a whole word outside
-    ``#`` comments, followed by its entry count and the entries, read with one bounded
-    split each. Binary ``.meshb`` files and files without these sections give empty
-    features.
-    """
-    import re
-
-    path = Path(path)
-    if path.suffix.lower() != ".mesh":
-        return MeditFeatures()
-    try:
-        text = path.read_text(errors="replace")
-    except OSError as error:
-        raise InputError(f"{path}: cannot be read ({error.strerror}), check its permissions"
-                         ) from None
-    if "#" in text:
-        text = re.sub(r"#[^\n]*", " ", text)
-    names = ("Edges", "Corners", "RequiredVertices", "Ridges", "RequiredEdges")
-    found = {match.group(1): match.end() for match in re.finditer(
-        r"(?<![A-Za-z])(" + "|".join(names) + r")(?![A-Za-z])", text)}
-
-    def section(name: str, width: int) -> np.ndarray:
-        """The (count, width) integer entries after keyword ``name`` (empty if absent)."""
-        if name not in found:
-            return np.zeros((0, width), dtype=np.int64)
-        head = text[found[name]:].split(maxsplit=1)
-        try:
-            count = int(head[0])
-            entries = head[1].split(maxsplit=count * width)[:count * width] if count else []
-            values = np.array(entries, dtype=float).astype(np.int64)
-        except (IndexError, ValueError):
-            raise MeshError(f"{path}: the {name} section is malformed, check the file"
-                            ) from None
-        if len(values) != count * width:
-            raise MeshError(f"{path}: the {name} section has {len(values) // width} of its"
-                            f" {count} entries, the file is truncated")
-        return values.reshape(count, width)
-
-    def edge_rows(name: str) -> np.ndarray:
-        index = section(name, 1).ravel() - 1
-        if not len(index):
-            return np.zeros((0, 2), dtype=np.int64)
-        edges = section("Edges", 3)[:, :2] - 1
-        if index.min() < 0 or index.max() >= len(edges):
-            raise MeshError(f"{path}: {name} refers to edges outside 1..{len(edges)},"
-                            " the file is corrupt")
-        return edges[index]
-
-    return MeditFeatures(corners=section("Corners", 1).ravel() - 1,
-                         required_vertices=section("RequiredVertices", 1).ravel() - 1,
-                         ridges=edge_rows("Ridges"), required_edges=edge_rows("RequiredEdges"))
 
 
 def tag_field_names(mesh, regions: str = "auto") -> list[str]:
@@ -276,14 +200,8 @@ def interior_facet_cells(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     (row ``m*(d+1) + i`` is the facet of cell m opposite its local vertex i).
     """
     all_facets = facets(cells)
-    _, inverse, counts = np.unique(all_facets, axis=0, return_inverse=True,
-                                   return_counts=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(inverse, kind="stable")
-    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    two = np.flatnonzero(counts == 2)
-    first, second = order[offsets[two]], order[offsets[two] + 1]
-    return all_facets[first], first, second
+    pairs = paired_rows(all_facets)
+    return all_facets[pairs.first], pairs.first, pairs.second
 
 
 def interface_facets(points: np.ndarray, cells: np.ndarray, cell_region: np.ndarray
@@ -328,14 +246,8 @@ def orient_consistently(sheet: np.ndarray) -> np.ndarray:
     if k == 3:
         parity = np.where(ridges[:, :, 0] < ridges[:, :, 1], 1, -1)
     sign = (parity * (-1) ** np.arange(k)).ravel()
-    sorted_ridges = np.sort(ridges.reshape(n * k, k - 1), axis=1)
-    _, inverse, counts = np.unique(sorted_ridges, axis=0, return_inverse=True,
-                                   return_counts=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(inverse, kind="stable")
-    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    two = np.flatnonzero(counts == 2)
-    row_a, row_b = order[offsets[two]], order[offsets[two] + 1]
+    pairs = paired_rows(np.sort(ridges.reshape(n * k, k - 1), axis=1))
+    row_a, row_b = pairs.first, pairs.second
     fa, fb = row_a // k, row_b // k
     disagree = (sign[row_a] == sign[row_b]).astype(np.int64)
     source = np.concatenate([fa, fa + n])
@@ -411,6 +323,38 @@ class Regions:
                 "interface_groups": self.interface_groups, "fixed_nodes": self.fixed_nodes}
 
 
+def tagged_facets(mesh, names: list[str], d: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh's lower-dimensional cells (segments in 2D, triangles in 3D) as sorted
+    rows (L, d), and one label (L,) per combination of their tags in fields ``names``."""
+    facet_type = FACET_TYPES["triangle" if d == 2 else "tetra"]
+    lower_index = [np.arange(len(data)) if cell_type == facet_type and len(data) else None
+                   for cell_type, data in mesh.blocks]
+    lower = [mesh.blocks[b][1][index] for b, index in enumerate(lower_index)
+             if index is not None]
+    lower_cells = (np.sort(np.concatenate(lower), axis=1) if lower
+                   else np.zeros((0, d), dtype=np.int64))
+    lower_names = [name for name in names if name in mesh.cell_data]
+    return lower_cells, combine_tags(tag_columns(mesh, lower_index, lower_names))
+
+
+def embedded_facet_rows(cells: np.ndarray, cell_region: np.ndarray,
+                        lower_cells: np.ndarray) -> np.ndarray:
+    """Rows of ``lower_cells`` (L, d) that lie on an interior facet of ``cells``
+    (M, d+1) between two cells of one region (``cell_region`` (M,)): embedded curves
+    or surfaces; one row per facet, however often the file repeats it."""
+    k1 = cells.shape[1]
+    inner_rows, first, second = interior_facet_cells(cells)
+    inner = match_rows(lower_cells, inner_rows)
+    same_region = np.zeros(len(lower_cells), dtype=bool)
+    hit = inner >= 0
+    same_region[hit] = (cell_region[first[inner[hit]] // k1]
+                        == cell_region[second[inner[hit]] // k1])
+    rows = np.flatnonzero(same_region)
+    if len(rows):
+        rows = rows[np.unique(lower_cells[rows], axis=0, return_index=True)[1]]
+    return rows
+
+
 def find_regions(mesh, selection, regions: str = "auto") -> Regions:
     """Regions, interfaces and features of the tracked volume cells of ``selection``
     (a :class:`~preshape_cli.mesh_io.Selection` of ``mesh``, a
@@ -433,17 +377,7 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
     if regions == "none":
         return empty
 
-    # Tagged lower-dimensional cells: sorted rows and one label per tag combination.
-    volume_type = "triangle" if d == 2 else "tetra"
-    facet_type = FACET_TYPES[volume_type]
-    lower_index = [np.arange(len(data)) if cell_type == facet_type and len(data) else None
-                   for cell_type, data in mesh.blocks]
-    lower = [mesh.blocks[b][1][index] for b, index in enumerate(lower_index)
-             if index is not None]
-    lower_cells = (np.sort(np.concatenate(lower), axis=1) if lower
-                   else np.zeros((0, d), dtype=np.int64))
-    lower_names = [name for name in names if name in mesh.cell_data]
-    lower_label = combine_tags(tag_columns(mesh, lower_index, lower_names))
+    lower_cells, lower_label = tagged_facets(mesh, names, d)
 
     outer = boundary_facets(cells)
     on_outer = match_rows(outer, lower_cells)
@@ -457,17 +391,7 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
     on_interface = match_rows(np.sort(between, axis=1), lower_cells)
     interface_label = labels_at(on_interface, lower_label)
 
-    # Embedded: lower-dimensional cells on an interior facet within one region.
-    inner_rows, first, second = interior_facet_cells(cells)
-    inner = match_rows(lower_cells, inner_rows)
-    same_region = np.zeros(len(lower_cells), dtype=bool)
-    hit = inner >= 0
-    same_region[hit] = (cell_region[first[inner[hit]] // k1]
-                        == cell_region[second[inner[hit]] // k1])
-    embedded_rows = np.flatnonzero(same_region)
-    if len(embedded_rows):  # one facet per cell, however often the file repeats it
-        embedded_rows = embedded_rows[np.unique(lower_cells[embedded_rows], axis=0,
-                                                return_index=True)[1]]
+    embedded_rows = embedded_facet_rows(cells, cell_region, lower_cells)
     embedded = orient_consistently(lower_cells[embedded_rows])
 
     constraint = np.concatenate([between, embedded]).astype(np.int64)
@@ -491,26 +415,6 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
 # --- reporting: plain numbers for summaries and tests ------------------------------
 
 
-def region_summary(regions: Regions, slider=None) -> dict[str, int]:
-    """Counts for a summary: regions, interface facets, embedded facets, Medit fixed
-    nodes and, given the :class:`~preshape_cli.boundary.BoundarySlider`, its fixed
-    (feature) and sliding nodes."""
-    summary = {"regions": regions.n_regions, "interface_facets": regions.n_interface_facets,
-               "embedded_facets": regions.n_embedded_facets,
-               "required_nodes": int(len(regions.fixed_nodes))}
-    if slider is not None:
-        summary["fixed_nodes"] = int(len(slider.fixed_nodes))
-        summary["sliding_nodes"] = int(len(slider.sliding_nodes))
-    return summary
-
-
-def region_measures(points: np.ndarray, cells: np.ndarray, cell_region: np.ndarray
-                    ) -> np.ndarray:
-    """Area (2D) or volume (3D) (R,) of each region: the sum of its cells' measures."""
-    return np.bincount(cell_region, weights=cell_volumes(points, cells),
-                       minlength=int(cell_region.max(initial=-1)) + 1)
-
-
 def region_measure_change(points0: np.ndarray, points: np.ndarray, cells: np.ndarray,
                           region: np.ndarray) -> float:
     """Largest relative change |V_r(X) - V_r(X0)| / V_r(X0) of a region's area/volume.
@@ -525,16 +429,3 @@ def region_measure_change(points0: np.ndarray, points: np.ndarray, cells: np.nda
                         minlength=len(before))
     used = before > 0
     return float(np.max(np.abs(after[used] - before[used]) / before[used], initial=0.0))
-
-
-def interface_distance(points0: np.ndarray, points: np.ndarray, facets_: np.ndarray
-                       ) -> float:
-    """Largest distance of the nodes of interface facets (I, d) at ``points`` (N, d) from
-    those facets at ``points0`` (the input interface), 0 without facets."""
-    from .surface import SurfaceProjector
-
-    if len(facets_) == 0:
-        return 0.0
-    nodes = np.unique(facets_)
-    distance = SurfaceProjector(points0, facets_).project(points[nodes])[1]
-    return float(distance.max())

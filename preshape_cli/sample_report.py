@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import filecmp
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,7 +75,7 @@ def summarize_mesh(path: str | Path) -> MeshSummary:
     return MeshSummary(len(mesh.points), cells, groups)
 
 
-def _readme(rows: Sequence[tuple[Sample, MeshSummary]], version: str) -> str:
+def readme_text(rows: Sequence[tuple[Sample, MeshSummary]], version: str) -> str:
     lines = [
         "# Sample meshes",
         "",
@@ -151,3 +153,18 @@ def write_samples(directory: str | Path | None = None) -> list[tuple[Sample, Mes
         rows.append((sample, summarize_mesh(out)))
     export_geometry("sphere_in_cube", out_dir / "sphere_in_cube.brep")
     return rows
+
+
+def check_samples(directory: Path, version: str) -> int:
+    """Generate the samples into a temporary folder and compare them with the files in
+    ``directory``; print the ones that differ; 1 if any does, else 0."""
+    with tempfile.TemporaryDirectory(prefix="preshape-samples-") as tmp:
+        rows = write_samples(tmp)
+        (Path(tmp) / "README.md").write_text(readme_text(rows, version), encoding="utf-8")
+        names = [s.file for s, _ in rows] + ["sphere_in_cube.brep", "README.md"]
+        stale = [name for name in names if not (directory / name).is_file()
+                 or not filecmp.cmp(Path(tmp) / name, directory / name, shallow=False)]
+    for name in stale:
+        print(f"differs: sample_meshes/{name}")
+    print("samples up to date" if not stale else f"{len(stale)} file(s) differ")
+    return 1 if stale else 0

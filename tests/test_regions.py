@@ -8,27 +8,33 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SAMPLES
 
 from preshape_cli import optimize, read_mesh, write_result
 from preshape_cli.api import prepare
 from preshape_cli.boundary import BoundarySlider
 from preshape_cli.errors import InputError, MeshError
 from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
+from preshape_cli.medit import read_medit_features
 from preshape_cli.mesh_io import MeshFile, select_cells
-from preshape_cli.regions import (
-    find_regions,
-    interface_distance,
-    orient_consistently,
-    read_medit_features,
-    region_measure_change,
-    region_summary,
-)
+from preshape_cli.regions import find_regions, orient_consistently, region_measure_change
+from preshape_cli.surface import SurfaceProjector
 
 DATA = Path(__file__).resolve().parent / "data"
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_meshes"
+
 MULTIMAT = DATA / "mmg_multimat2d.mesh"
 INTERFACE = DATA / "skfem_interface.msh"
 CUUBAT = DATA / "skfem_cuubat.msh"
+
+
+def interface_distance(points0: np.ndarray, points: np.ndarray, facets_: np.ndarray
+                       ) -> float:
+    """Largest distance of the nodes of interface facets (I, d) at ``points`` (N, d) from
+    those facets at ``points0`` (the input interface), 0 without facets."""
+    if len(facets_) == 0:
+        return 0.0
+    nodes = np.unique(facets_)
+    return float(SurfaceProjector(points0, facets_).project(points[nodes])[1].max())
 
 
 def gaussian(centre, width: float = 20.0) -> str:
@@ -196,9 +202,9 @@ def test_gmsh_physical_and_geometrical_combine():
 def test_medit_refs_and_corners():
     mesh = read_mesh(MULTIMAT)
     regions = find_regions(mesh, select_cells(mesh))
-    summary = region_summary(regions)
-    assert summary == {"regions": 5, "interface_facets": 168, "embedded_facets": 0,
-                       "required_nodes": 16}
+    counts = (regions.n_regions, regions.n_interface_facets, regions.n_embedded_facets,
+              len(regions.fixed_nodes))
+    assert counts == (5, 168, 0, 16)
 
 
 def test_read_medit_features(tmp_path):
