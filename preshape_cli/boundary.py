@@ -276,23 +276,6 @@ class BoundarySlider:
         out[self.fixed_nodes] = 0.0
         return out
 
-    def projection_matrix(self, points: np.ndarray):
-        """P as a sparse block-diagonal (N d, N d) CSR matrix, node-major dofs (i d + c).
-
-        Identity on interior nodes, ``I - n_i n_i^T`` on sliding nodes, 0 on fixed ones.
-        """
-        import scipy.sparse as sp
-
-        n, d = points.shape
-        blocks = np.broadcast_to(np.eye(d), (n, d, d)).copy()
-        s = self.sliding_nodes
-        n_s = self.normals(points)[s]
-        blocks[s] -= np.einsum("ni,nj->nij", n_s, n_s)
-        blocks[self.fixed_nodes] = 0.0
-        rows = np.repeat(np.arange(n * d).reshape(n, d), d, axis=1).ravel()
-        cols = np.tile(np.arange(n * d).reshape(n, d), (1, d)).ravel()
-        return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(n * d, n * d))
-
     def projector(self, patch: int) -> SurfaceProjector:
         """Closest-point projector onto the input facets of one patch (built lazily)."""
         if patch not in self._projectors:

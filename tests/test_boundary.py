@@ -181,6 +181,24 @@ def test_curved_boundary_projection_onto_the_input_polyline():
         assert ((radius[on_arc] >= lowest - 1e-12) & (radius[on_arc] <= arc + 1e-12)).all()
 
 
+def projection_matrix(s, points: np.ndarray):
+    """P as a sparse block-diagonal (N d, N d) CSR matrix, node-major dofs (i d + c).
+
+    Identity on interior nodes, ``I - n_i n_i^T`` on sliding nodes, 0 on fixed ones.
+    """
+    import scipy.sparse as sp
+
+    n, d = points.shape
+    blocks = np.broadcast_to(np.eye(d), (n, d, d)).copy()
+    s = s.sliding_nodes
+    n_s = s.normals(points)[s]
+    blocks[s] -= np.einsum("ni,nj->nij", n_s, n_s)
+    blocks[s.fixed_nodes] = 0.0
+    rows = np.repeat(np.arange(n * d).reshape(n, d), d, axis=1).ravel()
+    cols = np.tile(np.arange(n * d).reshape(n, d), (1, d)).ravel()
+    return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(n * d, n * d))
+
+
 def test_tangential_is_a_symmetric_projector_and_matches_the_matrix():
     points, cells = mesh("cube.msh")
     s = slider("cube.msh")
@@ -189,7 +207,7 @@ def test_tangential_is_a_symmetric_projector_and_matches_the_matrix():
     pa, pb = s.tangential(a, points), s.tangential(b, points)
     assert np.sum(pa * b) == pytest.approx(np.sum(a * pb), rel=1e-12)
     np.testing.assert_allclose(s.tangential(pa, points), pa, rtol=0, atol=1e-14)
-    matrix = s.projection_matrix(points)
+    matrix = projection_matrix(s, points)
     np.testing.assert_allclose((matrix @ a.ravel()).reshape(a.shape), pa, rtol=0, atol=1e-14)
 
 
@@ -233,7 +251,7 @@ def test_constrained_metric_system_gives_a_tangential_descent_direction():
     assembler = MetricAssembler(cells, n, d, s.fixed_mask)
     matrix, _ = assembler.assemble(points, np.ones(len(cells)), 0.02, 1.0)
     free = assembler.free_dofs
-    p = s.projection_matrix(points)[free][:, free]
+    p = projection_matrix(s, points)[free][:, free]
     system = (p @ matrix @ p + sp.identity(len(free)) - p).tocsc()
     _, gradient = problem.density.value_and_gradient(points)
     b = assembler.restrict(gradient)
