@@ -181,7 +181,7 @@ def test_curved_boundary_projection_onto_the_input_polyline():
         assert ((radius[on_arc] >= lowest - 1e-12) & (radius[on_arc] <= arc + 1e-12)).all()
 
 
-def projection_matrix(s, points: np.ndarray):
+def projection_matrix(slider_: BoundarySlider, points: np.ndarray):
     """P as a sparse block-diagonal (N d, N d) CSR matrix, node-major dofs (i d + c).
 
     Identity on interior nodes, ``I - n_i n_i^T`` on sliding nodes, 0 on fixed ones.
@@ -190,10 +190,10 @@ def projection_matrix(s, points: np.ndarray):
 
     n, d = points.shape
     blocks = np.broadcast_to(np.eye(d), (n, d, d)).copy()
-    s = s.sliding_nodes
-    n_s = s.normals(points)[s]
+    s = slider_.sliding_nodes
+    n_s = slider_.normals(points)[s]
     blocks[s] -= np.einsum("ni,nj->nij", n_s, n_s)
-    blocks[s.fixed_nodes] = 0.0
+    blocks[slider_.fixed_nodes] = 0.0
     rows = np.repeat(np.arange(n * d).reshape(n, d), d, axis=1).ravel()
     cols = np.tile(np.arange(n * d).reshape(n, d), (1, d)).ravel()
     return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(n * d, n * d))
