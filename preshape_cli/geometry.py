@@ -21,6 +21,20 @@ from .errors import MeshError
 CHUNK = 16384
 
 
+#: A mesh is planar when its z coordinates spread by at most this fraction of its extent
+#: in x and y: noise from a writer or a CAD export (1e-9 of the size, say) is not a
+#: third dimension.
+PLANAR_TOLERANCE = 1e-6
+
+
+def is_planar(points: np.ndarray) -> bool:
+    """Whether points (N, 2) or (N, 3) lie in a plane z = const, to ``PLANAR_TOLERANCE``
+    of their extent in x and y."""
+    if points.shape[1] == 2 or len(points) == 0:
+        return True
+    return float(np.ptp(points[:, 2])) <= PLANAR_TOLERANCE * float(np.ptp(points[:, :2]))
+
+
 def row_blocks(n_rows: int) -> list[slice]:
     """Consecutive slices of at most ``CHUNK`` rows covering range(n_rows)."""
     return [slice(start, min(start + CHUNK, n_rows)) for start in range(0, n_rows, CHUNK)]

@@ -284,14 +284,11 @@ class Selection:
 
 
 def _planar_points(mesh: MeshFile) -> np.ndarray | None:
-    """The (N, 2) points of a mesh lying in a plane z = const, else None."""
-    points = mesh.points
-    if points.shape[1] == 2:
-        return points
-    z = points[:, 2]
-    if np.ptp(z) <= 1e-12 * max(np.ptp(points[:, :2]), 1.0):
-        return points[:, :2]
-    return None
+    """The (N, 2) points of a mesh lying in a plane z = const (``geometry.is_planar``),
+    else None."""
+    from .geometry import is_planar
+
+    return mesh.points[:, :2] if is_planar(mesh.points) else None
 
 
 def _blocks_of(mesh: MeshFile, cell_type: str) -> list[np.ndarray | None]:

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .errors import MeshError, OptionError
-from .geometry import cell_angles, cell_volumes, radius_ratio, signed_cell_volumes
+from .geometry import cell_angles, cell_volumes, is_planar, radius_ratio, signed_cell_volumes
 from .mesh_io import SIMPLEX_TYPES, MeshFile, select_cells
 
 #: Bins of the histograms in a quality report: (number of bins, range).
@@ -255,8 +255,7 @@ def mesh_info(mesh: MeshFile) -> dict:
     :func:`quality_report`).
     """
     points = mesh.points
-    flat = points.shape[1] == 2 or np.ptp(points[:, 2]) <= 1e-12 * max(
-        float(np.ptp(points[:, :2])), 1.0)
+    flat = is_planar(points)
     groups = {}
     for name, value in mesh.field_data.items():
         value = np.asarray(value).ravel()

@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import InputError, MeshError, OutputError
 from .files import atomic_output, check_output_file
+from .geometry import is_planar
 from .mesh_io import MeshFile
 from .mesh_quality import top_simplices
 
@@ -128,7 +129,7 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
     grid = pv.UnstructuredGrid({vtk_type: cells}, points)
     if values is not None:
         (grid.cell_data if where == "cell" else grid.point_data)[field] = values
-    flat = np.ptp(points[:, 2]) <= 1e-12 * max(float(np.ptp(points[:, :2])), 1.0)
+    flat = is_planar(points)
 
     shown = grid
     if cell_type == "tetra":

@@ -109,6 +109,19 @@ def surface_note(mesh: MeshFile) -> str | None:
             f" --surface: {', '.join(groups)}")
 
 
+def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
+    """A note when a mesh with 3D coordinates is treated as planar although its z
+    values are not all equal (within ``geometry.PLANAR_TOLERANCE`` of its size)."""
+    points = mesh.points
+    if points.shape[1] != 3 or prepared.selection.points.shape[1] != 2:
+        return None
+    spread = float(np.ptp(points[:, 2]))
+    if spread == 0.0:
+        return None
+    return (f"note: z varies by {spread:.3g} ({spread / np.ptp(points[:, :2]):.1e} of the"
+            " size): the mesh is treated as planar and OUT keeps the input's z")
+
+
 def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
                   problem: Problem = Problem(), options: Options = Options(), *,
                   log: str | os.PathLike | None = None,
@@ -134,9 +147,11 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     check_output_path(output)
     mesh = read_mesh(inputs)
     prepared = prepare(mesh, problem)
-    note = surface_note(mesh) if problem.surface is None else None
-    if note is not None and notify is not None:
-        notify(note)
+    notes = [surface_note(mesh) if problem.surface is None else None,
+             planar_note(mesh, prepared)]
+    for note in notes:
+        if note is not None and notify is not None:
+            notify(note)
     writers = []
     log_writer = LogWriter(log, LOG_FIELDS) if log is not None else None
     series_writer = SeriesWriter(series, mesh, every) if series is not None else None

@@ -472,3 +472,21 @@ def test_min_angle_and_shape_weight_options(tmp_path):
                                                  if b.type == "line"]))
             assert np.array_equal(mesh.points[boundary], given.points[boundary])
     assert angles["paper"] < 15 < 28 < angles["default"] < 33 < angles["35"], angles
+
+
+def test_z_noise_planar_mesh_is_optimized_as_planar(tmp_path):
+    """A planar mesh whose z carries 1e-9 noise (writers, CAD exports) is tracked as a
+    planar triangle mesh, not as a surface, with a note; OUT keeps the input's z."""
+    mesh = square_mesh()
+    rng = np.random.default_rng(0)
+    mesh.points[:, 2] = 1e-9 * rng.standard_normal(len(mesh.points))
+    given, out = tmp_path / "noisy.vtu", tmp_path / "out.vtu"
+    meshio.write(given, mesh)
+    result = invoke("optimize", given, out, "--max-iter", "3", "--json")
+    assert result.exit_code == 6, result.stderr
+    assert "note: z varies by" in result.stderr and "treated as planar" in result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["cells"] == len(cells_of(mesh, "triangle"))
+    assert summary["volume_change"] is not None  # a planar domain's area; null for a surface
+    written = meshio.read(out)
+    np.testing.assert_array_equal(written.points[:, 2], mesh.points[:, 2])
