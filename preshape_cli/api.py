@@ -17,7 +17,7 @@ import numpy as np
 from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
 from .descent import OptimizeResult, cell_fields, point_fields, run
 from .errors import ConvergenceError, InputError, MeshError
-from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
+from .mesh_io import MeshFile, Selection, from_meshio, read_mesh, select_cells, write_mesh
 from .options import Options, Problem, split_keywords
 from .problem import TrackingProblem
 from .regions import find_regions
@@ -145,9 +145,17 @@ def output_fields(prepared: Prepared, points: np.ndarray
     return layout, point_data, cell_data
 
 
-def read(mesh_or_path: MeshFile | str | os.PathLike) -> MeshFile:
-    """``mesh_or_path`` read, unless it is a read mesh already."""
-    return mesh_or_path if isinstance(mesh_or_path, MeshFile) else read_mesh(mesh_or_path)
+def read(mesh_or_path) -> MeshFile:
+    """``mesh_or_path`` (a path, a :class:`MeshFile` or a ``meshio.Mesh``) as a
+    :class:`MeshFile`."""
+    if isinstance(mesh_or_path, MeshFile):
+        return mesh_or_path
+    if isinstance(mesh_or_path, (str, os.PathLike)):
+        return read_mesh(mesh_or_path)
+    if hasattr(mesh_or_path, "points") and hasattr(mesh_or_path, "cells"):
+        return from_meshio(mesh_or_path)
+    raise InputError(f"give a mesh file path, a MeshFile or a meshio.Mesh, not"
+                     f" {type(mesh_or_path).__name__}")
 
 
 def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
@@ -156,7 +164,8 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
 
     Parameters
     ----------
-    mesh_or_path : a mesh file path or a :class:`MeshFile` from ``read_mesh``.
+    mesh_or_path : a mesh file path, a :class:`MeshFile` from ``read_mesh`` or a
+        ``meshio.Mesh``.
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **keywords : fields of :class:`~preshape_cli.options.Problem` (``target``,
         ``target_field``, ``surface``, ``component``, ``projection``, ``geometry``,

@@ -180,13 +180,19 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
     else:
         raise InputError(f"{path}: not a readable {preferred} mesh ({reason[:200]}),"
                          " check that the file is complete")
+    return from_meshio(mesh, path)
+
+def from_meshio(mesh, path: Path | None = None) -> MeshFile:
+    """A :class:`MeshFile` of a ``meshio.Mesh`` (read from ``path``, or built in Python:
+    ``path`` None), after checking its points and cell indices."""
+    where = f"{path}: " if path is not None else ""
     points = np.asarray(mesh.points, dtype=float)
     if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
-        raise MeshError(f"{path}: mesh has no points with 2 or 3 coordinates")
+        raise MeshError(f"{where}mesh has no points with 2 or 3 coordinates")
     blocks = [(block.type, np.asarray(block.data, dtype=np.int64)) for block in mesh.cells]
     for cell_type, data in blocks:
         if len(data) and (data.min() < 0 or data.max() >= len(points)):
-            raise MeshError(f"{path}: {cell_type} cells refer to nodes outside"
+            raise MeshError(f"{where}{cell_type} cells refer to nodes outside"
                             f" 0..{len(points) - 1}, the file is corrupt")
     return MeshFile(
         path=path,
@@ -198,6 +204,7 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
                    for k, v in mesh.cell_sets.items()},
         field_data={k: np.asarray(v) for k, v in mesh.field_data.items()},
     )
+
 
 
 def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:

@@ -45,3 +45,19 @@ def test_keywords_split_between_problem_and_options():
     problem, options = split_keywords({"target": "1+x", "mu": 2.0, "max_iter": 7})
     assert (problem.target, problem.mu, options.max_iter) == ("1+x", 2.0, 7)
     assert Problem.default("mu") == 1.0 and Options.default("max_iter") == 100
+
+
+def test_api_takes_a_meshio_mesh():
+    import meshio
+
+    mesh = meshio.read(SAMPLES / "square.msh")
+    result = optimize(mesh, target="1+x", max_iter=5)
+    assert result.points.shape == (len(mesh.points), 2)
+    assert result.J < result.J0
+
+
+def test_api_refuses_what_is_not_a_mesh():
+    from preshape_cli.errors import InputError
+
+    with pytest.raises(InputError, match="give a mesh file path, a MeshFile or a meshio.Mesh"):
+        optimize(42)
