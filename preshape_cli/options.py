@@ -30,8 +30,6 @@ FTOL_WINDOW = 5
 #: angles): on the sample cube, 15 degrees raises the smallest dihedral angle from 7.9
 #: to 13.4 degrees at about the same density ratio, but takes 2.3 times as long.
 DEFAULT_MIN_ANGLE = {2: 30.0}
-#: How boundary nodes of volume meshes move by default (``fixed`` is the paper's).
-DEFAULT_BOUNDARY = "slide"
 
 
 def option(default, help: str, *, choices: tuple[str, ...] | None = None,
@@ -161,7 +159,7 @@ class Problem(Validated):
                            **POSITIVE)
     mu_min: float = option(5.0, "Hold-all: Lamé parameter on the outer boundary.", **POSITIVE)
     boundary: str = option(
-        DEFAULT_BOUNDARY, "Volume meshes: let boundary nodes slide along the boundary"
+        "slide", "Volume meshes: let boundary nodes slide along the boundary"
                           " (corners and feature edges stay fixed), or keep them all fixed"
                           " (the paper).", choices=BOUNDARY_MODES)
     feature_angle: float = option(

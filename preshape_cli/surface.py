@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshError, OptionError
+from .errors import MeshError
 from .geometry import cell_normals, cell_volumes, facets
-
-COMPONENTS = ("tangential", "full", "normal")
+from .options import Problem, check_value
 
 
 def check_surface(cells: np.ndarray, what: str = "surface") -> None:
@@ -64,14 +63,11 @@ def node_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 def split_component(gradient: np.ndarray, normals: np.ndarray, component: str) -> np.ndarray:
     """The tangential, normal or full part of a nodal derivative (N, d)."""
+    check_value("component", component, str, Problem.metadata("component"))
     if component == "full":
         return gradient
     normal_part = np.einsum("nd,nd->n", gradient, normals)[:, None] * normals
-    if component == "normal":
-        return normal_part
-    if component == "tangential":
-        return gradient - normal_part
-    raise OptionError(f"component must be one of {COMPONENTS}, not {component!r}")
+    return normal_part if component == "normal" else gradient - normal_part
 
 
 def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
