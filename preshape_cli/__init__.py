@@ -30,6 +30,8 @@ _EXPORTS = {
     "Target": ("density", "Target"),
     "ExpressionTarget": ("density", "ExpressionTarget"),
     "FieldTarget": ("density", "FieldTarget"),
+    "RelativeTarget": ("density", "RelativeTarget"),
+    "SizeTarget": ("density", "SizeTarget"),
     "quality": ("mesh_quality", "quality_report"),
     "mesh_info": ("mesh_quality", "mesh_info"),
     "PreshapeError": ("errors", "PreshapeError"),

@@ -11,10 +11,18 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .density import UNIFORM, ExpressionTarget, FieldTarget, Target
+from .density import (
+    UNIFORM,
+    FieldTarget,
+    SizeTarget,
+    Target,
+    cell_to_nodes,
+    expression_target,
+)
 from .descent import OptimizeResult, cell_fields, point_fields, run
 from .errors import ConvergenceError, InputError, MeshError
 from .mesh_io import MeshFile, Selection, read_mesh, select_cells, write_mesh
@@ -32,27 +40,111 @@ class Prepared:
     problem: TrackingProblem
 
 
-def make_target(mesh: MeshFile, selection: Selection, target: str | None,
-                target_field: str | None) -> Target:
-    """The target q: an expression (default uniform) or a point-data field of the mesh."""
-    if target_field is None:
-        return ExpressionTarget.parse(UNIFORM if target is None else target)
-    if target_field not in mesh.point_data:
-        names = ", ".join(sorted(mesh.point_data)) or "none"
-        raise MeshError(f"point field {target_field!r} does not exist (point fields: {names}),"
-                        " use one of them")
-    values = np.asarray(mesh.point_data[target_field], dtype=float)
+def make_target(mesh: MeshFile, selection: Selection, target: str | None = None,
+                target_field: str | None = None, size: str | None = None,
+                target_mesh: str | os.PathLike | None = None) -> Target:
+    """The target q on the tracked cells of ``selection``: an expression (default
+    uniform) that may use the input's ``g`` and ``h``, a target cell size ``size``
+    (q = size^-k), a point or cell field ``target_field`` of the mesh, or the field of a
+    background mesh file ``target_mesh`` (:func:`background_target`)."""
+    points, cells = selection.points, selection.cells
+    if target_mesh is not None:
+        return background_target(target_mesh, target_field, points, cells)
+    if target_field is not None:
+        return FieldTarget(target_field, field_values(mesh, selection, target_field),
+                           points, cells)
+    if size is not None:
+        return SizeTarget(expression_target(size, points, cells), cells.shape[1] - 1)
+    return expression_target(UNIFORM if target is None else target, points, cells)
+
+
+def _scalar(values: np.ndarray, what: str, count: int, per: str) -> np.ndarray:
+    """``values`` as a finite (count,) float array, or a MeshError naming ``what``."""
+    values = np.asarray(values, dtype=float)
     if values.ndim == 2 and values.shape[1] == 1:
         values = values[:, 0]
-    if values.shape != (len(mesh.points),):
-        raise MeshError(f"point field {target_field!r} has shape {values.shape}, a target needs"
-                        f" one value per point ({len(mesh.points)}), use a scalar field")
+    if values.shape != (count,):
+        raise MeshError(f"{what} has shape {values.shape}, a target needs one value per {per}"
+                        f" ({count}), use a scalar field")
     if not np.isfinite(values).all():
         bad = int((~np.isfinite(values)).sum())
-        raise MeshError(f"point field {target_field!r} has {bad} non-finite"
-                        f" value{'' if bad == 1 else 's'},"
+        raise MeshError(f"{what} has {bad} non-finite value{'' if bad == 1 else 's'},"
                         " fix the field")
-    return FieldTarget(target_field, values, selection.points, selection.cells)
+    return values
+
+
+def field_values(mesh: MeshFile, selection: Selection, name: str) -> np.ndarray:
+    """Nodal values (N,) of field ``name`` of ``mesh``: its point data, else its cell data
+    on the selected cells averaged to the nodes, weighted by cell measure
+    (:func:`~preshape_cli.density.cell_to_nodes`); point data wins a name clash."""
+    where = f" of {mesh.path.name}" if mesh.path is not None else ""
+    if name in mesh.point_data:
+        return _scalar(mesh.point_data[name], f"point field {name!r}{where}", len(mesh.points),
+                       "point")
+    if name in mesh.cell_data:
+        blocks = mesh.cell_data[name]
+        parts = []
+        for data, index in zip(blocks, selection.block_index):
+            if index is not None:
+                data = np.asarray(data, dtype=float)
+                parts.append(data.reshape(len(data), -1)[index])
+        values = (np.concatenate(parts) if parts
+                  else np.empty((0, 1)))
+        cell_values = _scalar(values, f"cell field {name!r}{where}", len(selection.cells),
+                              "cell")
+        return cell_to_nodes(selection.points, selection.cells, cell_values)
+    points = ", ".join(sorted(mesh.point_data)) or "none"
+    cells = ", ".join(sorted(mesh.cell_data)) or "none"
+    raise MeshError(f"field {name!r} does not exist{where} (point fields: {points}; cell"
+                    f" fields: {cells}), use one of them")
+
+
+#: How far outside a background mesh an input node may lie, in barycentric units (about
+#: the height of the nearest background cell): closer nodes get the P1 extrapolation of
+#: that cell, farther ones are an error.
+BACKGROUND_REACH = 1.0
+
+
+def background_target(path: str | os.PathLike, name: str | None, points: np.ndarray,
+                      cells: np.ndarray) -> FieldTarget:
+    """q from a field of the background mesh file ``path``: point field ``name`` (or its
+    cell field averaged to its nodes), by default its only scalar point field, as the P1
+    interpolant in the background mesh's cells (its tetrahedra, triangles, or the
+    surface or curve it consists of, as :func:`select_cells` picks them).
+
+    Points of the tracked mesh (``points`` (N, d), ``cells``) outside the background
+    mesh get the P1 extrapolation of a nearby background cell; a node farther outside
+    than about one background cell (smallest barycentric coordinate below
+    ``-BACKGROUND_REACH``) is a MeshError.
+    """
+    background = read_mesh(path)
+    chosen = select_cells(background)
+    label = Path(path).name
+    if chosen.points.shape[1] != points.shape[1]:
+        raise MeshError(f"background mesh {label} has {chosen.points.shape[1]} coordinates per"
+                        f" point, the mesh has {points.shape[1]}, use a background mesh of"
+                        " the same dimension")
+    if name is None:
+        scalar = sorted(key for key, value in background.point_data.items()
+                        if np.asarray(value).reshape(len(background.points), -1).shape[1] == 1)
+        if len(scalar) != 1:
+            found = ", ".join(scalar) or "none"
+            raise MeshError(f"background mesh {label} has {len(scalar)} scalar point fields"
+                            f" ({found}), name one with --target-field NAME")
+        name = scalar[0]
+    values = field_values(background, chosen, name)
+    target = FieldTarget(name, values, chosen.points, chosen.cells,
+                         description=f"field {name} of {label}")
+    nodes = points[np.unique(cells)]
+    _, lam = target.field.locate(nodes)
+    outside = lam.min(axis=1) < -BACKGROUND_REACH
+    if outside.any():
+        first = ", ".join(f"{c:.6g}" for c in nodes[np.flatnonzero(outside)[0]])
+        raise MeshError(f"background mesh {label} does not cover the mesh:"
+                        f" {int(outside.sum())} of {len(nodes)} nodes lie outside it by more"
+                        f" than a background cell (e.g. ({first})), use a background mesh"
+                        " that covers the domain")
+    return target
 
 
 def available_memory() -> int | None:
@@ -108,7 +200,8 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
     problem = Problem(**keywords) if problem is None else problem
     selection = select_cells(mesh, problem.surface)
     check_memory(selection)
-    q = make_target(mesh, selection, problem.target, problem.target_field)
+    q = make_target(mesh, selection, problem.target, problem.target_field, problem.size,
+                    problem.target_mesh)
     if not selection.is_surface:
         tracking = TrackingProblem.volume(
             selection.points, selection.cells, q, mu=problem.mu, boundary=problem.boundary,
@@ -159,9 +252,9 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
     mesh_or_path : a mesh file path or a :class:`MeshFile` from ``read_mesh``.
     callback : called with each :class:`IterationRecord`; a truthy return stops.
     **keywords : fields of :class:`~preshape_cli.options.Problem` (``target``,
-        ``target_field``, ``surface``, ``component``, ``projection``, ``geometry``,
-        ``mu``, ``mu_max``, ``mu_min``, ``boundary``, ``feature_angle``, ``regions``,
-        ``interfaces``) and of
+        ``size``, ``target_field``, ``target_mesh``, ``surface``, ``component``,
+        ``projection``, ``geometry``, ``mu``, ``mu_max``, ``mu_min``, ``boundary``,
+        ``feature_angle``, ``regions``, ``interfaces``) and of
         :class:`~preshape_cli.options.Options` (``method``, ``shape_weight``, ...), each
         validated: a bad value raises an ``OptionError`` that names it.
     """

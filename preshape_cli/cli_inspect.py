@@ -175,8 +175,8 @@ def sample(name, out, size, debug):
 @main.command()
 @click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
 @click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
-@problem_options(("target", "target_field", "surface", "alpha_le", "alpha_l2", "mu_max",
-                  "mu_min"))
+@problem_options(("target", "size", "target_field", "target_mesh", "surface", "alpha_le",
+                  "alpha_l2", "mu_max", "mu_min"))
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
 def derivative(inputs, output, debug, **values):
     """Write the pre-shape derivative of IN and its normal/tangential split to OUT.

@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import ExpressionError
 from .expression import Expression
-from .geometry import cell_volumes, quadrature_rule, row_blocks
+from .geometry import barycentric_gradients, cell_volumes, facets, quadrature_rule, row_blocks
 
 
 def initial_density(points0: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -35,13 +35,20 @@ def initial_density(points0: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 
 class Target(Protocol):
-    """A positive target function q in space: values (n,) and gradients (n, d)."""
+    """A positive target function q in space: values (n,) and gradients (n, d).
+
+    ``key`` (optional, hashable) names a set of points that moves a little between calls
+    (the quadrature points of one block of cells, from iterate to iterate): a target that
+    locates points in a mesh starts from where it found them the last time. Targets
+    that need no location ignore it.
+    """
 
     description: str
 
-    def value(self, x: np.ndarray) -> np.ndarray: ...
+    def value(self, x: np.ndarray, key=None) -> np.ndarray: ...
 
-    def value_and_gradient(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def value_and_gradient(self, x: np.ndarray, key=None
+                           ) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -58,10 +65,10 @@ class ExpressionTarget:
     def description(self) -> str:
         return self.expression.source
 
-    def value(self, x: np.ndarray) -> np.ndarray:
+    def value(self, x: np.ndarray, key=None) -> np.ndarray:
         return np.broadcast_to(self.expression.value(x), (len(x),))
 
-    def value_and_gradient(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def value_and_gradient(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
         value, gradient = self.expression.value_and_gradient(x)
         return np.broadcast_to(value, (len(x),)), gradient[:, : x.shape[1]]
 
@@ -104,53 +111,253 @@ def check_target_on_mesh(
                         "quadrature points", target.description)
 
 
-class FieldTarget:
-    """q from a nodal field of the input mesh: its P1 interpolant on X0 and gradient.
+def facet_neighbours(cells: np.ndarray) -> np.ndarray:
+    """Neighbour cells across facets, (M, k+1) int: entry ``[m, a]`` is the cell sharing
+    the facet of cell m opposite its local vertex a, -1 on the boundary.
 
-    The field lives on the input mesh (points0, cells); q(x) is evaluated by locating x
-    in a cell of X0 (nearest centroids, then barycentric test) and interpolating.
-    The gradient is that of the P1 interpolant, constant per cell.
+    Facets are matched by sorting their sorted vertex lists (no loop over cells); a
+    facet shared by more than two cells (non-manifold) links consecutive ones.
+    """
+    k1 = cells.shape[1]
+    all_facets = facets(cells)  # row m * (k+1) + a: the facet opposite vertex a of cell m
+    order = np.lexsort(all_facets.T[::-1])
+    ordered = all_facets[order]
+    same = (ordered[1:] == ordered[:-1]).all(axis=1)
+    first, second = order[:-1][same], order[1:][same]
+    neighbours = np.full(len(all_facets), -1, dtype=np.intp)
+    neighbours[first] = second // k1
+    neighbours[second] = first // k1
+    return neighbours.reshape(-1, k1)
+
+
+def node_size(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Local cell size h (N,) at the nodes: ``(mean of |C| over the node's cells)^(1/k)``,
+    k the cell dimension (a length for every k); 0 at nodes outside the cells."""
+    n, k1 = len(points), cells.shape[1]
+    volumes = cell_volumes(points, cells)
+    sums = np.bincount(cells.ravel(), weights=np.repeat(volumes, k1), minlength=n)
+    counts = np.bincount(cells.ravel(), minlength=n)
+    mean = np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
+    return mean ** (1.0 / (k1 - 1))
+
+
+def cell_to_nodes(points: np.ndarray, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Per-cell values c (M,) averaged to the nodes (N,), weighted by cell measure:
+    ``v_i = sum_{C ni i} |C| c_C / sum_{C ni i} |C|`` (0 at nodes outside the cells)."""
+    n, k1 = len(points), cells.shape[1]
+    volumes = cell_volumes(points, cells)
+    weights = np.bincount(cells.ravel(), weights=np.repeat(volumes, k1), minlength=n)
+    sums = np.bincount(cells.ravel(), weights=np.repeat(volumes * values, k1), minlength=n)
+    return np.divide(sums, weights, out=np.zeros(n), where=weights > 0)
+
+
+class P1Interpolant:
+    """Nodal fields on a simplex mesh, evaluated at any points as P1 interpolants.
+
+    ``points`` (N, d), ``cells`` (M, k+1), ``values`` (N,) or (N, F). At a point x in
+    cell C with barycentric coordinates lambda (k+1,), the fields are
+    ``v(x) = sum_a lambda_a(x) v_{C_a}`` (F,) and their gradients, constant per cell,
+    ``grad v = sum_a v_{C_a} grad lambda_a`` (F, d): the exact derivative of v at x
+    inside C. For cells of lower dimension than the space (k < d, surfaces) lambda is
+    that of x's projection onto the cell's affine hull and the gradients are tangential.
+
+    Location (:meth:`locate`): from a start cell per point (the cell found for the same
+    ``key`` the last time, else the cell with the nearest centroid), walk to the
+    neighbour across the facet with the most negative barycentric coordinate until the
+    point is inside (a few steps when points moved a little; vectorised over all
+    points). Points that leave the mesh through a boundary facet, or that are still
+    outside after ``WALK_STEPS`` steps, are searched among the ``CANDIDATES`` cells with
+    the nearest centroids (k-d tree), taking the one the point is least outside of;
+    points outside the mesh thus get the P1 extrapolation of a nearby cell.
     """
 
-    def __init__(self, name: str, values: np.ndarray, points0: np.ndarray, cells: np.ndarray):
+    #: Walk steps per evaluation before the search takes over.
+    WALK_STEPS = 8
+    #: Cells (nearest centroids) the search tries per point.
+    CANDIDATES = 12
+    #: A point is inside a cell when its smallest barycentric coordinate is >= -INSIDE.
+    INSIDE = 1e-10
+
+    def __init__(self, points: np.ndarray, cells: np.ndarray, values: np.ndarray):
         from scipy.spatial import cKDTree
 
-        self.description = f"field {name}"
-        self.values = np.asarray(values, dtype=float)
-        self.points0 = points0
-        self.cells = cells
-        self.tree = cKDTree(points0[cells].mean(axis=1))
-        from .geometry import barycentric_gradients
+        values = np.asarray(values, dtype=float)
+        self.values = values[:, None] if values.ndim == 1 else values  # (N, F)
+        self.cells = np.asarray(cells)
+        self.origin = points[self.cells[:, 0]]  # (M, d), vertex 0 of each cell
+        self.grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
+        self.corner_values = self.values[self.cells]  # (M, k+1, F)
+        self.cell_gradient = np.einsum("maf,mad->mfd", self.corner_values,
+                                       self.grad_lambda)  # (M, F, d)
+        self.neighbours = facet_neighbours(self.cells)
+        self.tree = cKDTree(points[self.cells].mean(axis=1))
+        self._previous: dict = {}
 
-        self.grad_lambda = barycentric_gradients(points0, cells)  # (M, k+1, d)
-        self.cell_gradient = np.einsum("ma,mad->md", self.values[cells], self.grad_lambda)
+    def barycentric(self, x: np.ndarray, cell: np.ndarray) -> np.ndarray:
+        """Barycentric coordinates (n, k+1) of points x (n, d) in cells ``cell`` (n,):
+        ``lambda_a = delta_a0 + grad lambda_a . (x - x_{C_0})``."""
+        rest = np.einsum("nad,nd->na", self.grad_lambda[cell, 1:], x - self.origin[cell])
+        return np.concatenate([1.0 - rest.sum(axis=1, keepdims=True), rest], axis=1)
 
-    def _locate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cell index (n,) and barycentric coordinates (n, k+1) of points x (n, d), in
-        blocks of points (each point holds 12 candidate cells while it is located)."""
+    def _walk(self, x: np.ndarray, start: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cells (n,), barycentric coordinates (n, k+1) and a mask (n,) of the points
+        the walk from ``start`` did not bring inside a cell."""
+        n = len(x)
+        cell = np.array(start, dtype=np.intp)
+        lam = np.empty((n, self.cells.shape[1]))
+        lost = np.zeros(n, dtype=bool)
+        todo = np.arange(n)
+        for _ in range(self.WALK_STEPS):
+            current = cell[todo]
+            coordinates = self.barycentric(x[todo], current)
+            worst = coordinates.argmin(axis=1)
+            inside = coordinates[np.arange(len(todo)), worst] >= -self.INSIDE
+            lam[todo[inside]] = coordinates[inside]
+            outside = ~inside
+            todo, current, worst = todo[outside], current[outside], worst[outside]
+            if not len(todo):
+                break
+            step = self.neighbours[current, worst]
+            leaves = step < 0
+            lost[todo[leaves]] = True
+            todo, step = todo[~leaves], step[~leaves]
+            cell[todo] = step
+        lost[todo] = True
+        return cell, lam, lost
+
+    def _search(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell (n,) and barycentric coordinates (n, k+1) of points x (n, d) by the k-d
+        tree: among the nearest-centroid candidates, the cell whose smallest coordinate
+        is largest (containing x if any does)."""
         cell = np.empty(len(x), dtype=np.intp)
         lam = np.empty((len(x), self.cells.shape[1]))
+        k = min(self.CANDIDATES, len(self.cells))
         for block in row_blocks(len(x)):
-            cell[block], lam[block] = self._locate_block(x[block])
+            _, candidates = self.tree.query(x[block], k=k)
+            candidates = candidates.reshape(-1, k)
+            n = len(candidates)
+            coordinates = self.barycentric(np.repeat(x[block], k, axis=0),
+                                           candidates.ravel()).reshape(n, k, -1)
+            best = np.argmax(coordinates.min(axis=2), axis=1)
+            rows = np.arange(n)
+            cell[block], lam[block] = candidates[rows, best], coordinates[rows, best]
         return cell, lam
 
-    def _locate_block(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        k = min(12, len(self.cells))
-        _, candidates = self.tree.query(x, k=k)
-        candidates = candidates.reshape(len(x), k)
-        corner0 = self.points0[self.cells[candidates, 0]]  # (n, k, d)
-        lam_rest = np.einsum("nkad,nkd->nka", self.grad_lambda[candidates][:, :, 1:, :],
-                             x[:, None, :] - corner0)
-        lam = np.concatenate([1 - lam_rest.sum(axis=2, keepdims=True), lam_rest], axis=2)
-        best = np.argmax(lam.min(axis=2), axis=1)  # most inside candidate
-        rows = np.arange(len(x))
-        return candidates[rows, best], lam[rows, best]
+    def locate(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
+        """Cell (n,) and barycentric coordinates (n, k+1) of points x (n, d).
 
-    def value(self, x: np.ndarray) -> np.ndarray:
-        cell, lam = self._locate(x)
-        return np.einsum("na,na->n", self.values[self.cells[cell]], lam)
+        With a ``key`` the walk starts from the cells found for that key the last time
+        (when there were as many points), and the cells found are kept for the next."""
+        start = self._previous.get(key) if key is not None else None
+        if start is None or len(start) != len(x):
+            start = self.tree.query(x, k=1)[1].reshape(len(x))
+        cell, lam, lost = self._walk(x, start)
+        if lost.any():
+            cell[lost], lam[lost] = self._search(x[lost])
+        if key is not None:
+            self._previous[key] = cell
+        return cell, lam
 
-    def value_and_gradient(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cell, lam = self._locate(x)
-        value = np.einsum("na,na->n", self.values[self.cells[cell]], lam)
-        return value, self.cell_gradient[cell]
+    def evaluate(self, x: np.ndarray, key=None, gradient: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Field values (n, F) at points x (n, d) and, with ``gradient``, their
+        gradients (n, F, d) (else None)."""
+        cell, lam = self.locate(x, key)
+        values = np.einsum("na,naf->nf", lam, self.corner_values[cell])
+        return values, (self.cell_gradient[cell] if gradient else None)
+
+
+class FieldTarget:
+    """q from a nodal field on a mesh: its P1 interpolant and that interpolant's gradient.
+
+    The field lives on the mesh (points0 (N, d), cells (M, k+1)): the input mesh X0 for
+    ``--target-field``, or a background mesh (``--target-mesh``); q(x) is evaluated by
+    locating x in a cell of that mesh (:class:`P1Interpolant`) and interpolating. The
+    gradient is that of the P1 interpolant, constant per cell.
+    """
+
+    def __init__(self, name: str, values: np.ndarray, points0: np.ndarray, cells: np.ndarray,
+                 description: str | None = None):
+        self.description = description or f"field {name}"
+        self.values = np.asarray(values, dtype=float)
+        self.field = P1Interpolant(points0, cells, self.values)
+
+    def value(self, x: np.ndarray, key=None) -> np.ndarray:
+        return self.field.evaluate(x, key)[0][:, 0]
+
+    def value_and_gradient(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
+        values, gradients = self.field.evaluate(x, key, gradient=True)
+        return values[:, 0], gradients[:, 0]
+
+
+#: Fields of the input mesh a relative target may use, in the expression's input order.
+RELATIVE_FIELDS = ("g", "h")
+
+
+class RelativeTarget:
+    """q(x) = E(x, g(x), h(x)): an expression that also uses fields of the input mesh.
+
+    ``g`` is the input's node density (:func:`initial_density`, the output's point field
+    ``g``: mean of 1/|C| over each node's cells, scaled to ``int g = 1``) and ``h`` the
+    input's local cell size (:func:`node_size`: ``(mean |C| over the node's cells)^(1/k)``),
+    both as P1 interpolants on the input mesh X0 (points0 (N, d), cells (M, k+1)):
+    at a point x, located in a cell of X0 (:class:`P1Interpolant`). The gradient is exact:
+    ``grad q = dE/dx + dE/dg grad g + dE/dh grad h``, with the P1 gradients of g and h
+    in the located cell. ``--target g`` is the input's own density: J(X0) = 0.
+    """
+
+    def __init__(self, expression: Expression, points0: np.ndarray, cells: np.ndarray):
+        self.expression = expression
+        self.description = expression.source
+        self.names = tuple(name for name in RELATIVE_FIELDS if name in expression.used_fields)
+        nodal = {"g": lambda: initial_density(points0, cells),
+                 "h": lambda: node_size(points0, cells)}
+        self.field = P1Interpolant(points0, cells,
+                                   np.column_stack([nodal[name]() for name in self.names]))
+
+    def value(self, x: np.ndarray, key=None) -> np.ndarray:
+        values, _ = self.field.evaluate(x, key)
+        fields = {name: (values[:, i], None) for i, name in enumerate(self.names)}
+        return np.broadcast_to(self.expression.value(x, fields), (len(x),))
+
+    def value_and_gradient(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
+        values, gradients = self.field.evaluate(x, key, gradient=True)
+        fields = {name: (values[:, i], gradients[:, i]) for i, name in enumerate(self.names)}
+        value, gradient = self.expression.value_and_gradient(x, fields)
+        return np.broadcast_to(value, (len(x),)), gradient[:, : x.shape[1]]
+
+
+def expression_target(source: str, points0: np.ndarray, cells: np.ndarray) -> Target:
+    """The target of an expression in x, y, z that may also use the input mesh's ``g``
+    and ``h`` (:class:`RelativeTarget`); a plain :class:`ExpressionTarget` when it uses
+    neither."""
+    expression = Expression.parse(source, fields=RELATIVE_FIELDS)
+    if expression.used_fields:
+        return RelativeTarget(expression, points0, cells)
+    return ExpressionTarget(Expression.parse(source))
+
+
+class SizeTarget:
+    """A density from a target cell size: ``q = s(x)^(-k)`` for a size s (a target whose
+    values are lengths), k the cell dimension; ``grad q = -k q / s grad s``.
+
+    Where s is not > 0, q is NaN, which :func:`check_target_values` refuses.
+    """
+
+    def __init__(self, size: Target, k: int):
+        self.size, self.k = size, int(k)
+        self.description = f"size {size.description}"
+
+    def _density(self, s: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return np.where(s > 0, np.power(s, -float(self.k)), np.nan)
+
+    def value(self, x: np.ndarray, key=None) -> np.ndarray:
+        return self._density(self.size.value(x, key))
+
+    def value_and_gradient(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
+        s, ds = self.size.value_and_gradient(x, key)
+        q = self._density(s)
+        with np.errstate(all="ignore"):
+            return q, (-self.k * q / s)[:, None] * ds

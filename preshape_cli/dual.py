@@ -26,7 +26,9 @@ Gradient = tuple[Component, Component, Component]
 #: ``forward(values, gradients)``: argument values ``(n,)`` and gradients (``None``
 #: when only values are wanted) -> result value and gradient (or ``None``).
 Forward = Callable[[Sequence[Array], Sequence[Gradient] | None], tuple[Array, Gradient | None]]
-#: A compiled node: ``evaluate((x, y, z), with_gradient)`` -> ``(v, dv or None)``.
+#: A compiled node: ``evaluate((x, y, z, *fields), with_gradient)`` -> ``(v, dv or None)``;
+#: each field input is a pair ``(value (n,), gradient triple or None)``
+#: (:func:`field_variable`).
 Evaluator = Callable[[tuple[Array, Array, Array], bool], tuple[Array, Gradient | None]]
 
 
@@ -190,6 +192,20 @@ def variable(index: int) -> Evaluator:
         if not grad:
             return v, None
         return v, tuple(1.0 if axis == index else None for axis in range(3))
+
+    return evaluate
+
+
+def field_variable(index: int) -> Evaluator:
+    """A variable that comes with its own gradient, e.g. an interpolated mesh field:
+    ``inputs[index]`` is ``(value (n,), gradient triple or None)`` (see
+    :meth:`~preshape_cli.expression.Expression.value_and_gradient`)."""
+
+    def evaluate(inputs: tuple, grad: bool) -> tuple[Array, Gradient | None]:
+        value, gradient = inputs[index]
+        if not grad:
+            return value, None
+        return value, ((None, None, None) if gradient is None else gradient)
 
     return evaluate
 

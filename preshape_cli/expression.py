@@ -6,7 +6,10 @@ example ``2 + cos(5*2*pi*((x-0.35)**2 + 2*(y-0.4)**2))``. The text is parsed wit
 variables ``x``, ``y``, ``z``, the constants ``pi`` and ``e``, the operators
 ``+ - * / **``, and calls of the functions in :data:`FUNCTIONS`). Anything else is
 refused with an :class:`~preshape_cli.errors.ExpressionError` that names the
-construct and its column.
+construct and its column. A caller may allow further variable names, *fields*
+(``Expression.parse(text, fields=("g", "h"))``), whose values and gradients it passes
+at evaluation time: relative targets use them for the input mesh's node density ``g``
+and cell size ``h`` (:class:`~preshape_cli.density.RelativeTarget`).
 
 The accepted tree is compiled into numpy closures; no user text is ever passed to
 ``eval`` or ``exec``. Each closure computes forward-mode dual numbers: the value
@@ -38,6 +41,7 @@ from .dual import (
     constant,
     dense_gradient,
     divide,
+    field_variable,
     multiply,
     negate,
     power,
@@ -66,7 +70,6 @@ CONSTANTS = {"pi": math.pi, "e": math.e}
 VARIABLES = ("x", "y", "z")
 
 
-_ALLOWED_NAMES = ", ".join((*VARIABLES, *CONSTANTS))
 _ALLOWED_FUNCTIONS = ", ".join(sorted(FUNCTIONS))
 
 _BINARY_OPERATORS = {
@@ -187,9 +190,12 @@ def _depth(tree: ast.Expression) -> tuple[int, ast.AST | None]:
 class _Compiler:
     """Check an AST node by node against the whitelist and compile it to closures."""
 
-    def __init__(self, source: str, locator: _Locator):
+    def __init__(self, source: str, locator: _Locator, fields: tuple[str, ...] = ()):
         self.source = source
         self.locator = locator
+        self.fields = fields
+        self.used: set[str] = set()
+        self.allowed_names = ", ".join((*VARIABLES, *fields, *CONSTANTS))
 
     def refuse(self, message: str, node: ast.AST) -> ExpressionError:
         """The error refusing ``node``, located at its column."""
@@ -251,12 +257,15 @@ class _Compiler:
         name = node.id
         if name in VARIABLES:
             return variable(VARIABLES.index(name)), None
+        if name in self.fields:
+            self.used.add(name)
+            return field_variable(len(VARIABLES) + self.fields.index(name)), None
         if name in CONSTANTS:
             return constant(CONSTANTS[name]), CONSTANTS[name]
         self._check_dunder(name, node)
         if name in FUNCTIONS:
             raise self.refuse(f"function {name!r} must be called, e.g. {name}(x)", node)
-        raise self.refuse(f"unknown name {name!r}; allowed: {_ALLOWED_NAMES}", node)
+        raise self.refuse(f"unknown name {name!r}; allowed: {self.allowed_names}", node)
 
     def _operator_refusal(self, node: ast.BinOp | ast.UnaryOp) -> ExpressionError:
         symbol = _OTHER_OPERATORS.get(type(node.op), type(node.op).__name__)
@@ -329,20 +338,31 @@ class Expression:
     ----------
     source : str
         The expression text as given.
+    fields : tuple of str
+        The field names the expression was allowed to use, in input order.
+    used_fields : frozenset of str
+        Those it uses.
     """
 
-    def __init__(self, source: str, evaluator: Evaluator):
+    def __init__(self, source: str, evaluator: Evaluator, fields: tuple[str, ...] = (),
+                 used_fields: frozenset[str] = frozenset()):
         self.source = source
         self._evaluator = evaluator
+        self.fields = fields
+        self.used_fields = used_fields
 
     @classmethod
-    def parse(cls, source: str) -> Expression:
+    def parse(cls, source: str, fields: tuple[str, ...] = ()) -> Expression:
         """Parse and check ``source``.
 
         Parameters
         ----------
         source : str
             Expression text, e.g. ``"1 + 0.5*sin(10*2*pi*x)"``.
+        fields : tuple of str
+            Further variable names allowed besides x, y, z (e.g. ``("g", "h")``); their
+            values (and gradients) are given to :meth:`value` /
+            :meth:`value_and_gradient`.
 
         Returns
         -------
@@ -383,8 +403,9 @@ class Expression:
                 source=source,
                 column=locator.node(culprit),
             )
-        evaluator, _ = _Compiler(source, locator).compile(tree.body)
-        return cls(source, evaluator)
+        compiler = _Compiler(source, locator, tuple(fields))
+        evaluator, _ = compiler.compile(tree.body)
+        return cls(source, evaluator, tuple(fields), frozenset(compiler.used))
 
     @staticmethod
     def _columns(points: np.ndarray) -> tuple[Array, Array, Array]:
@@ -395,24 +416,50 @@ class Expression:
         z = points[:, 2] if points.shape[1] == 3 else np.zeros(points.shape[0])
         return x, y, z
 
-    def _evaluate(self, points: np.ndarray, gradient: bool):
+    def _inputs(self, points: np.ndarray, fields, gradient: bool) -> tuple:
+        """(x, y, z, *field pairs): each field as ``(value (n,), gradient triple)``."""
         xyz = self._columns(points)
-        n = len(xyz[0])
+        pairs = []
+        for name in self.fields:
+            if name not in self.used_fields:
+                pairs.append((None, None))
+                continue
+            if fields is None or name not in fields:
+                raise InputError(f"expression {self.source!r} uses {name!r}, give its values")
+            value, grad = fields[name]
+            components = None
+            if gradient:
+                components = tuple(grad[:, axis] if axis < grad.shape[1] else None
+                                   for axis in range(3))
+            pairs.append((np.asarray(value, dtype=np.float64), components))
+        return (*xyz, *pairs)
+
+    def _evaluate(self, points: np.ndarray, gradient: bool, fields=None):
+        inputs = self._inputs(points, fields, gradient)
+        n = len(inputs[0])
         with np.errstate(all="ignore"):
-            v, dv = self._evaluator(xyz, gradient)
+            v, dv = self._evaluator(inputs, gradient)
             value = np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
         return value, (dense_gradient(dv, n) if gradient else None)
 
-    def value(self, points: np.ndarray) -> np.ndarray:
+    def value(self, points: np.ndarray, fields: dict | None = None) -> np.ndarray:
         """Values (n,), float64, of the expression at ``points`` (n, 2) or (n, 3) (z = 0
-        with 2 columns); no gradient is computed; entries may be non-finite."""
-        return self._evaluate(points, False)[0]
+        with 2 columns); no gradient is computed; entries may be non-finite.
 
-    def value_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ``fields`` maps each used field name to ``(value (n,), gradient)`` at the points
+        (the gradient, (n, d), is not read here and may be None)."""
+        return self._evaluate(points, False, fields)[0]
+
+    def value_and_gradient(self, points: np.ndarray, fields: dict | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
         """Values (n,) and exact gradients (n, 3) (forward mode) of the expression at
         ``points`` (n, 2) or (n, 3): derivatives with respect to x, y, z, always three
-        columns, also for 2-column points."""
-        return self._evaluate(points, True)
+        columns, also for 2-column points.
+
+        ``fields`` maps each used field name to ``(value (n,), gradient (n, d))`` at the
+        points, its spatial gradient (d = 2 or 3 columns); the chain rule adds
+        ``d expr/d field * gradient`` to the result."""
+        return self._evaluate(points, True, fields)
 
     def __repr__(self) -> str:
         return self.source

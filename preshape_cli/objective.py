@@ -91,7 +91,9 @@ class DensityTracking:
         """Per-cell quantities at ``points``; the last one is kept for a frozen iterate,
         since the optimizer asks for J, DJ and the log's density errors at the same
         iterate (:class:`~preshape_cli.geometry.IterateCache`). Computed on blocks of
-        cells, as are J and DJ below (``geometry.CHUNK``)."""
+        cells, as are J and DJ below (``geometry.CHUNK``); each block's quadrature
+        points are given to the target with the block as ``key``, so that a target that
+        locates points in a mesh starts from the previous iterate's cells."""
         cached = self.cache.get(points)
         if cached is not None:
             return cached
@@ -101,7 +103,9 @@ class DensityTracking:
             cells = self.cells[block]
             volumes[block] = cell_volumes(points, cells)
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-            q_quad[block] = self.target.value(x_quad.reshape(-1, d)).reshape(-1, n_quad)
+            q_quad[block] = self.target.value(x_quad.reshape(-1, d),
+                                              key=("quadrature", block.start)
+                                              ).reshape(-1, n_quad)
         q_integral = float(volumes @ (q_quad @ self.weights))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
         # whatever the scale of the user's q (1e-200 and 1e200 alike).
@@ -140,7 +144,8 @@ class DensityTracking:
             f = s * q
             residual = g_rho - f
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d))
+            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d),
+                                                   key=("quadrature", block.start))
             dq = dq.reshape(-1, n_quad, d) / st.q_integral  # gradient of q/Q
             # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w).
             # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2), and the

@@ -130,18 +130,32 @@ NON_NEGATIVE = dict(low=0.0)
 class Problem(Validated):
     """What to track: the target, the tracked part of the mesh and how the mesh moves.
 
-    ``target`` is an expression in x, y, z for q (default uniform), ``target_field`` a
-    point field of the mesh used as q instead. ``surface`` selects a tagged surface
-    (3D) or curve (2D) to track inside the hold-all mesh. ``projection`` defaults to
-    ``cad`` when a ``geometry`` file is given, else ``mesh``. ``boundary="fixed"`` is
-    the paper's method.
+    ``target`` is an expression for q (default uniform) in x, y, z and the input mesh's
+    node density ``g`` and cell size ``h`` (:class:`~preshape_cli.density.RelativeTarget`);
+    ``size`` an expression for a target cell size instead (q = size^-k); ``target_field``
+    a point or cell field of the mesh used as q, or with ``target_mesh`` the field of
+    that background mesh (its only scalar point field when not named). At most one of
+    ``target``, ``size`` and ``target_field``/``target_mesh`` is given. ``surface``
+    selects a tagged surface (3D) or curve (2D) to track inside the hold-all mesh.
+    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    ``boundary="fixed"`` is the paper's method.
     """
 
     target: str | None = option(
-        None, "Target node density q(x, y, z), normalised on the mesh [default: 1].",
+        None, "Target node density q, normalised on the mesh [default: 1]: an expression in"
+              " x, y, z and in IN's node density g and cell size h (relative targets, e.g."
+              " g*(1+3*exp(-(x**2+y**2)/0.05)) refines by 4 near the origin).",
         metavar="EXPR")
-    target_field: str | None = option(None, "Use point field NAME of IN as q.",
-                                      metavar="NAME")
+    size: str | None = option(
+        None, "Target cell size instead of a density (q = size^-k, k the cell dimension): an"
+              " expression in x, y, z, h and g, e.g. h/2 or minimum(h, 0.05).",
+        metavar="EXPR")
+    target_field: str | None = option(
+        None, "Use field NAME of IN (or of --target-mesh) as q: point data, or cell data"
+              " averaged to the nodes.", metavar="NAME")
+    target_mesh: str | os.PathLike | None = option(
+        None, "Background mesh whose field (--target-field NAME, or its only scalar point"
+              " field) is q, interpolated P1 in its cells.", metavar="FILE", path=True)
     surface: str | None = option(
         None, "Track this surface (3D) or curve (2D): a physical group name or number,"
               " or FIELD:VALUE of a cell-data tag; the rest of the mesh is the hold-all.",
@@ -179,8 +193,12 @@ class Problem(Validated):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.target is not None and self.target_field is not None:
-            raise OptionError("give either --target or --target-field, not both")
+        given = [flag_name(name) for name in ("target", "size", "target_field", "target_mesh")
+                 if getattr(self, name) is not None]
+        if "--target-mesh" in given and "--target-field" in given:
+            given.remove("--target-field")  # it names the background mesh's field
+        if len(given) > 1:
+            raise OptionError(f"give either {given[0]} or {given[1]}, not both")
         if self.projection == "cad" and self.geometry is None:
             raise OptionError("--projection cad needs --geometry FILE"
                               " (.geo, .step, .brep, .msh)")
