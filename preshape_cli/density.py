@@ -151,6 +151,15 @@ def cell_to_nodes(points: np.ndarray, cells: np.ndarray, values: np.ndarray) -> 
     return np.divide(sums, weights, out=np.zeros(n), where=weights > 0)
 
 
+def smallest_column(values: np.ndarray) -> np.ndarray:
+    """Row minima (n,) of ``values`` (n, c) for a few columns c: ``np.minimum`` column by
+    column, which is 20-30x faster than ``values.min(axis=1)`` on (n, 3)."""
+    low = values[:, 0].copy()
+    for column in range(1, values.shape[1]):
+        np.minimum(low, values[:, column], out=low)
+    return low
+
+
 class P1Interpolant:
     """Nodal fields on a simplex mesh, evaluated at any points as P1 interpolants.
 
@@ -184,45 +193,44 @@ class P1Interpolant:
         values = np.asarray(values, dtype=float)
         self.values = values[:, None] if values.ndim == 1 else values  # (N, F)
         self.cells = np.asarray(cells)
-        self.origin = points[self.cells[:, 0]]  # (M, d), vertex 0 of each cell
+        self.centroid = points[self.cells].mean(axis=1)  # (M, d)
         self.grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
         self.corner_values = self.values[self.cells]  # (M, k+1, F)
         self.cell_gradient = np.einsum("maf,mad->mfd", self.corner_values,
                                        self.grad_lambda)  # (M, F, d)
         self.neighbours = facet_neighbours(self.cells)
-        self.tree = cKDTree(points[self.cells].mean(axis=1))
+        self.tree = cKDTree(self.centroid)
         self._previous: dict = {}
 
     def barycentric(self, x: np.ndarray, cell: np.ndarray) -> np.ndarray:
         """Barycentric coordinates (n, k+1) of points x (n, d) in cells ``cell`` (n,):
-        ``lambda_a = delta_a0 + grad lambda_a . (x - x_{C_0})``."""
-        rest = np.einsum("nad,nd->na", self.grad_lambda[cell, 1:], x - self.origin[cell])
-        return np.concatenate([1.0 - rest.sum(axis=1, keepdims=True), rest], axis=1)
+        ``lambda_a = 1/(k+1) + grad lambda_a . (x - centroid)``."""
+        lam = np.einsum("nad,nd->na", np.take(self.grad_lambda, cell, axis=0),
+                        x - np.take(self.centroid, cell, axis=0))
+        lam += 1.0 / self.cells.shape[1]
+        return lam
 
     def _walk(self, x: np.ndarray, start: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells (n,), barycentric coordinates (n, k+1) and a mask (n,) of the points
         the walk from ``start`` did not bring inside a cell."""
-        n = len(x)
         cell = np.array(start, dtype=np.intp)
-        lam = np.empty((n, self.cells.shape[1]))
-        lost = np.zeros(n, dtype=bool)
-        todo = np.arange(n)
+        lam = self.barycentric(x, cell)
+        lost = np.zeros(len(x), dtype=bool)
+        todo = np.flatnonzero(smallest_column(lam) < -self.INSIDE)
+        coordinates = lam[todo]
         for _ in range(self.WALK_STEPS):
-            current = cell[todo]
-            coordinates = self.barycentric(x[todo], current)
-            worst = coordinates.argmin(axis=1)
-            inside = coordinates[np.arange(len(todo)), worst] >= -self.INSIDE
-            lam[todo[inside]] = coordinates[inside]
-            outside = ~inside
-            todo, current, worst = todo[outside], current[outside], worst[outside]
             if not len(todo):
                 break
-            step = self.neighbours[current, worst]
+            step = self.neighbours[cell[todo], coordinates.argmin(axis=1)]
             leaves = step < 0
             lost[todo[leaves]] = True
             todo, step = todo[~leaves], step[~leaves]
             cell[todo] = step
+            coordinates = self.barycentric(x[todo], step)
+            inside = smallest_column(coordinates) >= -self.INSIDE
+            lam[todo[inside]] = coordinates[inside]
+            todo, coordinates = todo[~inside], coordinates[~inside]
         lost[todo] = True
         return cell, lam, lost
 
@@ -248,15 +256,22 @@ class P1Interpolant:
         """Cell (n,) and barycentric coordinates (n, k+1) of points x (n, d).
 
         With a ``key`` the walk starts from the cells found for that key the last time
-        (when there were as many points), and the cells found are kept for the next."""
-        start = self._previous.get(key) if key is not None else None
-        if start is None or len(start) != len(x):
+        (when there were as many points), and the cells found are kept for the next; a
+        call at the very points of the last one for that key (the value, then the
+        gradient, at one iterate) reuses its result."""
+        previous = self._previous.get(key) if key is not None else None
+        if previous is not None and previous[0].shape == x.shape:
+            last_x, last_cell, last_lam = previous
+            if np.array_equal(last_x, x):
+                return last_cell, last_lam
+            start = last_cell
+        else:
             start = self.tree.query(x, k=1)[1].reshape(len(x))
         cell, lam, lost = self._walk(x, start)
         if lost.any():
             cell[lost], lam[lost] = self._search(x[lost])
         if key is not None:
-            self._previous[key] = cell
+            self._previous[key] = (x.copy(), cell, lam)
         return cell, lam
 
     def evaluate(self, x: np.ndarray, key=None, gradient: bool = False
@@ -264,8 +279,8 @@ class P1Interpolant:
         """Field values (n, F) at points x (n, d) and, with ``gradient``, their
         gradients (n, F, d) (else None)."""
         cell, lam = self.locate(x, key)
-        values = np.einsum("na,naf->nf", lam, self.corner_values[cell])
-        return values, (self.cell_gradient[cell] if gradient else None)
+        values = np.einsum("na,naf->nf", lam, np.take(self.corner_values, cell, axis=0))
+        return values, (np.take(self.cell_gradient, cell, axis=0) if gradient else None)
 
 
 class FieldTarget:
