@@ -73,11 +73,12 @@ def _scalar(values: np.ndarray, what: str, count: int, per: str) -> np.ndarray:
     return values
 
 
-def field_values(mesh: MeshFile, selection: Selection, name: str) -> np.ndarray:
+def field_values(mesh: MeshFile, selection: Selection, name: str, where: str = ""
+                 ) -> np.ndarray:
     """Nodal values (N,) of field ``name`` of ``mesh``: its point data, else its cell data
     on the selected cells averaged to the nodes, weighted by cell measure
-    (:func:`~preshape_cli.density.cell_to_nodes`); point data wins a name clash."""
-    where = f" of {mesh.path.name}" if mesh.path is not None else ""
+    (:func:`~preshape_cli.density.cell_to_nodes`); point data wins a name clash.
+    ``where`` (e.g. " of background.vtu") goes after the field's name in errors."""
     if name in mesh.point_data:
         return _scalar(mesh.point_data[name], f"point field {name!r}{where}", len(mesh.points),
                        "point")
@@ -95,7 +96,7 @@ def field_values(mesh: MeshFile, selection: Selection, name: str) -> np.ndarray:
         return cell_to_nodes(selection.points, selection.cells, cell_values)
     points = ", ".join(sorted(mesh.point_data)) or "none"
     cells = ", ".join(sorted(mesh.cell_data)) or "none"
-    raise MeshError(f"field {name!r} does not exist{where} (point fields: {points}; cell"
+    raise MeshError(f"field {name!r}{where} does not exist (point fields: {points}; cell"
                     f" fields: {cells}), use one of them")
 
 
@@ -132,7 +133,7 @@ def background_target(path: str | os.PathLike, name: str | None, points: np.ndar
             raise MeshError(f"background mesh {label} has {len(scalar)} scalar point fields"
                             f" ({found}), name one with --target-field NAME")
         name = scalar[0]
-    values = field_values(background, chosen, name)
+    values = field_values(background, chosen, name, f" of {label}")
     target = FieldTarget(name, values, chosen.points, chosen.cells,
                          description=f"field {name} of {label}")
     nodes = points[np.unique(cells)]

@@ -176,8 +176,9 @@ class P1Interpolant:
     point is inside (a few steps when points moved a little; vectorised over all
     points). Points that leave the mesh through a boundary facet, or that are still
     outside after ``WALK_STEPS`` steps, are searched among the ``CANDIDATES`` cells with
-    the nearest centroids (k-d tree), taking the one the point is least outside of;
-    points outside the mesh thus get the P1 extrapolation of a nearby cell.
+    the nearest centroids (k-d tree), taking the one the point is least outside of, and
+    walk on from there if it does not contain them. Points outside the mesh thus get the
+    P1 extrapolation of a nearby cell (the best candidate).
     """
 
     #: Walk steps per evaluation before the search takes over.
@@ -270,6 +271,11 @@ class P1Interpolant:
         cell, lam, lost = self._walk(x, start)
         if lost.any():
             cell[lost], lam[lost] = self._search(x[lost])
+            outside = np.flatnonzero(lost)[smallest_column(lam[lost]) < -self.INSIDE]
+            if len(outside):  # no candidate contains them: walk on from the best one
+                again, found, still = self._walk(x[outside], cell[outside])
+                inside = outside[~still]
+                cell[inside], lam[inside] = again[~still], found[~still]
         if key is not None:
             self._previous[key] = (x.copy(), cell, lam)
         return cell, lam

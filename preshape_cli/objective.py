@@ -55,8 +55,25 @@ class DensityState:
         return self.scale * self.q_quad
 
     def residual(self, block: slice = slice(None)) -> np.ndarray:
-        """g rho - f at the quadrature points of the cells in ``block``, (m, P)."""
-        return self.g_quad[block] * self.rho[block, None] - self.scale * self.q_quad[block]
+        """g rho - f at the quadrature points of the cells in ``block``, (m, P)
+        (:func:`density_residual`)."""
+        return density_residual(self.g_quad[block] * self.rho[block, None],
+                                self.scale * self.q_quad[block])
+
+
+#: Residuals g rho - f within this fraction of g rho + f are rounding and count as 0: a
+#: target equal to the input's own density (``--target g``; measured: at most 8e-15 of
+#: it on the sample meshes and the NACA0012 mesh) then gives J = 0 and DJ = 0 exactly,
+#: so the descent stops at once (stationary) instead of chasing rounding errors.
+RESIDUAL_FLOOR = 1e-12
+
+
+def density_residual(g_rho: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``g rho - f`` (same shape as the inputs), 0 where it is within
+    ``RESIDUAL_FLOOR * (g rho + f)`` (rounding)."""
+    residual = g_rho - f
+    np.copyto(residual, 0.0, where=np.abs(residual) <= RESIDUAL_FLOOR * (g_rho + f))
+    return residual
 
 
 @dataclass
@@ -142,7 +159,7 @@ class DensityTracking:
             volumes, q = st.volumes[block], st.q_quad[block]
             g_rho = self.g_quad[block] * st.rho[block, None]  # (m, P)
             f = s * q
-            residual = g_rho - f
+            residual = density_residual(g_rho, f)
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
             _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d),
                                                    key=("quadrature", block.start))

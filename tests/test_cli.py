@@ -310,7 +310,7 @@ def test_bad_expression_has_caret(tmp_path):
     result = invoke("optimize", SQUARE, tmp_path / "out.vtu", "--target", "1 + foo", "-q")
     assert result.exit_code == 5
     assert error_of(result).splitlines() == [
-        "preshape: error: unknown name 'foo'; allowed: x, y, z, pi, e at column 5: '1 + foo'",
+        "preshape: error: unknown name 'foo'; allowed: x, y, z, g, h, pi, e at column 5: '1 + foo'",
         "  1 + foo",
         "      ^",
     ]
@@ -367,8 +367,9 @@ def test_unknown_target_field(tmp_path):
                                     point_data={"beta": np.ones(n), "alpha": np.ones(n)}))
     result = invoke("optimize", given, tmp_path / "out.vtu", "--target-field", "q", "-q")
     assert result.exit_code == 4
-    assert error_of(result) == ("preshape: error: point field 'q' does not exist"
-                                " (point fields: alpha, beta), use one of them\n")
+    assert error_of(result) == ("preshape: error: field 'q' does not exist"
+                                " (point fields: alpha, beta; cell fields: none),"
+                                " use one of them\n")
 
 
 @pytest.mark.parametrize(("option", "value"), [("--step", "-1"), ("--step", "0"),

@@ -439,8 +439,8 @@ FIELDS = {"short": np.ones(5), "bad": np.array([1, 1, np.nan, 1, 1.0]), "vec": n
 
 
 @pytest.mark.parametrize("name, code, message", [
-    ("nope", EXIT_MESH, "point field 'nope' does not exist (point fields: bad, neg, short, vec),"
-                        " use one of them"),
+    ("nope", EXIT_MESH, "field 'nope' does not exist (point fields: bad, neg, short, vec;"
+                        " cell fields: none), use one of them"),
     ("vec", EXIT_MESH, "point field 'vec' has shape (5, 3), a target needs one value per point"
                        " (5), use a scalar field"),
     ("bad", EXIT_MESH, "point field 'bad' has 1 non-finite value, fix the field"),
@@ -476,7 +476,7 @@ REFUSED = [
     ("1+", "syntax error", 1),
     ("y+*x", "syntax error", 2),
     ("2*(x", "syntax error", 2),
-    ("foo", "unknown name 'foo'; allowed: x, y, z, pi, e", 0),
+    ("foo", "unknown name 'foo'; allowed: x, y, z, g, h, pi, e", 0),
     ("1+foo(x)", f"unknown function 'foo'; allowed: {ALLOWED_FUNCTIONS}", 2),
     ("x.real", "attribute access is not allowed", 0),
     ("1+x[0]", "subscripts are not allowed", 2),
