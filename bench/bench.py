@@ -17,6 +17,13 @@ Cases:
   ``2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))``, default options.
 - ``sphere``: ``sample_meshes/sphere_in_cube.msh`` with ``surface="sphere"`` and target
   ``1 + 0.5*sin(10*2*pi*x)``, default options (``max_iter=20`` with ``--quick``).
+- ``naca-expression`` / ``naca-relative`` / ``naca-field``: the cost of a target that
+  locates points in a mesh, on SU2's graded airfoil mesh ``tests/data/naca0012_5deg_6814.su2``
+  (6814 triangles), ``max_iter=30``, ``gtol=ftol=0``: the expression
+  ``1+3*exp(-((x-1.3)**2+y**2)/0.05)``, the relative target ``g*(...)`` of the same bump
+  (g interpolated on the input mesh, located at every evaluation) and ``--target-field``
+  of the nodal g*(...) (the same located interpolation). The ratios of their seconds per
+  iteration to the expression's are printed (issue 14: at most 1.5).
 - ``tri-*`` / ``tet-*``: scaling series on the unit square / unit cube, ~1e4 and 1e5
   cells (and 1e6 with ``--large``). The meshes are built with numpy, not gmsh: a
   structured grid (2 triangles per square, 6 Kuhn tetrahedra per cube) whose interior
@@ -57,6 +64,9 @@ SAMPLES = ROOT / "sample_meshes"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
 SERIES_TARGET = "1+0.5*sin(2*pi*x)*cos(2*pi*y)"
+NACA = ROOT / "tests" / "data" / "naca0012_5deg_6814.su2"
+NACA_BUMP = "(1+3*exp(-((x-1.3)**2+y**2)/0.05))"
+NACA_ITER = 30
 JITTER = 0.1  # fraction of h
 SERIES_2D = {"1e4": 71, "1e5": 224, "1e6": 707}  # 2 n^2 triangles
 SERIES_3D = {"1e4": 12, "1e5": 26, "1e6": 55}  # 6 n^3 tetrahedra
@@ -160,12 +170,20 @@ def run_case(spec: dict) -> dict:
     elif spec["mesh"] == "cube":
         points, cells = cube_mesh(spec["n"])
         mesh = MeshFile(None, points, [("tetra", cells)])
+    elif spec["mesh"] == "naca":
+        mesh = naca_mesh(with_field=spec.get("target_field") is not None)
     else:
         mesh = str(SAMPLES / spec["mesh"])
+
+    cpu_marks: list[float] = []  # process CPU time at each iteration record
+
+    def mark(record) -> None:
+        cpu_marks.append(time.process_time())
 
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
+                          target_field=spec.get("target_field"), callback=mark,
                           **spec.get("options", {}))
     total = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
@@ -198,8 +216,23 @@ def run_case(spec: dict) -> dict:
         "one_solve_seconds": one_solve,
         "solves_per_iteration": per_iteration / one_solve,
         "cpu_seconds": cpu,
+        "cpu_per_iteration": (cpu_marks[-1] - cpu_marks[0]) / k if k else float("nan"),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
+
+
+def naca_mesh(with_field: bool):
+    """The NACA0012 mesh, with the point field ``q`` = g * bump when ``with_field``."""
+    from preshape_cli.density import initial_density
+    from preshape_cli.expression import Expression
+    from preshape_cli.mesh_io import read_mesh, select_cells
+
+    mesh = read_mesh(NACA)
+    if with_field:
+        selection = select_cells(mesh)
+        g = initial_density(selection.points, selection.cells)
+        mesh.point_data["q"] = g * Expression.parse(NACA_BUMP).value(selection.points)
+    return mesh
 
 
 def run_in_fresh_process(spec: dict) -> dict:
@@ -232,6 +265,15 @@ def cases(args) -> list[dict]:
         {"case": "square-graded", "mesh": "distorted_square.msh", "target": GRADED},
         {"case": "sphere", "mesh": "sphere_in_cube.msh", "target": SPHERE_TARGET,
          "surface": "sphere", "options": sphere_options},
+    ]
+    naca_options = {"max_iter": NACA_ITER, "gtol": 0.0, "ftol": 0.0}
+    specs += [
+        {"case": "naca-expression", "mesh": "naca", "target": "1+3*exp(-((x-1.3)**2+y**2)/0.05)",
+         "options": naca_options},
+        {"case": "naca-relative", "mesh": "naca", "target": f"g*{NACA_BUMP}",
+         "options": naca_options},
+        {"case": "naca-field", "mesh": "naca", "target": None, "target_field": "q",
+         "options": naca_options},
     ]
     for size in sizes:
         specs.append({"case": f"tri-{size}", "series": "2D", "mesh": "square",
@@ -389,6 +431,20 @@ def main(argv=None) -> int:
         " means the machine was busy); peak MB = ru_maxrss of the case's process")
     say("stop reasons: " + ", ".join(f"{r['case']}={r['stop_reason']}" for r in results))
 
+    by_case = {r["case"]: r for r in results}
+    target_cost = {}
+    if "naca-expression" in by_case:
+        for measure, label in (("seconds_per_iteration", "wall"), ("cpu_per_iteration", "cpu")):
+            base = by_case["naca-expression"][measure]
+            parts = [f"expression {base:.4f}"]
+            for kind in ("relative", "field"):
+                if f"naca-{kind}" in by_case:
+                    seconds = by_case[f"naca-{kind}"][measure]
+                    target_cost[f"{kind}_{label}"] = seconds / base
+                    parts.append(f"{kind} {seconds:.4f} (x{seconds / base:.2f})")
+            say(f"target cost on {NACA.name}, {label} s/iter over {NACA_ITER} iterations: "
+                + ", ".join(parts) + "; issue 14 asks for at most x1.5")
+
     exponents = {}
     for series in ("2D", "3D"):
         exponent = growth_exponent([r for r in results if r["series"] == series])
@@ -398,7 +454,8 @@ def main(argv=None) -> int:
 
     if args.only is not None:
         report = {"date": datetime.datetime.now().isoformat(timespec="seconds"),
-                  "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents}
+                  "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
+                  "target_cost": target_cost}
         out.write_text(json.dumps(report, indent=2) + "\n")
         out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
         return 0
@@ -443,6 +500,7 @@ def main(argv=None) -> int:
         "cases": results,
         "shape_front": front,
         "growth_exponent": exponents,
+        "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
                 "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code,
                 "sphere_seconds": sphere_seconds, "sphere_exit": sphere_code},
