@@ -148,7 +148,7 @@ class Problem(Validated):
         metavar="EXPR")
     size: str | None = option(
         None, "Target cell size instead of a density (q = size^-k, k the cell dimension): an"
-              " expression in x, y, z, h and g, e.g. h/2 or minimum(h, 0.05).",
+              " expression in x, y, z, h and g, e.g. h*(1+x) or minimum(h, 0.05).",
         metavar="EXPR")
     target_field: str | None = option(
         None, "Use field NAME of IN (or of --target-mesh) as q: point data, or cell data"
