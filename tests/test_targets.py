@@ -129,6 +129,24 @@ def test_taylor_second_order(name, kind, source, where):
         assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
 
 
+def test_taylor_second_order_on_a_surface():
+    """g on a surface (the sphere of sphere_in_cube.msh, triangles in 3D): the P1
+    interpolant on the input triangles, with its tangential gradient, is exact too,
+    along directions with normal components."""
+    selection = select_cells(read_mesh(ROOT / "sample_meshes" / "sphere_in_cube.msh"),
+                             "sphere")
+    points, cells = selection.points, selection.cells
+    target = expression_target("g*(1+0.5*x+0.2*y*z)", points, cells)
+    problem = TrackingProblem.surface(points, cells, target, component="full",
+                                      projection="none")
+    for seed in (0, 1):
+        v, moving = direction_within_cells(problem, points, seed, TAYLOR_T)
+        assert moving > 0.5, moving
+        slope, r = taylor_slope(problem.density.value, problem.density.value_and_gradient,
+                                points, v, TAYLOR_T)
+        assert slope == pytest.approx(2.0, abs=0.1), (slope, r)
+
+
 def test_taylor_detects_a_missing_field_gradient():
     """The chain rule through g matters: dropping the grad g term spoils the order."""
     problem = volume_problem(SQUARE, make(SQUARE, "target", RELATIVE_2D))
@@ -410,6 +428,23 @@ def test_cell_field_is_averaged_to_the_nodes():
     uniform = api.prepare(mesh, target="1").problem
     assert constant.density.value(points) == pytest.approx(uniform.density.value(points),
                                                            rel=1e-12)
+
+
+def test_cell_field_from_a_file(tmp_path):
+    """A VTU file's cell data as --target-field: the run uses the averaged field."""
+    points, cells = sample_mesh(SQUARE)
+    centre = points[cells].mean(axis=1)
+    given = tmp_path / "cells.vtu"
+    meshio.write(given, meshio.Mesh(np.column_stack([points, np.zeros(len(points))]),
+                                    [("triangle", cells)],
+                                    cell_data={"c": [1 + 3 * centre[:, 0]]}))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--target-field", "c",
+                    "--shape-weight", "0", "--max-iter", "3", "-q", "--json")
+    assert result.exit_code == 6, result.stderr
+    summary = json.loads(result.stdout)
+    expected = api.prepare(read_mesh(given), target="1+3*x").problem
+    assert summary["J0"] == pytest.approx(expected.density.value(points), rel=0.05)
+    assert summary["J"] < summary["J0"]
 
 
 def test_unknown_field_lists_point_and_cell_fields():
