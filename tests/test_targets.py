@@ -292,13 +292,22 @@ def test_walk_from_previous_cells_avoids_the_search(monkeypatch):
     monkeypatch.setattr(field, "_search", counting_search)
     monkeypatch.setattr(field, "barycentric", counting_barycentric)
     monkeypatch.setattr(field, "_walk", counting_walk)
-    run(problem, Options(max_iter=10, gtol=0.0, ftol=0.0))
+    result = run(problem, Options(max_iter=10, gtol=0.0, ftol=0.0))
     assert len(calls) >= 10
     n_quad = len(cells) * 3
     walked = [n for n in calls if n == n_quad]
     assert len(walked) >= 10
     assert sum(searched) <= 0.01 * sum(calls)
     assert sum(visited) <= 1.3 * sum(calls)
+    # what the walks found is what a fresh location finds
+    fresh = TrackingProblem.volume(points, cells, expression_target(NACA_TARGET, points,
+                                                                    cells))
+    moved = result.points.copy()  # writeable: no cached state
+    assert not np.array_equal(moved, points)
+    j_walked, dj_walked = problem.density.value_and_gradient(moved)
+    j_fresh, dj_fresh = fresh.density.value_and_gradient(moved)
+    assert j_walked == pytest.approx(j_fresh, rel=1e-12)
+    assert np.allclose(dj_walked, dj_fresh, rtol=1e-9, atol=1e-12 * np.abs(dj_fresh).max())
 
 
 @pytest.mark.parametrize("name", [SQUARE, CUBE])
