@@ -21,9 +21,11 @@ Cases:
   locates points in a mesh, on SU2's graded airfoil mesh ``tests/data/naca0012_5deg_6814.su2``
   (6814 triangles), ``max_iter=30``, ``gtol=ftol=0``: the expression
   ``1+3*exp(-((x-1.3)**2+y**2)/0.05)``, the relative target ``g*(...)`` of the same bump
-  (g interpolated on the input mesh, located at every evaluation) and ``--target-field``
-  of the nodal g*(...) (the same located interpolation). The ratios of their seconds per
-  iteration to the expression's are printed (issue 14: at most 1.5).
+  (g interpolated on the input mesh, located at every evaluation), ``--target-field``
+  of the nodal g*(...) (the same located interpolation) and ``naca-background``: that
+  field on a background mesh file (the same mesh written to a temporary VTU file,
+  ``--target-mesh``). The ratios of their seconds per iteration to the expression's are
+  printed (issue 14: at most 1.5).
 - ``tri-*`` / ``tet-*``: scaling series on the unit square / unit cube, ~1e4 and 1e5
   cells (and 1e6 with ``--large``). The meshes are built with numpy, not gmsh: a
   structured grid (2 triangles per square, 6 Kuhn tetrahedra per cube) whose interior
@@ -162,7 +164,7 @@ def run_case(spec: dict) -> dict:
     import numpy as np
 
     from preshape_cli import api
-    from preshape_cli.mesh_io import MeshFile
+    from preshape_cli.mesh_io import MeshFile, read_mesh
 
     if spec["mesh"] == "square":
         points, cells = square_mesh(spec["n"])
@@ -182,9 +184,19 @@ def run_case(spec: dict) -> dict:
 
     cpu0 = time.process_time()
     t0 = time.perf_counter()
-    result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
-                          target_field=spec.get("target_field"), callback=mark,
-                          **spec.get("options", {}))
+    with tempfile.TemporaryDirectory() as tmp:
+        target_mesh = None
+        if spec.get("target_mesh"):
+            from preshape_cli.mesh_io import write_mesh
+
+            background = naca_mesh(with_field=True)
+            target_mesh = Path(tmp) / "background.vtu"
+            write_mesh(target_mesh, background, background.points,
+                       {"q": background.point_data["q"]}, {})
+            mesh = read_mesh(NACA)
+        result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
+                              target_field=spec.get("target_field"), target_mesh=target_mesh,
+                              callback=mark, **spec.get("options", {}))
     total = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
     problem = result.prepared.problem
@@ -273,6 +285,8 @@ def cases(args) -> list[dict]:
         {"case": "naca-relative", "mesh": "naca", "target": f"g*{NACA_BUMP}",
          "options": naca_options},
         {"case": "naca-field", "mesh": "naca", "target": None, "target_field": "q",
+         "options": naca_options},
+        {"case": "naca-background", "mesh": "naca", "target": None, "target_mesh": True,
          "options": naca_options},
     ]
     for size in sizes:
@@ -437,7 +451,7 @@ def main(argv=None) -> int:
         for measure, label in (("seconds_per_iteration", "wall"), ("cpu_per_iteration", "cpu")):
             base = by_case["naca-expression"][measure]
             parts = [f"expression {base:.4f}"]
-            for kind in ("relative", "field"):
+            for kind in ("relative", "field", "background"):
                 if f"naca-{kind}" in by_case:
                     seconds = by_case[f"naca-{kind}"][measure]
                     target_cost[f"{kind}_{label}"] = seconds / base
