@@ -17,6 +17,7 @@ import numpy as np
 
 from .density import (
     UNIFORM,
+    CallableTarget,
     FieldTarget,
     SizeTarget,
     Target,
@@ -48,6 +49,8 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None = None,
     (q = size^-k), a point or cell field ``target_field`` of the mesh, or the field of a
     background mesh file ``target_mesh`` (:func:`background_target`)."""
     points, cells = selection.points, selection.cells
+    if target is not None and not isinstance(target, str):
+        return python_target(target, points, cells)
     if target_mesh is not None:
         return background_target(target_mesh, target_field, points, cells)
     if target_field is not None:
@@ -56,6 +59,25 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None = None,
     if size is not None:
         return SizeTarget(expression_target(size, points, cells), cells.shape[1] - 1)
     return expression_target(UNIFORM if target is None else target, points, cells)
+
+
+def python_target(target, points: np.ndarray, cells: np.ndarray) -> Target:
+    """A target given from Python: nodal values (N,) (interpolated like a point field),
+    a callable ``q(x, y, z)`` (gradient by finite differences, with a warning), or a pair
+    ``(q, gradient)`` of callables, ``gradient(x, y, z) -> (dq/dx, dq/dy, dq/dz)``."""
+    import warnings
+
+    scale = float(np.ptp(points, axis=0).max()) or 1.0
+    if callable(target):
+        warnings.warn("a callable target's gradient is taken by central finite differences"
+                      " (step 1e-6 of the mesh size); pass (q, gradient) for an exact one",
+                      stacklevel=4)
+        return CallableTarget(target, scale=scale)
+    if (isinstance(target, tuple) and len(target) == 2 and callable(target[0])
+            and callable(target[1])):
+        return CallableTarget(target[0], target[1], scale=scale)
+    values = _scalar(target, "the target array", len(points), "point")
+    return FieldTarget("array", values, points, cells, description="the target array")
 
 
 def _scalar(values: np.ndarray, what: str, count: int, per: str) -> np.ndarray:

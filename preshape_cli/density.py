@@ -312,6 +312,40 @@ class FieldTarget:
         return values[:, 0], gradients[:, 0]
 
 
+class CallableTarget:
+    """q from Python: ``function(x, y, z)`` -> q on arrays (n,), with the gradient from
+    ``gradient(x, y, z)`` -> (dq/dx, dq/dy, dq/dz) when given, else by central finite
+    differences with step ``1e-6 * scale`` (error O(step^2) times q's third derivative:
+    ``optimize`` warns once that the derivative is then approximate)."""
+
+    def __init__(self, function, gradient=None, scale: float = 1.0):
+        self.function, self.gradient = function, gradient
+        self.step = 1e-6 * scale
+        self.description = getattr(function, "__name__", "callable")
+
+    def _call(self, function, x: np.ndarray):
+        z = x[:, 2] if x.shape[1] == 3 else np.zeros(len(x))
+        return function(x[:, 0], x[:, 1], z)
+
+    def value(self, x: np.ndarray, key=None) -> np.ndarray:
+        return np.broadcast_to(np.asarray(self._call(self.function, x), dtype=float),
+                               (len(x),))
+
+    def value_and_gradient(self, x: np.ndarray, key=None) -> tuple[np.ndarray, np.ndarray]:
+        d = x.shape[1]
+        if self.gradient is not None:
+            parts = self._call(self.gradient, x)
+            gradient = np.column_stack([np.broadcast_to(np.asarray(p, dtype=float), (len(x),))
+                                        for p in parts[:d]])
+            return self.value(x), gradient
+        gradient = np.empty((len(x), d))
+        for axis in range(d):  # d columns, each one vectorised call pair
+            shift = np.zeros(d)
+            shift[axis] = self.step
+            gradient[:, axis] = (self.value(x + shift) - self.value(x - shift)) / (2 * self.step)
+        return self.value(x), gradient
+
+
 #: Fields of the input mesh a relative target may use, in the expression's input order.
 RELATIVE_FIELDS = ("g", "h")
 

@@ -35,14 +35,15 @@ DEFAULT_MIN_ANGLE = {2: 30.0}
 def option(default, help: str, *, choices: tuple[str, ...] | None = None,
            low: float | None = None, high: float | None = None, low_open: bool = False,
            high_open: bool = False, metavar: str | None = None, path: bool = False,
-           cli: bool = True, show_default: bool = True):
+           cli: bool = True, show_default: bool = True, objects: bool = False):
     """A dataclass field with the metadata that validates it and makes its CLI option.
 
     ``low``/``high`` bound numbers (open with ``low_open``/``high_open``); numbers must
-    also be finite. ``cli=False`` keeps a field out of the command line.
+    also be finite. ``cli=False`` keeps a field out of the command line; ``objects=True``
+    lets Python callers give other objects than the CLI's strings (checked where used).
     """
     meta = dict(help=help, choices=choices, low=low, high=high, low_open=low_open,
-                high_open=high_open, metavar=metavar, path=path, cli=cli,
+                high_open=high_open, metavar=metavar, path=path, cli=cli, objects=objects,
                 show_default=show_default and default is not None)
     return field(default=default, metadata=meta)
 
@@ -73,13 +74,18 @@ def check_value(name: str, value, expected: type, meta) -> None:
             raise OptionError(f"{label} must be one of {', '.join(meta['choices'])},"
                               f" not {value!r}")
         return
+    if meta.get("objects") and not isinstance(value, str) and (
+            callable(value) or hasattr(value, "__len__")):
+        return  # from Python: a callable, a (q, gradient) pair or nodal values
     if meta["path"]:
         if not isinstance(value, (str, os.PathLike)):
             raise OptionError(f"{label} must be a file path, not {value!r}")
         return
     if expected is str:
         if not isinstance(value, str):
-            raise OptionError(f"{label} must be a string, not {value!r}")
+            alternatives = (" (or, from Python, a callable or nodal values)"
+                            if meta.get("objects") else "")
+            raise OptionError(f"{label} must be a string{alternatives}, not {value!r}")
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (
             expected is int and not float(value).is_integer()):
@@ -143,7 +149,7 @@ class Problem(Validated):
         None, "Target node density q, normalised on the mesh [default: 1]: an expression in"
               " x, y, z and in IN's node density g and cell size h (relative targets, e.g."
               " g*(1+3*exp(-(x**2+y**2)/0.05)) refines by 4 near the origin).",
-        metavar="EXPR")
+        metavar="EXPR", objects=True)
     size: str | None = option(
         None, "Target cell size instead of a density (q = size^-k, k the cell dimension): an"
               " expression in x, y, z, h and g, e.g. h*(1+x) or minimum(h, 0.05).",

@@ -61,3 +61,48 @@ def test_api_refuses_what_is_not_a_mesh():
 
     with pytest.raises(InputError, match="give a mesh file path, a MeshFile or a meshio.Mesh"):
         optimize(42)
+
+
+EXPRESSION = "1+0.5*sin(2*pi*x)*y"
+
+
+def expected_run(**keywords):
+    return optimize(SAMPLES / "square.msh", max_iter=4, **keywords)
+
+
+def test_api_takes_a_callable_target_with_its_gradient():
+    import numpy as np
+
+    def q(x, y, z):
+        return 1 + 0.5 * np.sin(2 * np.pi * x) * y
+
+    def dq(x, y, z):
+        return (np.pi * np.cos(2 * np.pi * x) * y, 0.5 * np.sin(2 * np.pi * x), 0 * z)
+
+    exact, given = expected_run(target=EXPRESSION), expected_run(target=(q, dq))
+    np.testing.assert_allclose(given.points, exact.points, rtol=0, atol=1e-12)
+
+
+def test_api_takes_a_callable_target_with_a_finite_difference_gradient():
+    import numpy as np
+
+    def q(x, y, z):
+        return 1 + 0.5 * np.sin(2 * np.pi * x) * y
+
+    with pytest.warns(UserWarning, match="finite differences"):
+        given = expected_run(target=q)
+    exact = expected_run(target=EXPRESSION)
+    assert given.J == pytest.approx(exact.J, rel=1e-6)
+
+
+def test_api_takes_nodal_target_values():
+    import numpy as np
+
+    from preshape_cli import read_mesh
+
+    points = read_mesh(SAMPLES / "square.msh").points
+    values = 1 + points[:, 0]  # linear: the P1 interpolant is exact
+    given, exact = expected_run(target=values), expected_run(target="1+x")
+    np.testing.assert_allclose(given.points, exact.points, rtol=0, atol=1e-10)
+    with pytest.raises(PreshapeError, match="the target array has shape"):
+        expected_run(target=values[:-1])
