@@ -29,8 +29,10 @@ from .errors import (
     EXIT_INTERRUPTED,
     EXIT_MAX_ITER,
     EXIT_OK,
+    EXIT_STALLED,
     ConvergenceError,
 )
+from .floor import quality_floor
 from .geometry import frozen, map_rows, radius_ratio
 from .lbfgs import LbfgsMemory
 from .linesearch import backtracking
@@ -38,6 +40,12 @@ from .objective import build_objective
 from .options import FTOL_WINDOW, Options
 from .problem import TrackingProblem
 from .solvers import MetricSystem
+
+#: A run counts as converged only when J fell at least by this fraction of J0 ...
+PROGRESS = 0.01
+#: ... or J0 was already at its floor: J0 <= FLOOR * (1/2 int f^2), a relative L2 error
+#: of the density of 1e-3 (``DensityTracking.target_scale``).
+FLOOR = 1e-6
 
 
 class StopReason(str, Enum):
@@ -48,6 +56,8 @@ class StopReason(str, Enum):
     FTOL = ("ftol", EXIT_OK, "converged: relative decrease of J fell below ftol")
     STATIONARY = ("stationary", EXIT_OK, "converged: the input is already stationary (U = 0)")
     MAX_ITER = ("max_iter", EXIT_MAX_ITER, "stopped: iteration cap reached before a tolerance")
+    STALLED = ("stalled", EXIT_STALLED,
+               "stalled: a tolerance was met but J fell by less than 1%")
     LINE_SEARCH = ("line_search_failed", EXIT_CONVERGENCE,
                    "stopped: no admissible descent step found")
     INTERRUPTED = ("interrupted", EXIT_INTERRUPTED,
@@ -114,6 +124,9 @@ class OptimizeResult:
     stop_reason: StopReason
     problem: TrackingProblem
     prepared: object | None = None
+    options: Options | None = None
+    #: What held the descent at its last iterate (:meth:`Descent.diagnose`).
+    diagnosis: dict = field(default_factory=dict)
 
     @property
     def converged(self) -> bool:
@@ -161,6 +174,11 @@ class Descent:
         self.points = frozen(problem.points0.copy())
         n, d = self.points.shape
         self.objective = build_objective(problem, options)
+        self.floor = quality_floor(problem, options)
+        #: Line-search trials refused by the quality floor, in the last search, and
+        #: per search.
+        self.floor_refusals = 0
+        self.floor_history: list[int] = []
         self.metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver)
         self.memory = LbfgsMemory(options.memory)
         self.value, self.gradient = self.evaluate(self.points)
@@ -216,6 +234,14 @@ class Descent:
             part.value_and_gradient(self.points)[1], self.points))
         return self.metric.norm(self.metric.solve(rhs))
 
+    def progressed(self, history: list[IterationRecord]) -> bool:
+        """Whether a met tolerance means convergence: J fell by at least ``PROGRESS``
+        J0, or J0 was at its floor (``J0 <= FLOOR * 1/2 int f^2`` at X0)."""
+        j0 = history[0].J
+        if j0 - self.value >= PROGRESS * j0:
+            return True
+        return j0 <= FLOOR * self.problem.density.target_scale(self.problem.points0)
+
     def stop_reason(self, history: list[IterationRecord],
                     stop_requested: bool) -> StopReason | None:
         """Why to stop after the last record, or None to go on."""
@@ -225,11 +251,11 @@ class Descent:
             if grad_norm == 0.0:
                 return StopReason.STATIONARY
         elif grad_norm <= o.gtol * self.norm0:
-            return StopReason.GTOL
+            return StopReason.GTOL if self.progressed(history) else StopReason.STALLED
         elif len(history) > FTOL_WINDOW and (
                 history[-1 - FTOL_WINDOW].J - self.value
                 <= FTOL_WINDOW * o.ftol * history[-1 - FTOL_WINDOW].J):
-            return StopReason.FTOL
+            return StopReason.FTOL if self.progressed(history) else StopReason.STALLED
         if stop_requested:
             return StopReason.INTERRUPTED
         if history[-1].iteration >= o.max_iter:
@@ -242,12 +268,15 @@ class Descent:
         search = self.memory.direction(self.rhs, self.u) if o.method == "lbfgs" else self.u
         initial = 1.0 if o.method == "lbfgs" and self.memory.pairs else self.next_step
         t0 = time.perf_counter()
+        self.floor_refusals = 0
         direction = problem.constrain(self.metric.extend(search), self.points)
         slope = float(np.sum(self.gradient * direction))
         result = backtracking(self.points, direction, self.value, slope, initial,
                               self.objective.value, self.admissible, retract=problem.project,
-                              sigma=o.armijo, max_trials=o.max_trials)
+                              sigma=o.armijo, max_trials=o.max_trials,
+                              repair=self.hold if self.floor is not None else None)
         self.line_seconds = time.perf_counter() - t0
+        self.floor_history.append(self.floor_refusals)
         if not result.accepted:
             return False
         displacement = self.metric.restrict(result.points - self.points)
@@ -258,8 +287,72 @@ class Descent:
         self.memory.push(displacement, self.metric.restrict(self.gradient) - self.rhs)
         return True
 
+    def hold(self, candidate: np.ndarray,
+             direction: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The line search's repair: hold the nodes of the cells below the quality floor
+        at ``candidate`` (their direction rows set to 0) so that the rest of the mesh
+        can take the step; None (halve the step) when no cell is below the floor (it was
+        refused for inversion: the step is too long anyway), nothing would change or
+        the held direction is no longer a descent direction."""
+        if self.problem.count_bad_cells(candidate, self.options.volume_floor) != 0:
+            return None
+        bad = self.floor.bad_cells(candidate)
+        if not bad.any():
+            return None
+        nodes = np.unique(self.floor.cells[bad])
+        if not np.any(direction[nodes]):
+            return None
+        held = direction.copy()
+        held[nodes] = 0.0
+        slope = float(np.sum(self.gradient * held))
+        if slope <= 0.0:
+            return None
+        return held, slope
+
     def admissible(self, candidate: np.ndarray) -> bool:
-        return self.problem.count_bad_cells(candidate, self.options.volume_floor) == 0
+        """No cell inverted or shrunk below the volume floor, and none below the
+        quality floor (:mod:`preshape_cli.floor`) when it is on."""
+        if self.problem.count_bad_cells(candidate, self.options.volume_floor) != 0:
+            return False
+        if self.floor is not None and not self.floor.admissible(candidate):
+            self.floor_refusals += 1
+            return False
+        return True
+
+
+    def term_norm(self, term, weight: float) -> float:
+        """||U||_L2 of one weighted term's derivative at the iterate (one solve)."""
+        gradient = weight * self.problem.split(term.value_and_gradient(self.points)[1],
+                                               self.points)
+        return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
+
+    def diagnose(self) -> dict:
+        """What holds the descent at the last iterate, for the summary:
+
+        - ``angle_share_J``: w J_angle / J (0 without the angle term);
+        - ``angle_share_gradient``: ||U(w DJ_angle)|| / ||U(DJ_density)||, the pull of
+          the angle term against the density's (two solves; about 1 where the angle
+          term cancels the density's descent, 0 without the term);
+        - ``floor_refusals``: trials the quality floor refused or repaired in the last
+          ``FTOL_WINDOW`` line searches; ``angle_floor``, ``radius_ratio_floor``: the
+          floors (None when off).
+        """
+        from .shape import AngleShape
+
+        out = {"angle_share_J": 0.0, "angle_share_gradient": 0.0,
+               "floor_refusals": int(sum(self.floor_history[-FTOL_WINDOW:])),
+               "angle_floor": None if self.floor is None else self.floor.angle,
+               "radius_ratio_floor": None if self.floor is None else self.floor.radius_ratio}
+        angle = [(w, t) for w, t in self.objective.terms if isinstance(t, AngleShape)]
+        if not angle or not np.isfinite(self.value) or self.value <= 0:
+            return out
+        weight, term = angle[0]
+        out["angle_share_J"] = float(weight * term.value(self.points) / self.value)
+        density_norm = self.term_norm(self.problem.density, 1.0)
+        angle_norm = self.term_norm(term, weight)
+        out["angle_share_gradient"] = float(angle_norm / density_norm) if density_norm > 0 \
+            else (0.0 if angle_norm == 0 else float("inf"))
+        return out
 
 
 def run(
@@ -279,5 +372,6 @@ def run(
         if reason is None and not descent.advance():
             reason = StopReason.LINE_SEARCH
         if reason is not None:
-            return OptimizeResult(descent.points, history, reason, problem)
+            return OptimizeResult(descent.points, history, reason, problem,
+                                  options=options, diagnosis=descent.diagnose())
         iteration += 1

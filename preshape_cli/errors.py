@@ -20,6 +20,7 @@ EXIT_EXPRESSION = 5
 EXIT_MAX_ITER = 6
 EXIT_CONVERGENCE = 7
 EXIT_OUTPUT = 8
+EXIT_STALLED = 9
 EXIT_INTERNAL = 70
 EXIT_INTERRUPTED = 130
 
@@ -33,6 +34,7 @@ EXIT_CODES = {
     EXIT_MAX_ITER: "optimize: iteration cap hit before a tolerance was reached",
     EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed)",
     EXIT_OUTPUT: "output error: cannot write the output file",
+    EXIT_STALLED: "optimize: stalled, a tolerance was met but J fell by less than 1%",
     EXIT_INTERNAL: "internal error: a bug in preshape (rerun with --debug and report it)",
     EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM): last accepted iterate written",
 }

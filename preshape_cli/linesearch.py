@@ -3,6 +3,11 @@
 Step ``X - t U`` with ``t = t0 * 0.5^j`` for the first j that gives an admissible mesh
 (no inverted or degenerate cell) and sufficient decrease
 ``J(X - tU) <= J(X) - sigma t DJ[U]``. Only J is evaluated here: no metric assembly.
+
+With ``repair``, a trial that is not admissible may instead change the direction
+(e.g. hold the nodes of the cells that fell below the quality floor) and be tried again
+at the same t: ``repair(candidate, direction)`` returns the new direction and its slope
+DJ[direction], or None to halve t as usual.
 """
 
 from __future__ import annotations
@@ -38,13 +43,14 @@ def backtracking(
     sigma: float = 1e-4,
     shrink: float = 0.5,
     max_trials: int = 40,
+    repair: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, float] | None] | None = None,
 ) -> StepResult:
     """Search ``t = initial_step * shrink^j`` along ``points - t direction``.
 
     ``slope`` is DJ[direction] (> 0 for a descent direction). ``retract`` maps each
     trial back onto the shape (surfaces) before it is checked. Returns the first
     admissible trial with sufficient decrease, or ``accepted=False`` after
-    ``max_trials`` trials.
+    ``max_trials`` trials (a repaired trial counts as one).
     """
     step = initial_step
     for trial in range(1, max_trials + 1):
@@ -56,5 +62,10 @@ def backtracking(
             new_value = objective(candidate)
             if np.isfinite(new_value) and new_value <= value - sigma * step * slope:
                 return StepResult(True, step, candidate, new_value, trial)
+        elif repair is not None:
+            repaired = repair(candidate, direction)
+            if repaired is not None:
+                direction, slope = repaired
+                continue
         step *= shrink
     return StepResult(False, 0.0, points, value, max_trials)

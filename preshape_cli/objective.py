@@ -154,6 +154,13 @@ class DensityTracking:
             local[block] = part
         return value, scatter_to_nodes(self.cells, local, len(points))
 
+    def target_scale(self, points: np.ndarray) -> float:
+        """J's natural scale at ``points``: ``1/2 int f^2``, the J of a mesh with no
+        nodes' density at all (g rho = 0); J / target_scale is the squared relative L2
+        error of the density."""
+        st = self.state(points)
+        return 0.5 * float(st.volumes @ ((st.f_quad * st.f_quad) @ self.weights))
+
     def cell_density_ratio(self, points: np.ndarray) -> np.ndarray:
         """Achieved over target density per cell, (M,): mean(g) rho / mean(f); 1 is perfect."""
         st = self.state(points)

@@ -235,6 +235,17 @@ class Options(Validated):
               " of tetrahedra [default: 30 for triangles; tetrahedra: no angle term"
               " unless given].", low=0.0, high=90.0, low_open=True, high_open=True,
         metavar="DEGREES")
+    angle_floor: float | None = option(
+        None, "Quality floor: no step takes the smallest angle (triangle corners,"
+              " dihedral angles of tetrahedra) below min(the input's smallest, DEGREES)"
+              " or the smallest radius ratio below half the input's (0: off)"
+              " [default: 15 for triangles, 10 for tetrahedra; off with --shape-weight 0"
+              " --boundary fixed, the paper's problem].", low=0.0, high=90.0,
+        high_open=True, metavar="DEGREES")
+    tolerance: float = option(
+        0.10, "The target counts as met when the density ratio's 1st..99th percentiles"
+              " lie in [1 - TOL, 1 + TOL] (summary key target_met).", low=0.0, high=1.0,
+        low_open=True, high_open=True)
     holdall_shape_weight: float = option(
         1e-3, "Surfaces in a hold-all: weight of a mean-ratio shape term on the hold-all"
               " cells, which keeps them from collapsing next to the surface.", **NON_NEGATIVE)

@@ -22,6 +22,7 @@ from .api import Prepared, output_fields, prepare, run_prepared, write_result
 from .descent import LOG_FIELDS, IterationRecord, OptimizeResult, StopReason
 from .errors import InputError
 from .files import same_file
+from .floor import smallest_angle
 from .mesh_io import MeshFile, check_output_path, read_mesh, surface_groups
 from .options import Options, Problem
 
@@ -51,6 +52,16 @@ class RunSummary:
     seconds: float
     exit_code: int
     series: str | None = None
+    #: Whether density_ratio_p01..p99 lie in [1 - tolerance, 1 + tolerance].
+    target_met: bool = False
+    tolerance: float = Options.default("tolerance")
+    #: What holds the density back when the target is not met: "quality_floor"
+    #: (--angle-floor), "angle_term" (--min-angle, --shape-weight); empty otherwise.
+    held_back_by: list[str] = field(default_factory=list)
+    #: Smallest angle (degrees) of the tracked cells: triangle corners, dihedral angles
+    #: of tetrahedra (None for curves).
+    min_angle_before: float | None = None
+    min_angle_after: float | None = None
     result: OptimizeResult | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
@@ -64,10 +75,46 @@ class RunSummary:
 
     @property
     def message(self) -> str:
-        """The last line of a run: why it stopped, after how many iterations, J0 -> J."""
+        """The last line of a run: why it stopped, after how many iterations, J0 -> J,
+        whether the target is met (density ratio p1..p99 against the tolerance band),
+        what holds the density back and which option trades it, the output."""
         reason = StopReason(self.stop_reason)
-        return (f"{reason.text} after {self.iterations} iterations,"
-                f" J {self.J0:.4e} -> {self.J:.4e}; wrote {self.output}")
+        low, high = 1.0 - self.tolerance, 1.0 + self.tolerance
+        band = (f"density ratio p1..p99 {self.density_ratio_p01:.3g}.."
+                f"{self.density_ratio_p99:.3g} {'within' if self.target_met else 'outside'}"
+                f" [{low:.2f}, {high:.2f}]")
+        parts = [f"{reason.text} after {self.iterations} iterations,"
+                 f" J {self.J0:.4e} -> {self.J:.4e}",
+                 f"target {'met' if self.target_met else 'not met'}: {band}"]
+        parts += [HELD_BACK[name] for name in self.held_back_by]
+        return "; ".join(parts) + f"; wrote {self.output}"
+
+
+#: The clause of the last line for each entry of ``RunSummary.held_back_by``.
+HELD_BACK = {
+    "quality_floor": "the quality floor (smallest angle, radius ratio) holds the density"
+                     " back: lower it with --angle-floor DEGREES (0: off)",
+    "angle_term": "the angle term holds the density back: trade it with a lower"
+                  " --min-angle or --shape-weight",
+}
+#: The angle term holds the density back when the target is not met and, at the last
+#: iterate, its share of J or its pull against the density's descent
+#: (``Descent.diagnose``) is at least this.
+ANGLE_SHARE_J, ANGLE_SHARE_GRADIENT = 0.1, 0.5
+
+
+def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
+    """The names of ``HELD_BACK`` that apply to ``result`` (none if the target is met)."""
+    if target_met:
+        return []
+    d = result.diagnosis
+    names = []
+    if d.get("floor_refusals", 0) > 0:
+        names.append("quality_floor")
+    if (d.get("angle_share_J", 0.0) >= ANGLE_SHARE_J
+            or d.get("angle_share_gradient", 0.0) >= ANGLE_SHARE_GRADIENT):
+        names.append("angle_term")
+    return names
 
 
 def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float,
@@ -76,19 +123,27 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
     fields = result.cell_fields()
     ratio = fields["density_ratio"]
     last = result.history[-1]
+    tolerance = (result.options or Options()).tolerance
+    p01, p99 = (float(v) for v in np.percentile(ratio, [1, 99]))
+    met = bool(1.0 - tolerance <= p01 and p99 <= 1.0 + tolerance)
+    cells = result.problem.tracked_cells
+    angles = (None, None) if cells.shape[1] < 3 else (
+        smallest_angle(result.problem.points0, cells), smallest_angle(result.points, cells))
     return RunSummary(
         input=str(inputs), output=str(output), nodes=int(len(result.points)),
         cells=int(len(result.problem.tracked_cells)), iterations=result.iterations,
         stop_reason=result.stop_reason.value, converged=result.converged,
         J0=result.J0, J=result.J,
-        density_ratio_p01=float(np.percentile(ratio, 1)),
+        density_ratio_p01=p01,
         density_ratio_p50=float(np.percentile(ratio, 50)),
-        density_ratio_p99=float(np.percentile(ratio, 99)),
+        density_ratio_p99=p99,
         min_quality_before=result.history[0].min_quality,
         min_quality_after=float(fields["radius_ratio"].min()),
         inverted_cells=last.inverted_cells, shape_deviation=last.shape_deviation,
         volume_change=last.volume_change, seconds=seconds,
-        exit_code=result.stop_reason.exit_code, series=series, result=result)
+        exit_code=result.stop_reason.exit_code, series=series, target_met=met,
+        tolerance=tolerance, held_back_by=held_back_by(result, met),
+        min_angle_before=angles[0], min_angle_after=angles[1], result=result)
 
 
 def surface_note(mesh: MeshFile) -> str | None:

@@ -38,6 +38,7 @@ from preshape_cli.errors import (
     EXIT_MESH,
     EXIT_OK,
     EXIT_OUTPUT,
+    EXIT_STALLED,
     PreshapeError,
 )
 from preshape_cli.mesh_io import read_mesh
@@ -58,10 +59,10 @@ SAMPLE_FILES = ["square.msh", "distorted_square.msh", "cube.msh", "circle.msh",
 WRITTEN_FILES = ["square.vtu", "square_ascii.vtk", "circle_ascii.vtk"]
 FILES = SAMPLE_FILES + WRITTEN_FILES
 
-OPTIMIZE_EXITS = {0, 3, 4, 5, 6, 7, 8}
-TARGET_EXITS = {EXIT_OK, EXIT_EXPRESSION, EXIT_MAX_ITER, EXIT_CONVERGENCE}
+OPTIMIZE_EXITS = {0, 3, 4, 5, 6, 7, 8, 9}
+TARGET_EXITS = {EXIT_OK, EXIT_EXPRESSION, EXIT_MAX_ITER, EXIT_CONVERGENCE, EXIT_STALLED}
 assert OPTIMIZE_EXITS == {EXIT_OK, EXIT_INPUT, EXIT_MESH, EXIT_EXPRESSION, EXIT_MAX_ITER,
-                          EXIT_CONVERGENCE, EXIT_OUTPUT}
+                          EXIT_CONVERGENCE, EXIT_OUTPUT, EXIT_STALLED}
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                       HealthCheck.data_too_large])
@@ -261,7 +262,7 @@ def test_cli_on_damaged_files_exits_with_documented_codes(originals, fuzz_folder
     if result.exit_code not in OPTIMIZE_EXITS:
         kept = keep_failure(path, seed)
         pytest.fail(f"exit code {result.exit_code} on {context}; kept {kept}\n{output}")
-    if result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE):
+    if result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE, EXIT_STALLED):
         assert out.exists(), context
         assert result.stderr == "", f"{context}: -q run printed\n{output}"
     else:  # README: every error is one line on stderr

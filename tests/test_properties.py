@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from preshape_cli.cli import main
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import run
-from preshape_cli.errors import EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK
+from preshape_cli.errors import EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK, EXIT_STALLED
 from preshape_cli.geometry import signed_cell_volumes
 from preshape_cli.options import Options
 from preshape_cli.problem import TrackingProblem
@@ -285,7 +285,8 @@ def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, 
         result = CliRunner().invoke(main, args)
     assert "Traceback" not in result.output
     event(f"exit code {result.exit_code}")
-    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE), result.output
+    assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE, EXIT_STALLED), (
+        result.output)
     written = meshio.read(out)
     blocks = [c for c in written.cells if c.type == kind]
     assert len(blocks) == 1 and np.array_equal(blocks[0].data, cells)
