@@ -336,6 +336,84 @@ def shape_front() -> list[dict]:
     return rows
 
 
+#: Issue 14's strong target: a disk of radius 1 with a hole of radius 0.3 centred at
+#: (0.35, 0.05), gmsh h = 0.04, and a Gaussian refinement x9 off the hole.
+DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+DISK_H = 0.04
+#: Issue 14's bounds on it with defaults: exit 0, density ratio p1..p99 within
+#: [0.90, 1.12], smallest angle >= 18 degrees.
+DISK_BOUNDS = (0.90, 1.12, 18.0)
+#: Settings of the strong-target front: (label, keywords of api.optimize).
+DISK_SETTINGS = (
+    ("defaults", {}),
+    ("--min-angle 25", {"min_angle": 25.0}),
+    ("--min-angle 20", {"min_angle": 20.0}),
+    ("--shape-weight 0", {"shape_weight": 0.0}),
+    ("--angle-floor 0", {"angle_floor": 0.0}),
+    ("--min-angle 20 --angle-floor 0", {"min_angle": 20.0, "angle_floor": 0.0}),
+    ("defaults, --max-iter 400", {"max_iter": 400}),
+)
+
+
+def disk_with_hole(path: Path, h: float = DISK_H) -> Path:
+    """Write the strong-target disk (``DISK_TARGET``'s mesh) with gmsh's OCC kernel."""
+    import gmsh
+
+    gmsh.initialize(["-v", "0"])
+    try:
+        gmsh.model.add("disk")
+        outer = gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
+        hole = gmsh.model.occ.addDisk(0.35, 0.05, 0, 0.3, 0.3)
+        gmsh.model.occ.cut([(2, outer)], [(2, hole)])
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.addPhysicalGroup(2, [tag for _, tag in gmsh.model.getEntities(2)],
+                                    name="disk")
+        gmsh.model.mesh.generate(2)
+        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    return path
+
+
+def strong_front() -> list[dict]:
+    """Density against shape on issue 14's strong target (``disk_with_hole``,
+    ``DISK_TARGET``): defaults, lower angle thresholds, no angle term, no quality floor
+    (``DISK_SETTINGS``). Per run: J0/J, density ratio p1/p99, smallest angle and its
+    1st percentile, iterations, stop reason, exit code, seconds, what held the density
+    back (the summary's ``held_back_by``) and ``ok``: ``DISK_BOUNDS`` and exit 0."""
+    import numpy as np
+
+    from preshape_cli.api import optimize
+    from preshape_cli.geometry import triangle_angles
+    from preshape_cli.runner import summarize
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh = disk_with_hole(Path(tmp) / "disk.msh")
+        for label, keywords in DISK_SETTINGS:
+            start = time.perf_counter()
+            r = optimize(mesh, target=DISK_TARGET, **keywords)
+            seconds = time.perf_counter() - start
+            summary = summarize(r, mesh, Path(tmp) / "out.vtu", seconds)
+            angles = triangle_angles(r.points, r.problem.tracked_cells).min(axis=1)
+            row = {"setting": label, "iterations": r.iterations,
+                   "stop_reason": str(r.stop_reason), "exit_code": r.stop_reason.exit_code,
+                   "seconds": seconds, "J_drop": r.J0 / r.J,
+                   "ratio_p01": summary.density_ratio_p01,
+                   "ratio_p99": summary.density_ratio_p99,
+                   "min_angle": float(angles.min()),
+                   "angle_p01": float(np.percentile(angles, 1)),
+                   "held_back_by": summary.held_back_by}
+            low, high, angle = DISK_BOUNDS
+            row["ok"] = bool(row["exit_code"] == 0 and low <= row["ratio_p01"]
+                             and row["ratio_p99"] <= high and row["min_angle"] >= angle)
+            rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="add the ~1e6-cell cases")
@@ -433,6 +511,19 @@ def main(argv=None) -> int:
                      header=("target", "boundary", "beta", "theta0", "iter", "ratio p1",
                              "ratio p99", "min angle", "angle p1", "meets issue 8")))
 
+    strong = strong_front()
+    say()
+    say(f"strong-target front: disk r=1 with a hole r=0.3 at (0.35, 0.05), gmsh h={DISK_H},"
+        f" target {DISK_TARGET}; bounds (issue 14): exit 0, density ratio p1..p99 within"
+        f" [{DISK_BOUNDS[0]:.2f}, {DISK_BOUNDS[1]:.2f}], smallest angle >= {DISK_BOUNDS[2]:g}")
+    say(format_table([(f["setting"], f["iterations"], f"{f['stop_reason']} ({f['exit_code']})",
+                       f"{f['J_drop']:.1f}", f"{f['ratio_p01']:.3f}", f"{f['ratio_p99']:.3f}",
+                       f"{f['min_angle']:.1f}", f"{f['angle_p01']:.1f}",
+                       ",".join(f["held_back_by"]) or "-", f"{f['seconds']:.1f}",
+                       "yes" if f["ok"] else "no") for f in strong],
+                     header=("setting", "iter", "stop (exit)", "J0/J", "ratio p1", "ratio p99",
+                             "min angle", "angle p1", "held back by", "s", "meets issue 14")))
+
     report = {
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "python": platform.python_version(),
@@ -442,6 +533,7 @@ def main(argv=None) -> int:
         "series_mesh": f"structured numpy grid, interior jitter {JITTER} h, seed 0",
         "cases": results,
         "shape_front": front,
+        "strong_front": strong,
         "growth_exponent": exponents,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
                 "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code,

@@ -333,13 +333,15 @@ class Descent:
         - ``angle_share_gradient``: ||U(w DJ_angle)|| / ||U(DJ_density)||, the pull of
           the angle term against the density's (two solves; about 1 where the angle
           term cancels the density's descent, 0 without the term);
+        - ``total_share_gradient``: ||U|| / ||U(DJ_density)|| of the whole J: small
+          where the density alone would still descend but the other terms cancel it;
         - ``floor_refusals``: trials the quality floor refused or repaired in the last
           ``FTOL_WINDOW`` line searches; ``angle_floor``, ``radius_ratio_floor``: the
           floors (None when off).
         """
         from .shape import AngleShape
 
-        out = {"angle_share_J": 0.0, "angle_share_gradient": 0.0,
+        out = {"angle_share_J": 0.0, "angle_share_gradient": 0.0, "total_share_gradient": 1.0,
                "floor_refusals": int(sum(self.floor_history[-FTOL_WINDOW:])),
                "angle_floor": None if self.floor is None else self.floor.angle,
                "radius_ratio_floor": None if self.floor is None else self.floor.radius_ratio}
@@ -350,8 +352,9 @@ class Descent:
         out["angle_share_J"] = float(weight * term.value(self.points) / self.value)
         density_norm = self.term_norm(self.problem.density, 1.0)
         angle_norm = self.term_norm(term, weight)
-        out["angle_share_gradient"] = float(angle_norm / density_norm) if density_norm > 0 \
-            else (0.0 if angle_norm == 0 else float("inf"))
+        if density_norm > 0:
+            out["angle_share_gradient"] = float(angle_norm / density_norm)
+            out["total_share_gradient"] = float(self.metric.norm(self.u) / density_norm)
         return out
 
 

@@ -80,14 +80,20 @@ class RunSummary:
         what holds the density back and which option trades it, the output."""
         reason = StopReason(self.stop_reason)
         low, high = 1.0 - self.tolerance, 1.0 + self.tolerance
-        band = (f"density ratio p1..p99 {self.density_ratio_p01:.3g}.."
-                f"{self.density_ratio_p99:.3g} {'within' if self.target_met else 'outside'}"
+        band = (f"density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
+                f"{_ratio(self.density_ratio_p99)} {'within' if self.target_met else 'outside'}"
                 f" [{low:.2f}, {high:.2f}]")
         parts = [f"{reason.text} after {self.iterations} iterations,"
                  f" J {self.J0:.4e} -> {self.J:.4e}",
                  f"target {'met' if self.target_met else 'not met'}: {band}"]
         parts += [HELD_BACK[name] for name in self.held_back_by]
         return "; ".join(parts) + f"; wrote {self.output}"
+
+
+def _ratio(value: float) -> str:
+    """A density ratio for the last line: 3 decimals (comparable with the band), or 4
+    significant digits far from 1."""
+    return f"{value:.3f}" if 0.01 <= value < 100 else f"{value:.4g}"
 
 
 #: The clause of the last line for each entry of ``RunSummary.held_back_by``.
@@ -98,9 +104,10 @@ HELD_BACK = {
                   " --min-angle or --shape-weight",
 }
 #: The angle term holds the density back when the target is not met and, at the last
-#: iterate, its share of J or its pull against the density's descent
-#: (``Descent.diagnose``) is at least this.
-ANGLE_SHARE_J, ANGLE_SHARE_GRADIENT = 0.1, 0.5
+#: iterate (``Descent.diagnose``), its pull is at least ANGLE_SHARE of the density's
+#: while the whole J's ||U|| is at most CANCELLED of the density's alone: the density
+#: would still descend, the angle term cancels it.
+ANGLE_SHARE, CANCELLED = 0.5, 0.5
 
 
 def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
@@ -111,8 +118,8 @@ def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
     names = []
     if d.get("floor_refusals", 0) > 0:
         names.append("quality_floor")
-    if (d.get("angle_share_J", 0.0) >= ANGLE_SHARE_J
-            or d.get("angle_share_gradient", 0.0) >= ANGLE_SHARE_GRADIENT):
+    if (d.get("angle_share_gradient", 0.0) >= ANGLE_SHARE
+            and d.get("total_share_gradient", 1.0) <= CANCELLED):
         names.append("angle_term")
     return names
 

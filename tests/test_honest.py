@@ -1,0 +1,201 @@
+"""Issue 14: an honest last line and exit code, and the quality floor (do no harm to the
+smallest angle and the radius ratio by default)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import SAMPLES, invoke
+
+from preshape_cli.api import optimize, prepare
+from preshape_cli.descent import PROGRESS, Descent, StopReason
+from preshape_cli.errors import EXIT_STALLED
+from preshape_cli.floor import (
+    DEFAULT_ANGLE_FLOOR,
+    angle_and_ratio,
+    quality_floor,
+    smallest_angle,
+)
+from preshape_cli.geometry import cell_angles, radius_ratio
+from preshape_cli.mesh_io import read_mesh
+from preshape_cli.options import Options
+from preshape_cli.runner import summarize
+
+SQUARE = SAMPLES / "distorted_square.msh"
+CUBE = SAMPLES / "cube.msh"
+CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
+GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+#: Tiny steps of the paper's descent and a loose ftol: a tolerance is met after
+#: FTOL_WINDOW iterations while J has hardly moved.
+NO_PROGRESS = ("--method", "gradient", "--step-rule", "paper", "--step", "1e-10",
+               "--ftol", "0.5", "--gtol", "0")
+
+
+def run_json(*args):
+    result = invoke("optimize", *args, "--json")
+    return result, json.loads(result.stdout.splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def stalled(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stalled") / "out.vtu"
+    return run_json(SQUARE, out, "--target", GRADED, *NO_PROGRESS)
+
+
+def test_stalled_has_its_own_exit_code(stalled):
+    result, summary = stalled
+    assert result.exit_code == EXIT_STALLED == StopReason.STALLED.exit_code == 9
+    assert summary["stop_reason"] == "stalled" and summary["exit_code"] == EXIT_STALLED
+    assert summary["converged"] is False
+    assert summary["J0"] - summary["J"] < PROGRESS * summary["J0"]
+
+
+def test_converged_never_appears_without_progress(stalled):
+    """The last line says "stalled", never "converged", on a run whose J fell < 1%."""
+    result, summary = stalled
+    last = result.stderr.strip().splitlines()[-1].split("; wrote ")[0]
+    assert "converged" not in last and last.startswith("stalled:")
+    assert "target not met" in last and "outside [0.90, 1.10]" in last
+
+
+@pytest.mark.parametrize("args", [
+    (), ("--target", GRADED), NO_PROGRESS, ("--target", GRADED, *NO_PROGRESS),
+    ("--max-iter", "3"), ("--ftol", "0.2"), ("--gtol", "0.99")])
+def test_converged_only_with_progress_or_at_the_floor(args, tmp_path):
+    """Whatever the settings: exit 0 and "converged" only when J fell by >= 1% or J0
+    was at its floor."""
+    result, summary = run_json(SQUARE, tmp_path / "out.vtu", *args)
+    last = result.stderr.strip().splitlines()[-1] if result.stderr.strip() else ""
+    last = last.split("; wrote ")[0]  # the output path may contain anything
+    progressed = summary["J0"] - summary["J"] >= PROGRESS * summary["J0"]
+    if result.exit_code == 0:
+        assert progressed or summary["stop_reason"] == "stationary", summary
+    if "converged" in last:
+        assert progressed, last
+
+
+def test_a_run_that_starts_at_its_floor_converges(tmp_path):
+    """The input's own density g as the target (``--max-iter 0`` writes g, then
+    ``--target-field g``) on a mesh whose angles leave the angle term at 0: J0 is at its
+    floor, so the run converges (exit 0) although J cannot fall by 1%."""
+    start = tmp_path / "g.vtu"
+    assert invoke("optimize", SAMPLES / "square.msh", start, "--max-iter", "0", "-q").exit_code == 6
+    result, summary = run_json(start, tmp_path / "out.vtu", "--target-field", "g", "-q")
+    assert result.exit_code == 0, summary
+    assert summary["stop_reason"] in ("gtol", "ftol", "stationary")
+    assert summary["target_met"] is True
+
+
+def test_summary_says_whether_the_target_is_met(tmp_path):
+    result, summary = run_json(SQUARE, tmp_path / "out.vtu", "-q")
+    assert result.exit_code == 0
+    assert summary["target_met"] is True and summary["tolerance"] == 0.1
+    assert summary["held_back_by"] == []
+    assert 0.9 <= summary["density_ratio_p01"] and summary["density_ratio_p99"] <= 1.1
+    assert summary["min_angle_before"] < summary["min_angle_after"]
+    loose = invoke("optimize", SQUARE, tmp_path / "o2.vtu", "--target", GRADED,
+                   "--tolerance", "0.2")
+    assert "target met: density ratio" in loose.stderr.splitlines()[-1]
+    assert "within [0.80, 1.20]" in loose.stderr.splitlines()[-1]
+
+
+def test_the_angle_term_is_named_when_it_holds_the_density_back(tmp_path):
+    """A 40 degree threshold on the graded target: the density misses the band and the
+    last line names the options that trade it."""
+    result, summary = run_json(SQUARE, tmp_path / "out.vtu", "--target", GRADED,
+                               "--min-angle", "40")
+    assert summary["target_met"] is False
+    assert "angle_term" in summary["held_back_by"]
+    last = result.stderr.strip().splitlines()[-1]
+    assert "--min-angle" in last and "--shape-weight" in last
+
+
+# ------------------------------------------------------------------- quality floor
+
+
+def random_cells(k: int, n: int = 200, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(n * (k + 1), k))
+    return points, np.arange(n * (k + 1)).reshape(n, k + 1)
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_angle_and_ratio_match_the_geometry_functions(k):
+    points, cells = random_cells(k)
+    cosine, ratio = angle_and_ratio(points, cells)
+    angles = cell_angles(points, cells).min(axis=1)
+    np.testing.assert_allclose(np.degrees(np.arccos(np.clip(cosine, -1, 1))), angles,
+                               atol=1e-8)
+    np.testing.assert_allclose(ratio, radius_ratio(points, cells), rtol=1e-10, atol=1e-14)
+
+
+def test_surface_triangles_angles_in_3d():
+    points, cells = random_cells(3)
+    tri = cells[:, :3]
+    cosine, ratio = angle_and_ratio(points, tri)
+    np.testing.assert_allclose(np.degrees(np.arccos(np.clip(cosine, -1, 1))),
+                               cell_angles(points, tri).min(axis=1), atol=1e-8)
+    np.testing.assert_allclose(ratio, radius_ratio(points, tri), rtol=1e-10, atol=1e-14)
+
+
+def test_degenerate_cells_are_below_any_floor():
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    cosine, ratio = angle_and_ratio(points, np.array([[0, 1, 2]]))
+    assert cosine[0] >= 1.0 - 1e-12 and ratio[0] == 0.0
+
+
+def test_floor_is_off_for_the_papers_problem_and_with_zero():
+    mesh = read_mesh(SQUARE)
+    paper = prepare(mesh, boundary="fixed").problem
+    assert quality_floor(paper, Options(shape_weight=0)) is None
+    assert quality_floor(paper, Options(angle_floor=0)) is None
+    assert quality_floor(paper, Options(shape_weight=0, angle_floor=5)) is not None
+    floor = quality_floor(prepare(mesh).problem, Options(shape_weight=0))
+    assert floor.angle == min(floor.input_angle, DEFAULT_ANGLE_FLOOR[2])
+
+
+@pytest.fixture(scope="module")
+def cube_runs():
+    return {name: optimize(CUBE, target=CUBE_TARGET, **kw)
+            for name, kw in (("default", {}), ("off", {"angle_floor": 0}))}
+
+
+def test_cube_keeps_the_floor_by_default(cube_runs):
+    """Tetrahedra: without the floor the sample cube's smallest dihedral angle falls from
+    12.1 to 7.9 degrees; with it (default) it stays >= min(input, 10 degrees), the
+    radius ratio >= half the input's, no iterate inverts, and the run still converges."""
+    run = cube_runs["default"]
+    points0, cells = run.problem.points0, run.problem.tracked_cells
+    before, after = smallest_angle(points0, cells), smallest_angle(run.points, cells)
+    assert after >= min(before, DEFAULT_ANGLE_FLOOR[3]) - 1e-6
+    assert radius_ratio(run.points, cells).min() >= 0.5 * radius_ratio(points0, cells).min()
+    assert all(r.inverted_cells == 0 for r in run.history)
+    assert run.converged and run.J0 / run.J >= 10
+    off = cube_runs["off"]
+    assert smallest_angle(off.points, cells) < DEFAULT_ANGLE_FLOOR[3]
+
+
+def test_every_iterate_keeps_the_floor(cube_runs):
+    """The floor is a property of each accepted iterate, not only of the output."""
+    run = cube_runs["default"]
+    cells = run.problem.tracked_cells
+    floor = min(smallest_angle(run.problem.points0, cells), DEFAULT_ANGLE_FLOOR[3])
+    kept = []
+    descent = Descent(run.problem, Options())
+    assert descent.floor.angle == pytest.approx(floor)
+    for record in run.history[:: max(1, len(run.history) // 5)]:
+        kept.append(smallest_angle(record.points, cells) >= floor - 1e-6)
+    assert all(kept)
+
+
+def test_floor_is_named_when_it_holds_the_density_back(cube_runs, tmp_path):
+    """On the cube the floor refuses steps until the end and the density misses the
+    band: the summary and last line name it and the option that lowers it."""
+    summary = summarize(cube_runs["default"], CUBE, tmp_path / "out.vtu", 0.0)
+    assert summary.min_angle_after >= min(summary.min_angle_before, 10.0) - 1e-6
+    assert cube_runs["default"].diagnosis["floor_refusals"] > 0
+    assert not summary.target_met and "quality_floor" in summary.held_back_by
+    assert "--angle-floor" in summary.message
+    assert summary.as_dict()["held_back_by"] == summary.held_back_by
