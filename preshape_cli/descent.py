@@ -179,6 +179,9 @@ class Descent:
         #: per search.
         self.floor_refusals = 0
         self.floor_history: list[int] = []
+        #: The last candidate admissible() checked and its cells below the quality floor
+        #: (None when it was refused for inversion or the floor is off).
+        self.checked: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         self.metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver)
         self.memory = LbfgsMemory(options.memory)
         self.value, self.gradient = self.evaluate(self.points)
@@ -294,10 +297,8 @@ class Descent:
         can take the step; None (halve the step) when no cell is below the floor (it was
         refused for inversion: the step is too long anyway), nothing would change or
         the held direction is no longer a descent direction."""
-        if self.problem.count_bad_cells(candidate, self.options.volume_floor) != 0:
-            return None
-        bad = self.floor.bad_cells(candidate)
-        if not bad.any():
+        checked, bad = self.checked
+        if checked is not candidate or bad is None or not bad.any():
             return None
         nodes = np.unique(self.floor.cells[bad])
         if not np.any(direction[nodes]):
@@ -312,9 +313,14 @@ class Descent:
     def admissible(self, candidate: np.ndarray) -> bool:
         """No cell inverted or shrunk below the volume floor, and none below the
         quality floor (:mod:`preshape_cli.floor`) when it is on."""
+        self.checked = (candidate, None)
         if self.problem.count_bad_cells(candidate, self.options.volume_floor) != 0:
             return False
-        if self.floor is not None and not self.floor.admissible(candidate):
+        if self.floor is None:
+            return True
+        bad = self.floor.bad_cells(candidate)
+        self.checked = (candidate, bad)  # for hold(), which the line search calls next
+        if bad.any():
             self.floor_refusals += 1
             return False
         return True
