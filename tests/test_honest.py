@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import SAMPLES, invoke
+from helpers import ROOT, SAMPLES, invoke
 
 from preshape_cli.api import optimize, prepare
 from preshape_cli.descent import PROGRESS, Descent, StopReason
@@ -26,6 +26,7 @@ from preshape_cli.runner import summarize
 SQUARE = SAMPLES / "distorted_square.msh"
 CUBE = SAMPLES / "cube.msh"
 CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
+DATA = ROOT / "tests" / "data"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 #: Tiny steps of the paper's descent and a loose ftol: a tolerance is met after
 #: FTOL_WINDOW iterations while J has hardly moved.
@@ -199,3 +200,24 @@ def test_floor_is_named_when_it_holds_the_density_back(cube_runs, tmp_path):
     assert not summary.target_met and "quality_floor" in summary.held_back_by
     assert "--angle-floor" in summary.message
     assert summary.as_dict()["held_back_by"] == summary.held_back_by
+
+
+T5 = DATA / "gmsh_t5.msh"
+#: A Gaussian refinement in gmsh_t5's bounding box [0, 1]^3.
+T5_TARGET = "1+8*exp(-20*((x-0.5)**2+(y-0.5)**2+(z-0.5)**2))"
+
+
+def test_gmsh_t5_does_not_collapse():
+    """gmsh's tutorial t5 (14079 tets, point refinements), a Gaussian target, defaults:
+    without the floor its smallest dihedral angle fell from 11.4 to 0.8 degrees and its
+    radius ratio from 0.30 to 0.0007; with it both stay at the floor, no iterate
+    inverts, and the exit code is honest about the progress."""
+    run = optimize(T5, target=T5_TARGET)
+    points0, cells = run.problem.points0, run.problem.tracked_cells
+    before = smallest_angle(points0, cells)
+    assert before == pytest.approx(11.44, abs=0.01)
+    assert smallest_angle(run.points, cells) >= min(before, DEFAULT_ANGLE_FLOOR[3]) - 1e-6
+    assert radius_ratio(run.points, cells).min() >= 0.5 * radius_ratio(points0, cells).min()
+    assert all(r.inverted_cells == 0 for r in run.history)
+    if run.converged:
+        assert run.J0 - run.J >= PROGRESS * run.J0
