@@ -349,8 +349,9 @@ DISK_SETTINGS = (
     ("--min-angle 25", {"min_angle": 25.0}),
     ("--min-angle 20", {"min_angle": 20.0}),
     ("--shape-weight 0", {"shape_weight": 0.0}),
-    ("--angle-floor 0", {"angle_floor": 0.0}),
-    ("--min-angle 20 --angle-floor 0", {"min_angle": 20.0, "angle_floor": 0.0}),
+    ("--radius-ratio-floor 0", {"radius_ratio_floor": 0.0}),
+    ("--min-angle 20 --radius-ratio-floor 0", {"min_angle": 20.0, "radius_ratio_floor": 0.0}),
+    ("--angle-floor 0 --radius-ratio-floor 0", {"angle_floor": 0.0, "radius_ratio_floor": 0.0}),
     ("defaults, --max-iter 400", {"max_iter": 400}),
 )
 

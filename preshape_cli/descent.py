@@ -175,10 +175,10 @@ class Descent:
         n, d = self.points.shape
         self.objective = build_objective(problem, options)
         self.floor = quality_floor(problem, options)
-        #: Line-search trials refused by the quality floor, in the last search, and
-        #: per search.
-        self.floor_refusals = 0
-        self.floor_history: list[int] = []
+        #: Line-search trials refused by the angle floor and by the radius-ratio floor,
+        #: in the last search, and per search.
+        self.floor_refusals = (0, 0)
+        self.floor_history: list[tuple[int, int]] = []
         #: The last candidate admissible() checked and its cells below the quality floor
         #: (None when it was refused for inversion or the floor is off).
         self.checked: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
@@ -271,7 +271,7 @@ class Descent:
         search = self.memory.direction(self.rhs, self.u) if o.method == "lbfgs" else self.u
         initial = 1.0 if o.method == "lbfgs" and self.memory.pairs else self.next_step
         t0 = time.perf_counter()
-        self.floor_refusals = 0
+        self.floor_refusals = (0, 0)
         direction = problem.constrain(self.metric.extend(search), self.points)
         slope = float(np.sum(self.gradient * direction))
         result = backtracking(self.points, direction, self.value, slope, initial,
@@ -321,7 +321,9 @@ class Descent:
         bad = self.floor.bad_cells(candidate)
         self.checked = (candidate, bad)  # for hold(), which the line search calls next
         if bad.any():
-            self.floor_refusals += 1
+            angle, ratio = self.floor.last_counts
+            self.floor_refusals = (self.floor_refusals[0] + (angle > 0),
+                                   self.floor_refusals[1] + (ratio > 0))
             return False
         return True
 
@@ -341,16 +343,21 @@ class Descent:
           term cancels the density's descent, 0 without the term);
         - ``total_share_gradient``: ||U|| / ||U(DJ_density)|| of the whole J: small
           where the density alone would still descend but the other terms cancel it;
-        - ``floor_refusals``: trials the quality floor refused or repaired in the last
-          ``FTOL_WINDOW`` line searches; ``angle_floor``, ``radius_ratio_floor``: the
-          floors (None when off).
+        - ``angle_floor_refusals``, ``radius_ratio_floor_refusals``: trials the angle
+          floor, the radius-ratio floor refused (or repaired) in the last
+          ``FTOL_WINDOW`` line searches, ``floor_refusals`` their sum;
+          ``angle_floor``, ``radius_ratio_floor``: the floors (None when off).
         """
         from .shape import AngleShape
 
         out = {"angle_share_J": 0.0, "angle_share_gradient": 0.0, "total_share_gradient": 1.0,
-               "floor_refusals": int(sum(self.floor_history[-FTOL_WINDOW:])),
+               "angle_floor_refusals": int(sum(a for a, _ in self.floor_history[-FTOL_WINDOW:])),
+               "radius_ratio_floor_refusals": int(sum(
+                   r for _, r in self.floor_history[-FTOL_WINDOW:])),
                "angle_floor": None if self.floor is None else self.floor.angle,
                "radius_ratio_floor": None if self.floor is None else self.floor.radius_ratio}
+        out["floor_refusals"] = out["angle_floor_refusals"] + out[
+            "radius_ratio_floor_refusals"]
         angle = [(w, t) for w, t in self.objective.terms if isinstance(t, AngleShape)]
         if not angle or not np.isfinite(self.value) or self.value <= 0:
             return out

@@ -4,12 +4,13 @@ a floor derived from the input (issue 14, "do no harm to quality, by default").
 A candidate iterate of the line search is admissible only when, over the tracked cells,
 
     min_C min_a theta_a(C) >= theta_f,   theta_f = min(theta_min(X0), theta_cap),
-    min_C rr(C)            >= rr_f,      rr_f = RADIUS_RATIO_FRACTION * min_C rr_C(X0),
+    min_C rr(C)            >= rr_f,      rr_f = phi * min_C rr_C(X0),
 
 with theta_a the corner angles of a triangle (2D meshes and surfaces) or the six
 dihedral angles of a tetrahedron, ``theta_cap`` = ``--angle-floor`` (default
 :data:`DEFAULT_ANGLE_FLOOR` by cell dimension) and rr the normalised radius ratio
-(:func:`~preshape_cli.geometry.radius_ratio`). Since the input satisfies both with
+(:func:`~preshape_cli.geometry.radius_ratio`), phi = ``--radius-ratio-floor`` (default
+:data:`RADIUS_RATIO_FRACTION`). Since the input satisfies both with
 equality at worst and the checks are continuous in X, a small enough step from an
 admissible iterate is admissible again: the floor never makes a line search fail on
 its own, it shortens steps.
@@ -116,17 +117,21 @@ class QualityFloor:
     ----------
     points0 : (N, d) the input mesh X0.
     cells : (M, k+1) the tracked triangles or tetrahedra.
-    cap : theta_cap in degrees, > 0.
+    cap : theta_cap in degrees (0: no angle floor).
+    fraction : rr_f / min rr(X0) (0: no radius-ratio floor).
 
-    Attributes ``angle`` (theta_f, degrees) and ``radius_ratio`` (rr_f) are the floors.
+    Attributes ``angle`` (theta_f, degrees) and ``radius_ratio`` (rr_f) are the floors;
+    ``last_counts`` the cells below each at the last :meth:`bad_cells` call.
     """
 
-    def __init__(self, points0: np.ndarray, cells: np.ndarray, cap: float):
+    def __init__(self, points0: np.ndarray, cells: np.ndarray, cap: float,
+                 fraction: float = RADIUS_RATIO_FRACTION):
         self.cells = cells
         self.input_angle = smallest_angle(points0, cells)
         self.angle = min(self.input_angle, float(cap))
         self.input_radius_ratio = float(radius_ratio(points0, cells).min())
-        self.radius_ratio = RADIUS_RATIO_FRACTION * self.input_radius_ratio
+        self.radius_ratio = float(fraction) * self.input_radius_ratio
+        self.last_counts = (0, 0)
         # cos(theta) <= cos(theta_f) + slack is admissible.
         self._cosine = math.cos(math.radians(self.angle)) + SLACK
         self._ratio = self.radius_ratio * (1.0 - SLACK)
@@ -135,9 +140,14 @@ class QualityFloor:
         """(M,) bool: cells below the angle floor or the radius-ratio floor at
         ``points`` (N, d)."""
         bad = np.empty(len(self.cells), dtype=bool)
+        angle = ratio_count = 0
         for block in row_blocks(len(self.cells)):
             cosine, ratio = angle_and_ratio(points, self.cells[block])
-            bad[block] = (cosine > self._cosine) | ~(ratio >= self._ratio)
+            low_angle, low_ratio = cosine > self._cosine, ~(ratio >= self._ratio)
+            angle += int(low_angle.sum())
+            ratio_count += int(low_ratio.sum())
+            bad[block] = low_angle | low_ratio
+        self.last_counts = (angle, ratio_count)
         return bad
 
     def violations(self, points: np.ndarray) -> int:
@@ -156,15 +166,16 @@ class QualityFloor:
 
 def quality_floor(problem, options) -> QualityFloor | None:
     """The floor of ``problem`` (a :class:`~preshape_cli.problem.TrackingProblem`) with
-    ``options``, or None when it is off: ``angle_floor = 0``, curves (no angles), or
-    the paper's problem (``shape_weight = 0`` with no sliding node, i.e. ``--boundary
-    fixed``) unless ``angle_floor`` is given."""
+    ``options``, or None when it is off: ``angle_floor = radius_ratio_floor = 0``,
+    curves (no angles), or the paper's problem (``shape_weight = 0`` with no sliding
+    node, i.e. ``--boundary fixed``) unless one of the two is given."""
     k = problem.tracked_cells.shape[1] - 1
-    cap = options.angle_floor
-    if k < 2 or cap == 0:
+    cap, fraction = options.angle_floor, options.radius_ratio_floor
+    if k < 2 or (cap == 0 and fraction == 0):
         return None
-    if cap is None:
-        if options.shape_weight == 0 and problem.slider is None:
-            return None
-        cap = DEFAULT_ANGLE_FLOOR[k]
-    return QualityFloor(problem.points0, problem.tracked_cells, cap)
+    if cap is None and fraction is None and options.shape_weight == 0 \
+            and problem.slider is None:
+        return None
+    cap = DEFAULT_ANGLE_FLOOR[k] if cap is None else cap
+    fraction = RADIUS_RATIO_FRACTION if fraction is None else fraction
+    return QualityFloor(problem.points0, problem.tracked_cells, cap, fraction)

@@ -238,10 +238,13 @@ class Options(Validated):
     angle_floor: float | None = option(
         None, "Quality floor: no step takes the smallest angle (triangle corners,"
               " dihedral angles of tetrahedra) below min(the input's smallest, DEGREES)"
-              " or the smallest radius ratio below half the input's (0: off)"
-              " [default: 15 for triangles, 10 for tetrahedra; off with --shape-weight 0"
-              " --boundary fixed, the paper's problem].", low=0.0, high=90.0,
-        high_open=True, metavar="DEGREES")
+              " (0: off) [default: 15 for triangles, 10 for tetrahedra; off with"
+              " --shape-weight 0 --boundary fixed, the paper's problem].", low=0.0,
+        high=90.0, high_open=True, metavar="DEGREES")
+    radius_ratio_floor: float | None = option(
+        None, "Quality floor: no step takes the smallest radius ratio below FRACTION"
+              " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
+              " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
     tolerance: float = option(
         0.10, "The target counts as met when the density ratio's 1st..99th percentiles"
               " lie in [1 - TOL, 1 + TOL] (summary key target_met).", low=0.0, high=1.0,

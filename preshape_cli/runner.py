@@ -55,8 +55,9 @@ class RunSummary:
     #: Whether density_ratio_p01..p99 lie in [1 - tolerance, 1 + tolerance].
     target_met: bool = False
     tolerance: float = Options.default("tolerance")
-    #: What holds the density back when the target is not met: "quality_floor"
-    #: (--angle-floor), "angle_term" (--min-angle, --shape-weight); empty otherwise.
+    #: What holds the density back when the target is not met: "angle_floor"
+    #: (--angle-floor), "radius_ratio_floor" (--radius-ratio-floor), "angle_term"
+    #: (--min-angle, --shape-weight); empty otherwise.
     held_back_by: list[str] = field(default_factory=list)
     #: Smallest angle (degrees) of the tracked cells: triangle corners, dihedral angles
     #: of tetrahedra (None for curves).
@@ -98,8 +99,10 @@ def _ratio(value: float) -> str:
 
 #: The clause of the last line for each entry of ``RunSummary.held_back_by``.
 HELD_BACK = {
-    "quality_floor": "the quality floor (smallest angle, radius ratio) holds the density"
-                     " back: lower it with --angle-floor DEGREES (0: off)",
+    "angle_floor": "the angle floor holds the density back: lower it with --angle-floor"
+                   " DEGREES (0: off)",
+    "radius_ratio_floor": "the radius-ratio floor holds the density back: lower it with"
+                          " --radius-ratio-floor FRACTION (0: off)",
     "angle_term": "the angle term holds the density back: trade it with a lower"
                   " --min-angle or --shape-weight",
 }
@@ -116,8 +119,10 @@ def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
         return []
     d = result.diagnosis
     names = []
-    if d.get("floor_refusals", 0) > 0:
-        names.append("quality_floor")
+    if d.get("angle_floor_refusals", 0) > 0:
+        names.append("angle_floor")
+    if d.get("radius_ratio_floor_refusals", 0) > 0:
+        names.append("radius_ratio_floor")
     if (d.get("angle_share_gradient", 0.0) >= ANGLE_SHARE
             and d.get("total_share_gradient", 1.0) <= CANCELLED):
         names.append("angle_term")

@@ -151,8 +151,10 @@ def test_floor_is_off_for_the_papers_problem_and_with_zero():
     mesh = read_mesh(SQUARE)
     paper = prepare(mesh, boundary="fixed").problem
     assert quality_floor(paper, Options(shape_weight=0)) is None
-    assert quality_floor(paper, Options(angle_floor=0)) is None
+    assert quality_floor(paper, Options(angle_floor=0)).angle == 0
+    assert quality_floor(paper, Options(angle_floor=0, radius_ratio_floor=0)) is None
     assert quality_floor(paper, Options(shape_weight=0, angle_floor=5)) is not None
+    assert quality_floor(paper, Options(shape_weight=0, radius_ratio_floor=0.2)) is not None
     floor = quality_floor(prepare(mesh).problem, Options(shape_weight=0))
     assert floor.angle == min(floor.input_angle, DEFAULT_ANGLE_FLOOR[2])
 
@@ -160,7 +162,7 @@ def test_floor_is_off_for_the_papers_problem_and_with_zero():
 @pytest.fixture(scope="module")
 def cube_runs():
     return {name: optimize(CUBE, target=CUBE_TARGET, **kw)
-            for name, kw in (("default", {}), ("off", {"angle_floor": 0}))}
+            for name, kw in (("default", {}), ("off", {"angle_floor": 0, "radius_ratio_floor": 0}))}
 
 
 def test_cube_keeps_the_floor_by_default(cube_runs):
@@ -197,8 +199,9 @@ def test_floor_is_named_when_it_holds_the_density_back(cube_runs, tmp_path):
     summary = summarize(cube_runs["default"], CUBE, tmp_path / "out.vtu", 0.0)
     assert summary.min_angle_after >= min(summary.min_angle_before, 10.0) - 1e-6
     assert cube_runs["default"].diagnosis["floor_refusals"] > 0
-    assert not summary.target_met and "quality_floor" in summary.held_back_by
-    assert "--angle-floor" in summary.message
+    assert not summary.target_met
+    assert {"angle_floor", "radius_ratio_floor"} & set(summary.held_back_by)
+    assert "-floor" in summary.message
     assert summary.as_dict()["held_back_by"] == summary.held_back_by
 
 
