@@ -20,7 +20,7 @@ class Display:
     (colour) or on a pipe (both).
     """
 
-    BASE = f"{'iter':>5} {'J':>12} {'||U||':>11} {'step':>9} {'trials':>6} {'err_p99':>9}"
+    BASE = f"{'iter':>5} {'J':>12} {'||U||':>11} {'step':>9} {'trials':>6} {'dens_p99':>9}"
     EXTRA = f" {'min_q':>8} {'shape_dev':>10}"
 
     def __init__(self, quiet: bool, verbose: bool = False):
@@ -135,11 +135,16 @@ def print_quality(mesh_path, report: dict, density: dict | None, checks: list[di
     rows = quality_rows(report)[1:]
     if density is not None:
         ratio = density["ratio"]
-        rows.append(("density ratio", "  ".join(
+        rows.append(("cell size ratio", "  ".join(
             f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in ratio.items())))
-        rows.append(("density error", f"p99 {density['error_p99']:.4g}"
-                                      f"  max {density['error_max']:.4g}"
-                                      f"  (|ratio - 1| against {target})"))
+        rows.append(("cell size error", f"p99 {density['error_p99']:.4g}"
+                                        f"  max {density['error_max']:.4g}"
+                                        f"  (|cell size ratio - 1| against {target})"))
+    carried = report.get("carried_density_ratio")
+    if carried is not None:
+        rows.append(("carried density ratio", "  ".join(
+            f"{k} {v:.4g}" if v is not None else f"{k} n/a" for k, v in carried.items())
+            + "  (optimize's density_ratio field)"))
     print_rows(rows)
     click.echo("")
     if not checks:

@@ -41,8 +41,9 @@ def info(mesh_path, as_json, debug):
 @click.option("--min-radius-ratio", type=click.FloatRange(0.0, 1.0), metavar="R",
               help="Fail when the smallest radius ratio (1 = regular) is below R.")
 @click.option("--max-density-error", type=click.FloatRange(min=0.0), metavar="E",
-              help="Fail when the 99th percentile of |density ratio - 1| against --target"
-                   " is above E.")
+              help="Fail when the 99th percentile of |cell size ratio - 1| against --target"
+                   " is above E (the cell size ratio: MESH's own node density against the"
+                   " target, cell by cell).")
 @click.option("--target", metavar="EXPR",
               help="Target density q(x, y, z) that --max-density-error compares with.")
 @click.option("--json", "as_json", is_flag=True,
@@ -53,12 +54,17 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
     """Report the shape quality of MESH and check thresholds (exit 1 if one fails).
 
     Histograms of radius ratio and angles, min and percentiles per metric, then
-    PASS/FAIL per threshold. The density error compares the node density of MESH as
-    it is (preshape's g) with the target normalised on MESH, cell by cell.
+    PASS/FAIL per threshold. The cell size ratio compares the node density of MESH as
+    it is (preshape's g of MESH) with the target normalised on MESH, cell by cell; it
+    shows ordinary cell-to-cell size variation too (a fresh gmsh mesh scores 0.63..1.61
+    against a uniform target). On an optimize output, the carried density ratio (what
+    optimize's J measures: the input's density carried with the nodes) is shown too,
+    from its density_ratio field.
     """
     from .errors import EXIT_QUALITY_FAILED, MeshError
     from .mesh_io import read_mesh
     from .mesh_quality import (
+        carried_density_ratio,
         check_thresholds,
         density_error,
         quality_cells,
@@ -76,6 +82,9 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
             raise MeshError(f"{mesh_path}: mesh has no triangles or tetrahedra ({found}),"
                             " quality needs them")
         report = quality_report(*selected)
+        carried = carried_density_ratio(mesh)
+        if carried is not None:
+            report["carried_density_ratio"] = carried
         density = density_error(*selected, target) if target is not None else None
         checks = check_thresholds(report, min_angle=min_angle,
                                   min_radius_ratio=min_radius_ratio,

@@ -169,6 +169,21 @@ def top_simplices(mesh: MeshFile) -> tuple[str, list[int]] | None:
     return top, [i for i, (t, data) in enumerate(mesh.blocks) if t == top and len(data)]
 
 
+def carried_density_ratio(mesh: MeshFile) -> dict | None:
+    """min/p01/p50/p99/max of the ``density_ratio`` cell field that an ``optimize``
+    output carries on its top-dimensional simplices (the carried density ratio J
+    measures), or None when the mesh has no such field."""
+    top = top_simplices(mesh)
+    arrays = mesh.cell_data.get("density_ratio")
+    if top is None or arrays is None:
+        return None
+    values = np.concatenate([np.asarray(arrays[i], dtype=float).reshape(-1) for i in top[1]])
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return None
+    return _stats(values, ("min", "p01", "p50", "p99", "max"))
+
+
 def quality_cells(mesh: MeshFile) -> tuple[np.ndarray, np.ndarray] | None:
     """Points and cells whose quality describes ``mesh``, or None without any.
 
@@ -241,7 +256,7 @@ def check_thresholds(report: dict, min_angle: float | None = None,
         if density is None:
             raise OptionError("max_density_error needs the density_error result")
         add("max_density_error", density["error_p99"], max_density_error, False,
-            f"p99 of |density ratio - 1| <= {max_density_error:g}")
+            f"p99 of |cell size ratio - 1| <= {max_density_error:g}")
     return checks
 
 

@@ -268,7 +268,8 @@ class Options(Validated):
               " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
               " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
     tolerance: float = option(
-        0.10, "The target counts as met when the density ratio's 1st..99th percentiles"
+        0.10, "The target counts as met when the carried density ratio's 1st..99th"
+              " percentiles"
               " lie in [1 - TOL, 1 + TOL] (summary key target_met).", low=0.0, high=1.0,
         low_open=True, high_open=True)
     holdall_shape_weight: float = option(

@@ -254,8 +254,19 @@ class TrackingProblem:
                        for c, r in zip(self.check_cells, self.references)))
 
     def density_errors(self, points: np.ndarray) -> np.ndarray:
-        """|density_ratio - 1| per tracked cell."""
+        """|carried density ratio - 1| per tracked cell."""
         return np.abs(self.density.cell_density_ratio(points) - 1.0)
+
+    def cell_size_ratio(self, points: np.ndarray) -> np.ndarray:
+        """The cell size ratio per tracked cell (M,): the node density of the mesh at
+        ``points`` as it is (g of that mesh, as for an input) against the target
+        normalised on it. The carried density ratio (``density.cell_density_ratio``)
+        is what J measures: the input's g transported with the nodes; this one also
+        shows ordinary cell-to-cell size variation (a fresh gmsh mesh scores
+        0.63..1.61 on it against a uniform target)."""
+        own = DensityTracking(points, self.tracked_cells,
+                              initial_density(points, self.tracked_cells), self.target)
+        return own.cell_density_ratio(points)
 
 
 def laplace_mu(points: np.ndarray, cells: np.ndarray, surface_nodes: np.ndarray,

@@ -30,7 +30,12 @@ from .options import Options, Problem
 @dataclass
 class RunSummary:
     """What ``preshape optimize --json`` prints for one mesh (``as_dict``), with the
-    result and the last line of the run (``message``)."""
+    result and the last line of the run (``message``).
+
+    ``density_ratio_*`` are percentiles of the carried density ratio (what J measures:
+    the input's node density carried with the nodes, against the target);
+    ``cell_size_ratio_*`` those of OUT's own node density against the target (what
+    ``preshape quality --target`` measures)."""
 
     input: str
     output: str
@@ -44,6 +49,9 @@ class RunSummary:
     density_ratio_p01: float
     density_ratio_p50: float
     density_ratio_p99: float
+    cell_size_ratio_p01: float
+    cell_size_ratio_p50: float
+    cell_size_ratio_p99: float
     min_quality_before: float
     min_quality_after: float
     inverted_cells: int
@@ -81,11 +89,12 @@ class RunSummary:
     @property
     def message(self) -> str:
         """The last line of a run: why it stopped, after how many iterations, J0 -> J,
-        whether the target is met (density ratio p1..p99 against the tolerance band),
+        whether the target is met (carried density ratio p1..p99 against the tolerance
+        band),
         what holds the density back and which option trades it, the output."""
         reason = StopReason(self.stop_reason)
         low, high = 1.0 - self.tolerance, 1.0 + self.tolerance
-        band = (f"density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
+        band = (f"carried density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
                 f"{_ratio(self.density_ratio_p99)} {'within' if self.target_met else 'outside'}"
                 f" [{low:.2f}, {high:.2f}]")
         parts = [f"{reason.text} after {self.iterations} iterations,"
@@ -153,6 +162,9 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         density_ratio_p01=p01,
         density_ratio_p50=float(np.percentile(ratio, 50)),
         density_ratio_p99=p99,
+        **dict(zip(("cell_size_ratio_p01", "cell_size_ratio_p50", "cell_size_ratio_p99"),
+                   (float(v) for v in np.percentile(
+                       result.problem.cell_size_ratio(result.points), [1, 50, 99])))),
         min_quality_before=result.history[0].min_quality,
         min_quality_after=float(per_cell["radius_ratio"].min()),
         inverted_cells=last.inverted_cells, shape_deviation=last.shape_deviation,

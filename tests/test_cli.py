@@ -22,6 +22,7 @@ from preshape_cli.mesh_io import read_mesh, select_cells, supported_extensions
 SQUARE = SAMPLES / "distorted_square.msh"
 SUMMARY_KEYS = {"input", "output", "nodes", "cells", "iterations", "stop_reason", "J0", "J",
                 "density_ratio_p01", "density_ratio_p50", "density_ratio_p99",
+                "cell_size_ratio_p01", "cell_size_ratio_p50", "cell_size_ratio_p99",
                 "min_quality_before", "min_quality_after", "seconds"}
 ITERATION_LINE = re.compile(r"^\s*(\d+)\s+\S+e[+-]\d+\s+\S+\s+\S+\s+\d+\s+\S+$")
 

@@ -98,7 +98,7 @@ def test_summary_says_whether_the_target_is_met(tmp_path):
     assert summary["min_angle_before"] < summary["min_angle_after"]
     loose = invoke("optimize", SQUARE, tmp_path / "o2.vtu", "--target", GRADED,
                    "--tolerance", "0.2")
-    assert "target met: density ratio" in loose.stderr.splitlines()[-1]
+    assert "target met: carried density ratio" in loose.stderr.splitlines()[-1]
     assert "within [0.80, 1.20]" in loose.stderr.splitlines()[-1]
 
 

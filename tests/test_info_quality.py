@@ -215,7 +215,7 @@ def test_quality_density_gate():
     bad = run("quality", SQUARE, "--max-density-error", 0.5, "--target",
               "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))")
     assert bad.exit_code == EXIT_QUALITY_FAILED
-    assert "FAIL  p99 of |density ratio - 1| <= 0.5" in bad.stdout
+    assert "FAIL  p99 of |cell size ratio - 1| <= 0.5" in bad.stdout
 
 
 def test_quality_density_error_needs_a_target():

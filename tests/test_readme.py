@@ -108,10 +108,12 @@ def test_tutorial_runs_verbatim_and_prints_the_quoted_numbers(tmp_path):
     assert codes == [0, 0, 1, 0, 0, 0, 0], outputs
     info, before, run, after = (text for _, _, text in outputs[1:5])
     assert re.search(r"^points\s+2211$", info, flags=re.M)
-    assert "density error    p99 3.783" in before and "FAIL" in before
+    assert re.search(r"cell size error +p99 3\.783 ", before) and "FAIL" in before
     assert re.search(r"converged: relative decrease of J fell below ftol after \d+"
                      r" iterations, J 3\.3635e-01 -> ", run)
-    p99 = float(re.search(r"density error    p99 (\S+)", after).group(1))
+    p99 = float(re.search(r"cell size error +p99 (\S+)", after).group(1))
     assert 0.35 <= p99 <= 0.45 and "PASS" in after  # "p99 about 0.4"
+    assert re.search(r"carried density ratio +min \S+ +p01 0\.9002 .* p99 1\.133 ", after)
+    assert "target not met: carried density ratio p1..p99 0.900..1.133 outside" in run
     assert (tmp_path / "out" / "graded.png").is_file()
     assert (tmp_path / "out" / "graded-log.png").is_file()
