@@ -120,19 +120,125 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     return np.where(inside[:, None], p, edge_best)
 
 
+class CellTree:
+    """A KD-tree of sample points of cells with a bound on what each sample stands for.
+
+    Cell j (corners (k+1, d), reach r_j = max distance from its centroid to a corner,
+    plus ``extra[j]`` for a curved patch that leaves the flat cell by at most extra[j])
+    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0), r0 = 1.5 times the median r_j),
+    and the centroid of each piece is a sample of j; every point of cell j is within
+    ``reach`` = max_j (r_j / L_j + extra_j) <= r0 + max extra of one of j's samples. Big
+    or sliver cells thus get more samples instead of inflating the bound for all.
+    """
+
+    def __init__(self, corners: np.ndarray, extra: np.ndarray | None = None):
+        from scipy.spatial import cKDTree
+
+        m, k1, _ = corners.shape
+        centroids = corners.mean(axis=1)
+        radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+        extra = np.zeros(m) if extra is None else extra
+        r0 = max(1.5 * float(np.median(radius)), 1e-300)
+        level = np.maximum(np.ceil(radius / r0 - 1e-9), 1).astype(int)
+        samples, owners = [], []
+        for L in np.unique(level):
+            cells = np.flatnonzero(level == L)
+            if k1 == 2:
+                weights = (np.arange(L) + 0.5)[:, None] / L * np.array([-1.0, 1.0]) + [1.0, 0.0]
+            else:
+                up = [(i + 1 / 3, j + 1 / 3) for i in range(L) for j in range(L - i)]
+                down = [(i + 2 / 3, j + 2 / 3) for i in range(L - 1) for j in range(L - 1 - i)]
+                uv = np.array(up + down) / L
+                weights = np.column_stack([1.0 - uv.sum(axis=1), uv])
+            pieces = np.einsum("sv,mvd->msd", weights, corners[cells])
+            samples.append(pieces.reshape(-1, corners.shape[2]))
+            owners.append(np.repeat(cells, len(weights)))
+        self.owner = np.concatenate(owners)
+        self.tree = cKDTree(np.concatenate(samples))
+        self.reach = float((radius / level + extra).max())
+        self.n_cells = m
+
+    def nearest(self, x: np.ndarray, candidates: int, exact
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The closest point of x (n, d) over all cells.
+
+        ``exact(x_sub, near)`` with near (n', k) cell indices returns the closest points
+        (n', k, d) on those cells and their distances (n', k) (inf for a cell that
+        provably cannot win). A cell none of whose samples is among the k nearest is at
+        distance >= |x - s_k| - reach from x; the search widens (k -> 4 k) for the points
+        where that bound does not exclude every other cell, so the answer is the exact
+        closest cell. Returns closest (n, d), distance (n,), cell (n,).
+        """
+        n = len(x)
+        closest = np.empty_like(x)
+        distance = np.empty(n)
+        cell = np.empty(n, dtype=int)
+        todo = np.arange(n)
+        k = min(candidates, self.tree.n)
+        while len(todo):
+            sample_distance, near = self.tree.query(x[todo], k=k)
+            sample_distance = sample_distance.reshape(len(todo), k)
+            near = self.owner[near.reshape(len(todo), k)]
+            points, dist = exact(x[todo], near)
+            best = np.argmin(dist, axis=1)
+            rows = np.arange(len(todo))
+            closest[todo] = points[rows, best]
+            distance[todo] = dist[rows, best]
+            cell[todo] = near[rows, best]
+            if k == self.tree.n:
+                break
+            todo = todo[sample_distance[:, -1] - self.reach < distance[todo]]
+            k = min(4 * k, self.tree.n)
+        return closest, distance, cell
+
+
+def triangle_candidates(x: np.ndarray, corners: np.ndarray, normals: np.ndarray,
+                        scaled_normals: np.ndarray, edge_normals: np.ndarray,
+                        slack: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points (n, k, 3) and distances (n, k) of x (n, 3) on candidate triangles.
+
+    ``corners`` (n, k, 3, 3); ``normals`` n = (b - a) x (c - a), ``scaled_normals``
+    n / |n|^2, ``edge_normals`` n x (q - p) per edge, (n, k, [3,] 3). Where the plane
+    projection ``x - ((x - a).n) n / |n|^2`` lies inside (all ``(y - p).(n x (q - p)) >=
+    0``) it is the closest point. Elsewhere the closest point is on an edge, and the
+    plane distance is a lower bound: the edges are searched for every candidate whose
+    lower bound minus ``slack`` (n, k) is below the best distance plus slack found inside
+    any candidate, the others get inf (they cannot win by more than the slack). A point
+    near a vertex whose own triangles fail the inside test by rounding therefore still
+    finds its vertex instead of a triangle farther away whose plane projection passes.
+    """
+    a = corners[:, :, 0]
+    height = np.einsum("nkd,nkd->nk", x[:, None] - a, scaled_normals)
+    closest = x[:, None] - height[:, :, None] * normals
+    inside = (np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners,
+                        edge_normals) >= 0).all(axis=2)
+    inside &= np.einsum("nkd,nkd->nk", normals, normals) > 0  # zero-area: edges only
+    plane = np.linalg.norm(closest - x[:, None], axis=2)
+    slack = np.broadcast_to(slack, plane.shape)
+    distance = np.where(inside, plane, np.inf)
+    bound = (distance + slack).min(axis=1, keepdims=True)
+    edges = ~inside & (plane - slack <= bound)
+    if edges.any():
+        rows, cols = np.nonzero(edges)
+        co = corners[rows, cols]
+        edge = closest_points_on_triangles(x[rows], co[:, 0], co[:, 1], co[:, 2])
+        closest[rows, cols] = edge
+        distance[rows, cols] = np.linalg.norm(edge - x[rows], axis=1)
+    return closest, distance
+
+
 class SurfaceProjector:
     """Closest-point projection onto a fixed input triangulation or polyline.
 
     A KD-tree of cell centroids gives ``candidates`` nearest cells per query point; the
     exact closest point over those cells is returned, so a node may slide across
-    facets. Candidate count grows with the ratio of cell size to mesh spacing.
+    facets, and the search widens where a cell outside the candidates could still be
+    closer (:meth:`CellTree.nearest`): large or sliver cells cannot hide the closest one.
     """
 
-    def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 10):
-        from scipy.spatial import cKDTree
-
+    def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 16):
         self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
-        self.tree = cKDTree(self.corners.mean(axis=1))
+        self.tree = CellTree(self.corners)
         self.candidates = min(candidates, len(cells))
         if self.corners.shape[1:] == (3, 3):  # triangles in 3D: what project() reuses
             a, b, c = np.swapaxes(self.corners, 0, 1)
@@ -161,42 +267,27 @@ class SurfaceProjector:
             return np.linalg.norm(closest - x, axis=1)
         return self.project(x)[1]
 
-    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points (n, d) on the input surface and their distances (n,).
-
-        Among the candidate triangles whose plane projection of x falls inside them,
-        the nearest wins; points with no such candidate (near edges and vertices) take
-        the nearest point on the candidates' edges. This is the exact closest point
-        for points near a surface without folds, at a third of the cost of testing
-        every edge of every candidate.
-        """
-        n, k = len(x), self.candidates
-        _, near = self.tree.query(x, k=k)
-        near = near.reshape(n, k)
+    def candidate_points(self, x: np.ndarray, near: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, k, d) and distances (n, k) of x (n, d) on cells near (n, k)."""
+        n, k = near.shape
         corners = np.take(self.corners, near, axis=0)  # (n, k, k1, d)
         if corners.shape[2] == 2:
             xs = np.repeat(x, k, axis=0)
             flat = corners.reshape(n * k, 2, -1)
             closest = closest_points_on_segments(xs, flat[:, 0], flat[:, 1]).reshape(n, k, -1)
-            distance = np.linalg.norm(closest - x[:, None], axis=2)
-        else:
-            a = corners[:, :, 0]
-            normal = np.take(self.normals, near, axis=0)
-            height = np.einsum("nkd,nkd->nk", x[:, None] - a,
-                               np.take(self.scaled_normals, near, axis=0))
-            closest = x[:, None] - height[:, :, None] * normal
-            edge_normals = np.take(self.edge_normals, near, axis=0)  # (n, k, 3, d)
-            inside = (np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners,
-                                edge_normals) >= 0).all(axis=2)
-            distance = np.where(inside, np.linalg.norm(closest - x[:, None], axis=2), np.inf)
-            outside = np.flatnonzero(~np.isfinite(distance.min(axis=1)))
-            if len(outside):
-                xo = np.repeat(x[outside], k, axis=0)
-                co = corners[outside].reshape(len(outside) * k, 3, 3)
-                edge = closest_points_on_triangles(xo, co[:, 0], co[:, 1], co[:, 2])
-                closest[outside] = edge.reshape(len(outside), k, 3)
-                distance[outside] = np.linalg.norm(closest[outside] - x[outside, None], axis=2)
-        best = np.argmin(distance, axis=1)
-        rows = np.arange(n)
-        self._last = (closest[rows, best], near[rows, best])
-        return self._last[0], distance[rows, best]
+            return closest, np.linalg.norm(closest - x[:, None], axis=2)
+        return triangle_candidates(x, corners, np.take(self.normals, near, axis=0),
+                                   np.take(self.scaled_normals, near, axis=0),
+                                   np.take(self.edge_normals, near, axis=0))
+
+    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) on the input surface and their distances (n,).
+
+        The exact closest point over all cells (:meth:`CellTree.nearest`,
+        :func:`triangle_candidates`); a point of the surface is returned unchanged (to
+        rounding).
+        """
+        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        self._last = (closest, cell)
+        return closest, distance
