@@ -103,17 +103,20 @@ def prepare(mesh: MeshFile, target: str | None = None, target_field: str | None 
             boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0) -> Prepared:
     """Select the tracked cells of ``mesh`` and build the tracking problem.
 
-    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``smooth``
+    (volume meshes: how sliding boundary nodes are put back, ``smooth`` or ``polygon``).
     """
     selection = select_cells(mesh, surface)
     check_memory(selection)
     q = make_target(mesh, selection, target, target_field)
     if not selection.is_surface:
         problem = TrackingProblem.volume(selection.points, selection.cells, q, mu=mu,
-                                         boundary=boundary, feature_angle=feature_angle)
+                                         boundary=boundary, feature_angle=feature_angle,
+                                         projection="polygon" if projection in ("polygon", "mesh")
+                                         else "smooth")
         return Prepared(mesh, selection, problem)
     if projection is None:
-        projection = "cad" if geometry is not None else "mesh"
+        projection = "cad" if geometry is not None else "smooth"
     projector = None
     if projection == "cad":
         if geometry is None:
@@ -160,7 +163,9 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, target: str | None = No
     surface : physical group name/number or ``FIELD:VALUE`` tag of a surface (3D) or
         curve (2D) to track inside the hold-all mesh.
     component : ``tangential`` (default, keeps the shape), ``full`` or ``normal``.
-    projection : ``mesh``, ``cad`` or ``none``: where tracked nodes are put back.
+    projection : where tracked (and sliding boundary) nodes are put back: ``smooth``
+        (default without ``geometry``: the reconstruction through the input nodes),
+        ``polygon`` (alias ``mesh``: the input triangulation), ``cad`` or ``none``.
     geometry : CAD file for ``projection="cad"``.
     mu_max, mu_min : Lamé parameter on the surface and the outer boundary (hold-all).
     boundary : ``slide`` (default; volume meshes: boundary nodes move along the boundary,

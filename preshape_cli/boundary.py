@@ -23,8 +23,10 @@ around node i, all in its patch), the tangential projection of a nodal vector fi
 
     P_i v_i = (I - n_i n_i^T) v_i   (sliding),   0 (fixed),   v_i (interior),
 
-and :meth:`BoundarySlider.project` maps each sliding node to its closest point on the
-INPUT facets of its own patch, so a node never crosses a feature edge or corner.
+and :meth:`BoundarySlider.project` maps each sliding node to its closest point on its
+own patch, so a node never crosses a feature edge or corner: on the smooth
+reconstruction through the patch's input nodes (``projection = "smooth"``, default:
+curved boundaries keep their shape) or on its INPUT facets (``"polygon"``).
 
 *Flat* patches (all facets in one line or plane to 1e-12 of the patch size: the sides
 of a polygon, the faces of a box) are projected onto that plane, ``x - ((x - p).n) n``,
@@ -41,7 +43,13 @@ import math
 import numpy as np
 
 from .geometry import cell_normals, facets
+from .reconstruct import SmoothCurve, SmoothSurface, reconstruction
 from .surface import SurfaceProjector, node_normals
+
+#: Where sliding nodes of a curved patch are put back: ``smooth`` onto the smooth
+#: reconstruction of the patch through its input nodes (:mod:`.reconstruct`),
+#: ``polygon`` onto its input facets.
+SLIDER_PROJECTIONS = ("smooth", "polygon")
 
 
 def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -211,19 +219,32 @@ class BoundarySlider:
         cols = np.tile(np.arange(n * d).reshape(n, d), (1, d)).ravel()
         return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(n * d, n * d))
 
-    def projector(self, patch: int) -> SurfaceProjector:
-        """Closest-point projector onto the input facets of one patch (built lazily)."""
+    #: ``smooth`` or ``polygon`` (``SLIDER_PROJECTIONS``); set before the first
+    #: projection (:meth:`TrackingProblem.volume` passes its ``projection``).
+    projection = "smooth"
+
+    def projector(self, patch: int) -> SmoothCurve | SmoothSurface | SurfaceProjector:
+        """Closest-point projector onto one patch (built lazily): the smooth
+        reconstruction through the input nodes of the patch's own facets (tangents and
+        normals never mix across a feature), or the input facets themselves."""
+        if self.projection not in SLIDER_PROJECTIONS:
+            raise ValueError(f"projection must be one of {SLIDER_PROJECTIONS},"
+                             f" not {self.projection!r}")
         if patch not in self._projectors:
-            self._projectors[patch] = SurfaceProjector(self.points0,
-                                                       self.facets[self.patch == patch])
+            facets_of = self.facets[self.patch == patch]
+            if self.projection == "smooth":
+                self._projectors[patch] = reconstruction(self.points0, facets_of)
+            else:
+                self._projectors[patch] = SurfaceProjector(self.points0, facets_of)
         return self._projectors[patch]
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """A copy of ``points`` (N, d) with sliding nodes on the input boundary.
 
-        Each sliding node goes to its closest point on the input facets of its own patch
-        (onto its plane for a flat patch, module docstring); fixed nodes are reset to the
-        input; interior nodes are unchanged.
+        Each sliding node goes to its closest point on its own patch (:meth:`projector`:
+        the smooth reconstruction or the input facets; onto its plane for a flat patch,
+        module docstring); fixed nodes are reset to the input; interior nodes are
+        unchanged.
         """
         out = np.array(points, dtype=float, copy=True)
         f = self.flat_nodes
@@ -239,8 +260,8 @@ class BoundarySlider:
         return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Distance (S,) of each sliding node from the input facets of its patch (from
-        its plane for a flat patch: the same for nodes over the patch)."""
+        """Distance (S,) of each sliding node from its patch (:meth:`projector`; from its
+        plane for a flat patch: the same for nodes over the patch)."""
         s = self.sliding_nodes
         out = np.zeros(len(s))
         patches = self.node_patch[s]

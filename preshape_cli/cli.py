@@ -215,9 +215,11 @@ D = _options_defaults()
               default="tangential", show_default=True,
               help="Surfaces: tangential keeps the shape; full distorts it; normal alone is a"
                    " minimal-surface (Plateau) flow.")
-@click.option("--projection", type=click.Choice(["mesh", "cad", "none"]),
-              help="Surfaces: put tracked nodes back onto the input triangulation (mesh), the"
-                   " --geometry (cad), or nowhere [default: cad with --geometry, else mesh].")
+@click.option("--projection", type=click.Choice(["smooth", "polygon", "mesh", "cad", "none"]),
+              help="Put tracked (and sliding boundary) nodes back onto the smooth"
+                   " reconstruction through the input nodes (smooth), the input"
+                   " triangulation (polygon; mesh is an alias), the --geometry (cad), or"
+                   " nowhere [default: cad with --geometry, else smooth].")
 @click.option("--geometry", type=click.Path(path_type=Path), metavar="FILE",
               help="CAD geometry of the surface (.geo, .step, .brep, .msh with its model).")
 @click.option("--mu-max", type=click.FloatRange(min=0.0, min_open=True), default=30.0,

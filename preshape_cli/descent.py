@@ -39,6 +39,7 @@ from .geometry import (
 from .linesearch import backtracking
 from .objective import DensityTracking, Objective
 from .options import DEFAULT_BOUNDARY, FTOL_WINDOW, Options
+from .reconstruct import reconstruction
 from .shape import AngleShape, MeanRatioShape
 from .solvers import choose_solver, rigid_motions
 from .surface import (
@@ -98,7 +99,9 @@ class IterationRecord:
 LOG_FIELDS = tuple(name for name in IterationRecord.__dataclass_fields__ if name != "points")
 
 
-PROJECTIONS = ("mesh", "none", "cad")
+#: ``smooth``: the reconstruction through the input nodes (:mod:`.reconstruct`);
+#: ``polygon`` (alias ``mesh``): the input triangulation/polyline.
+PROJECTIONS = ("smooth", "polygon", "mesh", "none", "cad")
 BOUNDARY_MODES = ("fixed", "slide")
 
 
@@ -150,13 +153,15 @@ class TrackingProblem:
 
     @classmethod
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target, mu: float = 1.0,
-               boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0):
+               boundary: str = DEFAULT_BOUNDARY, feature_angle: float = 30.0,
+               projection: str = "smooth"):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
         ``"slide"`` lets boundary nodes move along the boundary and puts them back onto
         the input boundary after each step, with feature nodes (corners, and edges
-        where the boundary turns by more than ``feature_angle`` degrees) fixed.
+        where the boundary turns by more than ``feature_angle`` degrees) fixed, onto the
+        ``smooth`` reconstruction of each curved patch or its ``polygon`` (``mesh``).
         """
         if boundary not in BOUNDARY_MODES:
             raise ValueError(f"boundary must be one of {BOUNDARY_MODES}, not {boundary!r}")
@@ -167,6 +172,7 @@ class TrackingProblem:
         slider = None
         if boundary == "slide":
             slider = BoundarySlider(points0, cells, feature_angle)
+            slider.projection = "polygon" if projection == "mesh" else projection
             fixed = slider.fixed_mask | unused
         else:
             fixed = boundary_point_mask(len(points0), cells) | unused
@@ -185,7 +191,8 @@ class TrackingProblem:
         on the outer boundary (paper, numerical section). Without, the metric lives on
         the surface itself with constant ``mu``. The surface's own boundary (of an open
         surface) stays fixed. ``projection`` puts the tracked nodes back onto the input
-        triangulation (``mesh``), onto ``projector`` (``cad``) or nowhere (``none``).
+        triangulation (``polygon``, alias ``mesh``), its smooth reconstruction
+        (``smooth``), onto ``projector`` (``cad``) or nowhere (``none``).
         """
         if component not in COMPONENTS:
             raise ValueError(f"component must be one of {COMPONENTS}")
@@ -207,8 +214,10 @@ class TrackingProblem:
                                   mu_max, mu_min)
             mu_cells = mu_nodes[holdall].mean(axis=1)
         problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
-        if projection == "mesh":
+        if projection in ("mesh", "polygon"):
             problem.projector = problem.input_surface
+        elif projection == "smooth":
+            problem.projector = problem.shape_reference = reconstruction(points0, cells)
         elif projection == "cad":
             problem.projector = problem.shape_reference = projector
         return problem
@@ -243,7 +252,8 @@ class TrackingProblem:
 
     def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
         """Largest distance of a tracked node from the input shape (the CAD model with
-        ``cad`` projection, else the input triangulation), and the relative change of
+        ``cad`` projection, the reconstruction with ``smooth``, else the input
+        triangulation), and the relative change of
         the enclosed volume (area for curves; NaN if open or a volume mesh)."""
         if self.slider is not None:
             return float(self.slider.distance(points).max(initial=0.0)), float("nan")

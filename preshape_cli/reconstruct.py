@@ -1,0 +1,511 @@
+"""Smooth reconstructions of curves and surfaces that interpolate the input nodes.
+
+Sliding nodes put back onto the input *polygon* or *triangulation* cut corners at every
+step (a node at the middle of an edge of a circle of radius R with edge length h is
+h^2 / (8 R) inside it). The reconstructions here pass through every input node and
+approximate the underlying smooth shape to higher order, with the interface of
+:class:`~preshape_cli.surface.SurfaceProjector`: ``project(x) -> (closest (n, d),
+distance (n,))`` and ``distance(x) -> (n,)``.
+
+Curves (segments, any d): one cubic Hermite segment per edge,
+
+    c(t) = h00(t) x0 + h10(t) m0 T0 + h01(t) x1 + h11(t) m1 T1,  t in [0, 1],
+
+with unit node tangents T from the circle through the node and its two neighbours
+(exact for nodes on a circle: T ~ b / |b|^2 - a / |a|^2 with a, b the vectors to the
+previous and next node, the image line of that circle under inversion at the node) and
+one-sided at a curve end or a feature node (turn above ``feature_angle``): the circle
+through the node and its next two. The magnitudes m = 2 L / (1 + cos phi) (L the chord,
+phi its angle with T) make the segment of a circular arc exact to O(h^6) (the Bezier
+arc rule 4 R tan(theta / 4)).
+
+Surfaces (triangles in 3D): a cubic Bezier triangle per cell from the corner normals,
+
+- ``"pn"``: PN triangles (Vlachos, Peters, Boyd, Mitchell 2001, "Curved PN triangles");
+- ``"nagata"``: Nagata's quadratic patch (Nagata 2005, "Simple local interpolation of
+  surfaces using normal vectors"), x(l) = sum_i l_i P_i - sum_{i<j} l_i l_j c_ij with
+  c_ij the smallest vector with n_i . c = n_i . d and n_j . c = -n_j . d (d = P_j - P_i),
+  so that the edge curve P_i + d t - c t (1 - t) is orthogonal to n_i and n_j at its
+  ends; stored degree-elevated to cubic.
+
+Corner normals: at each vertex, the weighted mean of the facet normals of the fan of
+triangles around it that are joined across smooth edges (normals turning by at most
+``feature_angle``); ``"max"`` weights e1 x e2 / (|e1|^2 |e2|^2) (Max 1999, "Weights
+for computing vertex normals from facet normals": exact for vertices on a sphere),
+``"angle"`` weights the corner angle. A feature edge (between two fans) is made a
+straight edge in both triangles, so the patches stay joined.
+
+Closest points: the candidate patches are those whose flat triangle / chord is within
+the patch's deviation bound (``deviation``: max distance of a Bezier control point from
+the flat one, which bounds |patch(l) - flat(l)|) of the best; on each, a few Newton
+steps on the parameters from the flat closest point, clamped to the cell; the nearest
+wins, so a node is handed over to a neighbouring patch when it leaves its cell. The
+KD-tree search widens like :meth:`~preshape_cli.surface.CellTree.nearest` with the
+deviation added to the reach.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import MeshError
+from .surface import CellTree, closest_points_on_segments, triangle_candidates
+
+SCHEMES = ("nagata", "pn")
+NORMAL_WEIGHTS = ("max", "angle")
+NEWTON_STEPS = 6
+
+#: Exponents (i, j, k) of (l0, l1, l2) = (1 - u - v, u, v) of the cubic Bernstein
+#: polynomials 3! / (i! j! k!) l0^i l1^j l2^k, in the order of the control points.
+EXPONENTS = np.array([(3, 0, 0), (0, 3, 0), (0, 0, 3), (2, 1, 0), (1, 2, 0), (0, 2, 1),
+                      (0, 1, 2), (1, 0, 2), (2, 0, 1), (1, 1, 1)])
+MULTINOMIAL = np.array([6.0 / (math.factorial(i) * math.factorial(j) * math.factorial(k))
+                        for i, j, k in EXPONENTS])
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Rows of v (..., d) scaled to unit length (zero rows stay zero)."""
+    length = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v), where=length > 0)
+
+
+# ----------------------------------------------------------------------------- curves
+
+
+def circle_tangent(x: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Unit tangents (n, d) at x of the circles through x, p, q (each (n, d)).
+
+    Inversion at x maps the circle to the line through a / |a|^2 and b / |b|^2 (a = p -
+    x, b = q - x), parallel to the tangent at x: T ~ b / |b|^2 - a / |a|^2. Collinear
+    points give the line. The sign is whatever the formula gives (callers orient).
+    """
+    a, b = p - x, q - x
+    aa = np.maximum(np.einsum("nd,nd->n", a, a), 1e-300)[:, None]
+    bb = np.maximum(np.einsum("nd,nd->n", b, b), 1e-300)[:, None]
+    return unit(b / bb - a / aa)
+
+
+class SmoothCurve:
+    """Cubic Hermite reconstruction of a polyline (module docstring).
+
+    points (N, d); segments (M, 2), consistently oriented chains (open or closed), as
+    :func:`~preshape_cli.surface.check_surface` guarantees for curves.
+    """
+
+    def __init__(self, points: np.ndarray, segments: np.ndarray, feature_angle: float = 40.0,
+                 candidates: int = 8):
+        points = np.asarray(points, dtype=float)
+        segments = np.asarray(segments)
+        n = len(points)
+        starts = np.bincount(segments[:, 0], minlength=n)
+        ends = np.bincount(segments[:, 1], minlength=n)
+        if (starts > 1).any() or (ends > 1).any():
+            raise MeshError("smooth reconstruction: the curve branches or is inconsistently"
+                            " oriented at some node, orient the curve")
+        m = len(segments)
+        seg_out = np.full(n, -1)
+        seg_in = np.full(n, -1)
+        seg_out[segments[:, 0]] = np.arange(m)
+        seg_in[segments[:, 1]] = np.arange(m)
+        x0, x1 = points[segments[:, 0]], points[segments[:, 1]]
+        chord = x1 - x0
+        direction = unit(chord)
+        # A node joins two segments smoothly when both exist and they turn by <= angle.
+        joined = (seg_in >= 0) & (seg_out >= 0)
+        cos_turn = np.ones(n)
+        both = np.flatnonzero(joined)
+        cos_turn[both] = np.einsum("nd,nd->n", direction[seg_in[both]], direction[seg_out[both]])
+        smooth = joined & (cos_turn >= math.cos(math.radians(feature_angle)))
+
+        def one_sided(node: np.ndarray, step: np.ndarray, towards: np.ndarray) -> np.ndarray:
+            """Tangent at node of the circle through it, its neighbour and the next one
+            beyond (``step`` maps a node to that neighbour, -1 if none), oriented along
+            ``towards``; the chord where there is no smooth next node."""
+            near = step[node]
+            far = np.where(smooth[near], step[near], -1)
+            tangent = unit(points[near] - points[node])
+            ok = far >= 0
+            tangent[ok] = circle_tangent(points[node[ok]], points[near[ok]], points[far[ok]])
+            sign = np.sign(np.einsum("nd,nd->n", tangent, towards))
+            return tangent * np.where(sign == 0, 1.0, sign)[:, None]
+
+        next_node = np.full(n, -1)
+        next_node[segments[:, 0]] = segments[:, 1]
+        prev_node = np.full(n, -1)
+        prev_node[segments[:, 1]] = segments[:, 0]
+        # Tangent at each end of each segment, oriented from x0 to x1.
+        tangents = np.empty((m, 2, points.shape[1]))
+        for end, node in ((0, segments[:, 0]), (1, segments[:, 1])):
+            inner = smooth[node]
+            t = np.empty((m, points.shape[1]))
+            t[inner] = circle_tangent(points[node[inner]], points[prev_node[node[inner]]],
+                                      points[next_node[node[inner]]])
+            outer = np.flatnonzero(~inner)
+            if end == 0:
+                t[outer] = one_sided(node[outer], next_node, chord[outer])
+            else:
+                t[outer] = -one_sided(node[outer], prev_node, -chord[outer])
+            sign = np.sign(np.einsum("md,md->m", t, chord))
+            tangents[:, end] = t * np.where(sign == 0, 1.0, sign)[:, None]
+        length = np.linalg.norm(chord, axis=1)
+        cos_phi = np.clip(np.einsum("med,md->me", tangents, direction), 0.5, 1.0)
+        #: Hermite end vectors m T (M, 2, d), m = 2 L / (1 + cos phi)
+        self.vectors = tangents * (2.0 * length[:, None] / (1.0 + cos_phi))[:, :, None]
+        self.ends = np.stack([x0, x1], axis=1)  # (M, 2, d)
+        #: |c(t) - chord(t)| <= deviation: Bezier controls x0 + m0 T0 / 3, x1 - m1 T1 / 3
+        #: against the chord's (2 x0 + x1) / 3, (x0 + 2 x1) / 3
+        self.deviation = np.maximum(
+            np.linalg.norm(self.vectors[:, 0] / 3 - chord / 3, axis=1),
+            np.linalg.norm(self.vectors[:, 1] / 3 - chord / 3, axis=1))
+        self.tree = CellTree(self.ends, self.deviation)
+        self.candidates = min(candidates, m)
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def evaluate(self, cell: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """c, c', c'' (n, d) of segments ``cell`` (n,) at parameters t (n,)."""
+        t = t[:, None]
+        t2, t3 = t * t, t * t * t
+        x0, x1 = self.ends[cell, 0], self.ends[cell, 1]
+        m0, m1 = self.vectors[cell, 0], self.vectors[cell, 1]
+        c = ((2 * t3 - 3 * t2 + 1) * x0 + (t3 - 2 * t2 + t) * m0 + (3 * t2 - 2 * t3) * x1
+             + (t3 - t2) * m1)
+        dc = (6 * t2 - 6 * t) * (x0 - x1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1
+        ddc = (12 * t - 6) * (x0 - x1) + (6 * t - 4) * m0 + (6 * t - 2) * m1
+        return c, dc, ddc
+
+    def closest_on(self, x: np.ndarray, cell: np.ndarray, t: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Newton on f(t) = c'(t) . (c(t) - x) from t (n,), clamped to [0, 1]; f' =
+        c'' . (c - x) + |c'|^2 (|c'|^2 alone where that is not positive).
+        Returns the points (n, d) and parameters (n,)."""
+        for _ in range(NEWTON_STEPS):
+            c, dc, ddc = self.evaluate(cell, t)
+            r = c - x
+            f = np.einsum("nd,nd->n", dc, r)
+            speed = np.einsum("nd,nd->n", dc, dc)
+            df = np.einsum("nd,nd->n", ddc, r) + speed
+            df = np.where(df > 0, df, speed)
+            t = np.clip(t - f / np.maximum(df, 1e-300), 0.0, 1.0)
+        return self.evaluate(cell, t)[0], t
+
+    def candidate_points(self, x: np.ndarray, near: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, k, d) and distances (n, k) on segments near (n, k); inf
+        for those whose chord is farther than the best chord plus both deviations."""
+        n, k = near.shape
+        x0, x1 = self.ends[near, 0], self.ends[near, 1]
+        xs = np.broadcast_to(x[:, None], x0.shape)
+        chord_point = closest_points_on_segments(xs.reshape(n * k, -1), x0.reshape(n * k, -1),
+                                                 x1.reshape(n * k, -1)).reshape(x0.shape)
+        chord_distance = np.linalg.norm(chord_point - xs, axis=2)
+        slack = self.deviation[near]
+        refine = chord_distance - slack <= (chord_distance + slack).min(axis=1, keepdims=True)
+        rows, cols = np.nonzero(refine)
+        ab = x1[rows, cols] - x0[rows, cols]
+        t = np.clip(np.einsum("nd,nd->n", chord_point[rows, cols] - x0[rows, cols], ab)
+                    / np.maximum(np.einsum("nd,nd->n", ab, ab), 1e-300), 0.0, 1.0)
+        point, _ = self.closest_on(x[rows], near[rows, cols], t)
+        closest = np.zeros(x0.shape)
+        distance = np.full((n, k), np.inf)
+        closest[rows, cols] = point
+        distance[rows, cols] = np.linalg.norm(point - x[rows], axis=1)
+        return closest, distance
+
+    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) on the reconstruction and their distances (n,)."""
+        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        self._last = (closest, cell, distance)
+        return closest, distance
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """Distances (n,) of x from the reconstruction (no new search for the points the
+        last projection returned: their distance to the segment each was put on)."""
+        if self._last is not None and np.array_equal(self._last[0], x):
+            return np.zeros(len(x))
+        return self.project(x)[1]
+
+
+# --------------------------------------------------------------------------- surfaces
+
+
+def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: float = 40.0,
+                   weights: str = "max") -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (M, 3, 3) at the corners of each triangle, and (M, 3) bool: edge
+    (i, i+1) is a feature edge.
+
+    A corner's normal is the weighted sum over its *fan*: the corners of the same vertex
+    connected through edges whose two facet normals turn by at most ``feature_angle``
+    (connected components of that corner graph). Weights (module docstring): ``max``
+    e1 x e2 / (|e1|^2 |e2|^2), ``angle`` angle(e1, e2) n_facet.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if weights not in NORMAL_WEIGHTS:
+        raise ValueError(f"weights must be one of {NORMAL_WEIGHTS}, not {weights!r}")
+    m = len(triangles)
+    corners = points[triangles]  # (M, 3, 3)
+    e1 = np.roll(corners, -1, axis=1) - corners  # P_{i+1} - P_i
+    e2 = np.roll(corners, -2, axis=1) - corners  # P_{i+2} - P_i
+    cross = np.cross(e1, e2)
+    facet = unit(cross[:, 0])
+    if weights == "max":
+        w = cross / (np.einsum("mcd,mcd->mc", e1, e1)
+                     * np.einsum("mcd,mcd->mc", e2, e2))[:, :, None]
+    else:
+        cos = np.einsum("mcd,mcd->mc", unit(e1), unit(e2))
+        w = np.arccos(np.clip(cos, -1.0, 1.0))[:, :, None] * facet[:, None]
+    # Edges: row 3 m + i is edge (i, i+1) of triangle m.
+    start = triangles.reshape(-1)
+    end = np.roll(triangles, -1, axis=1).reshape(-1)
+    key = np.sort(np.column_stack([start, end]), axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pair = np.flatnonzero(counts == 2)
+    r1, r2 = order[offsets[pair]], order[offsets[pair] + 1]
+    t1, t2 = r1 // 3, r2 // 3
+    smooth = (np.einsum("nd,nd->n", facet[t1], facet[t2])
+              >= math.cos(math.radians(feature_angle)))
+    feature = np.zeros(3 * m, dtype=bool)
+    feature[order[np.repeat(counts > 2, counts)]] = True  # non-manifold edges
+    feature[r1[~smooth]] = feature[r2[~smooth]] = True
+    r1, r2 = r1[smooth], r2[smooth]
+    s1 = r1  # corner index 3 m + i of the edge's start vertex
+    e1c = (r1 // 3) * 3 + (r1 % 3 + 1) % 3
+    s2 = r2
+    e2c = (r2 // 3) * 3 + (r2 % 3 + 1) % 3
+    same = start[r1] == start[r2]  # inconsistent orientation: match by vertex anyway
+    a = np.concatenate([s1, e1c])
+    b = np.concatenate([np.where(same, s2, e2c), np.where(same, e2c, s2)])
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(3 * m, 3 * m))
+    _, fan = connected_components(graph, directed=False)
+    flat_w = w.reshape(-1, 3)
+    summed = np.stack([np.bincount(fan, weights=flat_w[:, j]) for j in range(3)], axis=1)
+    normals = unit(summed[fan]).reshape(m, 3, 3)
+    # Orientation: a fan's normal points to the side of its facets.
+    flip = np.einsum("mcd,md->mc", normals, facet) < 0
+    normals[flip] *= -1.0
+    return normals, feature.reshape(m, 3)
+
+
+def nagata_coefficients(d: np.ndarray, n0: np.ndarray, n1: np.ndarray) -> np.ndarray:
+    """Nagata's curvature vectors c (n, 3) of edges d = P1 - P0 with end normals n0, n1.
+
+    c = alpha n0 + beta n1 solves n0 . c = n0 . d, n1 . c = -n1 . d (Gram system with
+    gamma = n0 . n1); for (nearly) parallel normals, 1 - gamma^2 < 1e-12, the average
+    ((n0 . d) n0 - (n1 . d) n1) / 2.
+    """
+    gamma = np.einsum("nd,nd->n", n0, n1)
+    r0 = np.einsum("nd,nd->n", n0, d)
+    r1 = -np.einsum("nd,nd->n", n1, d)
+    det = 1.0 - gamma * gamma
+    ok = det > 1e-12
+    safe = np.where(ok, det, 1.0)
+    alpha = np.where(ok, (r0 - gamma * r1) / safe, 0.5 * r0)
+    beta = np.where(ok, (r1 - gamma * r0) / safe, 0.5 * r1)
+    return alpha[:, None] * n0 + beta[:, None] * n1
+
+
+def control_points(corners: np.ndarray, normals: np.ndarray, straight: np.ndarray,
+                   scheme: str) -> np.ndarray:
+    """Cubic Bezier control points (M, 10, 3) in the order of ``EXPONENTS``.
+
+    corners (M, 3, 3), corner normals (M, 3, 3), straight (M, 3): edge (i, i+1) is kept
+    straight (feature edges). PN (Vlachos 2001): b_{2 e_i + e_j} = (2 P_i + P_j - w_ij
+    N_i) / 3 with w_ij = (P_j - P_i) . N_i, b111 = E + (E - V) / 2 (E: mean of the six
+    edge points, V: of the corners). Nagata: quadratic edge points Q_ij = (P_i + P_j) /
+    2 - c_ij / 2, elevated: b_{2 e_i + e_j} = (P_i + 2 Q_ij) / 3, b111 = mean of the Q.
+    """
+    if scheme not in SCHEMES:
+        raise ValueError(f"scheme must be one of {SCHEMES}, not {scheme!r}")
+    p = [corners[:, i] for i in range(3)]
+    nn = [normals[:, i] for i in range(3)]
+    keep = [~straight[:, i][:, None] for i in range(3)]  # edge (i, i+1) curved
+    # Edge (i, j) -> index of edge (min, max) in the (i, i+1) numbering: 01 -> 0,
+    # 12 -> 1, 20 -> 2.
+    edge_of = {(0, 1): 0, (1, 0): 0, (1, 2): 1, (2, 1): 1, (2, 0): 2, (0, 2): 2}
+    # Control point order after the corners: 210, 120, 021, 012, 102, 201 as (i, j):
+    # the point near P_i on edge (i, j).
+    near_pairs = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2)]
+    if scheme == "pn":
+        edge_points = []
+        for i, j in near_pairs:
+            w = np.einsum("md,md->m", p[j] - p[i], nn[i])[:, None]
+            edge_points.append((2 * p[i] + p[j] - keep[edge_of[i, j]] * w * nn[i]) / 3.0)
+        e = sum(edge_points) / 6.0
+        v = (p[0] + p[1] + p[2]) / 3.0
+        centre = e + (e - v) / 2.0
+    else:
+        q = {}
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            c = nagata_coefficients(p[j] - p[i], nn[i], nn[j]) * keep[edge_of[i, j]]
+            q[edge_of[i, j]] = (p[i] + p[j]) / 2.0 - c / 2.0
+        edge_points = [(p[i] + 2 * q[edge_of[i, j]]) / 3.0 for i, j in near_pairs]
+        centre = (q[0] + q[1] + q[2]) / 3.0
+    return np.stack(p + edge_points + [centre], axis=1)
+
+
+def bernstein(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The cubic Bernstein basis B (n, 10) and its derivatives B_u, B_v, B_uu, B_uv,
+    B_vv in (u, v), with l0 = 1 - u - v, l1 = u, l2 = v.
+
+    d/du = d/dl1 - d/dl0 and d/dv = d/dl2 - d/dl0 applied to the monomials
+    l0^i l1^j l2^k (exponents ``EXPONENTS``). At a corner the basis is exactly one
+    1 and zeros, so a corner evaluates to its node exactly.
+    """
+    lam = np.stack([1.0 - u - v, u, v], axis=1)  # (n, 3)
+    powers = lam[:, :, None] ** np.arange(4)  # (n, 3, 4): l^0 .. l^3
+    i, j, k = EXPONENTS.T
+
+    def mono(a: int, b: int, c: int) -> np.ndarray:
+        """d^a/dl0^a d^b/dl1^b d^c/dl2^c of the basis, (n, 10)."""
+        coef = MULTINOMIAL.copy()
+        for exps, order in ((i, a), (j, b), (k, c)):
+            for step in range(order):
+                coef = coef * np.maximum(exps - step, 0)
+        return (coef * powers[:, 0, np.maximum(i - a, 0)] * powers[:, 1, np.maximum(j - b, 0)]
+                * powers[:, 2, np.maximum(k - c, 0)])
+
+    b = mono(0, 0, 0)
+    b_u = mono(0, 1, 0) - mono(1, 0, 0)
+    b_v = mono(0, 0, 1) - mono(1, 0, 0)
+    b_uu = mono(0, 2, 0) - 2 * mono(1, 1, 0) + mono(2, 0, 0)
+    b_vv = mono(0, 0, 2) - 2 * mono(1, 0, 1) + mono(2, 0, 0)
+    b_uv = mono(0, 1, 1) - mono(1, 1, 0) - mono(1, 0, 1) + mono(2, 0, 0)
+    return b, b_u, b_v, b_uu, b_uv, b_vv
+
+
+def clamp_to_triangle(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) moved into {u >= 0, v >= 0, u + v <= 1}: clipped at 0, then shifted
+    back along (1, 1) onto u + v = 1 and clipped to [0, 1]."""
+    u, v = np.maximum(u, 0.0), np.maximum(v, 0.0)
+    excess = np.maximum(u + v - 1.0, 0.0) / 2.0
+    return np.clip(u - excess, 0.0, 1.0), np.clip(v - excess, 0.0, 1.0)
+
+
+def barycentric_uv(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) with p ~ a + u (b - a) + v (c - a) (least squares), each (n,)."""
+    e1, e2, r = b - a, c - a, p - a
+    d11 = np.einsum("nd,nd->n", e1, e1)
+    d12 = np.einsum("nd,nd->n", e1, e2)
+    d22 = np.einsum("nd,nd->n", e2, e2)
+    r1 = np.einsum("nd,nd->n", r, e1)
+    r2 = np.einsum("nd,nd->n", r, e2)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
+    return clamp_to_triangle((d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det)
+
+
+class SmoothSurface:
+    """Cubic-patch reconstruction of a triangulated surface in 3D (module docstring).
+
+    points (N, 3); triangles (M, 3), consistently oriented; ``scheme`` ``pn`` (default)
+    or ``nagata``; ``weights`` of the corner normals ``max`` (default) or ``angle``.
+    ``bench/reconstruct_accuracy.py``: with Max's normals Nagata is 3 times more
+    accurate on spheres, but its Gram system blows up on a few edges of a torus (error
+    stuck at the polygon's, 7e-4 at h = 0.025), where PN is 15 times below the polygon.
+    """
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray, scheme: str = "pn",
+                 weights: str = "max", feature_angle: float = 40.0, candidates: int = 16):
+        points = np.asarray(points, dtype=float)
+        triangles = np.asarray(triangles)
+        if points.shape[1] != 3 or triangles.shape[1] != 3:
+            raise MeshError("smooth surface reconstruction needs triangles in 3D")
+        self.corners = points[triangles]
+        normals, straight = corner_normals(points, triangles, feature_angle, weights)
+        self.control = control_points(self.corners, normals, straight, scheme)  # (M, 10, 3)
+        flat = np.einsum("cv,mvd->mcd", EXPONENTS / 3.0, self.corners)
+        #: |patch(l) - flat(l)| <= deviation (convex combination of control offsets)
+        self.deviation = np.linalg.norm(self.control - flat, axis=2).max(axis=1)
+        a, b, c = np.swapaxes(self.corners, 0, 1)
+        normal = np.cross(b - a, c - a)
+        self.normals = normal
+        self.scaled_normals = normal / np.maximum(
+            np.einsum("md,md->m", normal, normal), 1e-300)[:, None]
+        self.edge_normals = np.stack([np.cross(normal, q - p)
+                                      for p, q in ((a, b), (b, c), (c, a))], axis=1)
+        self.tree = CellTree(self.corners, self.deviation)
+        self.candidates = min(candidates, len(triangles))
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def evaluate(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Patch points (n, 3) of cells (n,) at (u, v)."""
+        return np.einsum("nc,ncd->nd", bernstein(u, v)[0], self.control[cell])
+
+    def closest_on(self, x: np.ndarray, cell: np.ndarray, u: np.ndarray, v: np.ndarray
+                   ) -> np.ndarray:
+        """Newton on grad (1/2)|X(u, v) - x|^2 = (X_u . r, X_v . r), r = X - x, with the
+        Hessian X_a . X_b + X_ab . r (Gauss-Newton X_a . X_b where that is not positive
+        definite), clamped to the triangle after each step. Returns points (n, 3)."""
+        control = self.control[cell]
+        for _ in range(NEWTON_STEPS):
+            b, b_u, b_v, b_uu, b_uv, b_vv = bernstein(u, v)
+            r = np.einsum("nc,ncd->nd", b, control) - x
+            xu = np.einsum("nc,ncd->nd", b_u, control)
+            xv = np.einsum("nc,ncd->nd", b_v, control)
+            g_u = np.einsum("nd,nd->n", xu, r)
+            g_v = np.einsum("nd,nd->n", xv, r)
+            h_uu = np.einsum("nd,nd->n", xu, xu)
+            h_uv = np.einsum("nd,nd->n", xu, xv)
+            h_vv = np.einsum("nd,nd->n", xv, xv)
+            f_uu = h_uu + np.einsum("nc,ncd,nd->n", b_uu, control, r)
+            f_uv = h_uv + np.einsum("nc,ncd,nd->n", b_uv, control, r)
+            f_vv = h_vv + np.einsum("nc,ncd,nd->n", b_vv, control, r)
+            det = f_uu * f_vv - f_uv * f_uv
+            newton = (det > 0) & (f_uu > 0)
+            f_uu = np.where(newton, f_uu, h_uu)
+            f_uv = np.where(newton, f_uv, h_uv)
+            f_vv = np.where(newton, f_vv, h_vv)
+            det = np.maximum(f_uu * f_vv - f_uv * f_uv, 1e-300)
+            u, v = clamp_to_triangle(u - (f_vv * g_u - f_uv * g_v) / det,
+                                     v - (f_uu * g_v - f_uv * g_u) / det)
+        return self.evaluate(cell, u, v)
+
+    def candidate_points(self, x: np.ndarray, near: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, k, 3) and distances (n, k) on the patches near (n, k); inf
+        for those whose flat triangle is farther than the best plus both deviations."""
+        n, k = near.shape
+        slack = self.deviation[near]
+        corners = self.corners[near]
+        flat, flat_distance = triangle_candidates(
+            x, corners, self.normals[near], self.scaled_normals[near],
+            self.edge_normals[near], slack)
+        refine = flat_distance - slack <= (flat_distance + slack).min(axis=1, keepdims=True)
+        rows, cols = np.nonzero(refine)
+        co = corners[rows, cols]
+        u, v = barycentric_uv(flat[rows, cols], co[:, 0], co[:, 1], co[:, 2])
+        point = self.closest_on(x[rows], near[rows, cols], u, v)
+        closest = np.zeros((n, k, 3))
+        distance = np.full((n, k), np.inf)
+        closest[rows, cols] = point
+        distance[rows, cols] = np.linalg.norm(point - x[rows], axis=1)
+        return closest, distance
+
+    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, 3) on the reconstruction and their distances (n,)."""
+        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        self._last = (closest, cell)
+        return closest, distance
+
+    def distance(self, x: np.ndarray) -> np.ndarray:
+        """Distances (n,) of x from the reconstruction (0 for the points the last
+        projection returned, which lie on it: no new search)."""
+        if self._last is not None and np.array_equal(self._last[0], x):
+            return np.zeros(len(x))
+        return self.project(x)[1]
+
+
+def reconstruction(points: np.ndarray, cells: np.ndarray, feature_angle: float = 40.0,
+                   **options) -> SmoothCurve | SmoothSurface:
+    """The smooth reconstruction of a curve (segments (M, 2)) or a surface (triangles
+    (M, 3) in 3D) through its nodes; ``options`` go to the class."""
+    cells = np.asarray(cells)
+    if cells.shape[1] == 2:
+        return SmoothCurve(points, cells, feature_angle, **options)
+    return SmoothSurface(points, cells, feature_angle=feature_angle, **options)
