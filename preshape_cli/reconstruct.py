@@ -32,8 +32,11 @@ Corner normals: at each vertex, the weighted mean of the facet normals of the fa
 triangles around it that are joined across smooth edges (normals turning by at most
 ``feature_angle``); ``"max"`` weights e1 x e2 / (|e1|^2 |e2|^2) (Max 1999, "Weights
 for computing vertex normals from facet normals": exact for vertices on a sphere),
-``"angle"`` weights the corner angle. A feature edge (between two fans) is made a
-straight edge in both triangles, so the patches stay joined.
+``"angle"`` weights the corner angle, ``"fit"`` (default) refines Max's normal by a
+cubic height field fitted to the fan's 2-ring (:func:`fitted_normals`; the patch error
+on a torus at h = 0.025 falls from 4.5e-5 to 3.7e-6, what exact normals give). A
+feature edge (between two fans) is made a straight edge in both triangles, so the
+patches stay joined.
 
 Closest points: the candidate patches are those whose flat triangle / chord is within
 the patch's deviation bound (``deviation``: max distance of a Bezier control point from
@@ -54,8 +57,8 @@ from .errors import MeshError
 from .surface import CellTree, closest_points_on_segments, triangle_candidates
 
 SCHEMES = ("nagata", "pn")
-NORMAL_WEIGHTS = ("max", "angle")
-NEWTON_STEPS = 6
+NORMAL_WEIGHTS = ("fit", "max", "angle")
+NEWTON_STEPS = 3
 
 #: Exponents (i, j, k) of (l0, l1, l2) = (1 - u - v, u, v) of the cubic Bernstein
 #: polynomials 3! / (i! j! k!) l0^i l1^j l2^k, in the order of the control points.
@@ -238,13 +241,16 @@ def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: flo
     A corner's normal is the weighted sum over its *fan*: the corners of the same vertex
     connected through edges whose two facet normals turn by at most ``feature_angle``
     (connected components of that corner graph). Weights (module docstring): ``max``
-    e1 x e2 / (|e1|^2 |e2|^2), ``angle`` angle(e1, e2) n_facet.
+    e1 x e2 / (|e1|^2 |e2|^2), ``angle`` angle(e1, e2) n_facet; ``fit``: Max's normal
+    refined by :func:`fitted_normals`.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     if weights not in NORMAL_WEIGHTS:
         raise ValueError(f"weights must be one of {NORMAL_WEIGHTS}, not {weights!r}")
+    fit = weights == "fit"
+    weights = "max" if fit else weights
     m = len(triangles)
     corners = points[triangles]  # (M, 3, 3)
     e1 = np.roll(corners, -1, axis=1) - corners  # P_{i+1} - P_i
@@ -285,11 +291,72 @@ def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: flo
     _, fan = connected_components(graph, directed=False)
     flat_w = w.reshape(-1, 3)
     summed = np.stack([np.bincount(fan, weights=flat_w[:, j]) for j in range(3)], axis=1)
-    normals = unit(summed[fan]).reshape(m, 3, 3)
+    fan_normals = unit(summed)
+    if fit:
+        fan_normals = fitted_normals(points, triangles, fan, fan_normals)
+    normals = fan_normals[fan].reshape(m, 3, 3)
     # Orientation: a fan's normal points to the side of its facets.
     flip = np.einsum("mcd,md->mc", normals, facet) < 0
     normals[flip] *= -1.0
     return normals, feature.reshape(m, 3)
+
+
+FIT_TERMS = np.array([(1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2),
+                      (0, 3)])
+
+
+def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
+                   first: np.ndarray, min_neighbours: int = 12) -> np.ndarray:
+    """Fan normals (F, 3) from a cubic height field fitted to each fan's 2-ring.
+
+    For fan f at node p with first normal n0 (``first``, (F, 3)) and a tangent frame
+    (t1, t2): the nodes q of the triangles that share a node with the fan's triangles
+    (never across a feature: fans only join through smooth edges) give (a, b, z) =
+    ((q - p).t1, (q - p).t2, (q - p).n0) / s (s: their RMS distance); the least-squares
+    z = sum c_ij a^i b^j over ``FIT_TERMS`` (no constant: through p) has slope (c_10,
+    c_01), the normal is unit(n0 - c_10 t1 - c_01 t2). A cubic fit to nodes on a smooth
+    surface has slope error O(h^3) (Max's normal: O(h^2)). Fans with fewer than
+    ``min_neighbours`` nodes or an ill-conditioned fit keep ``first``. ``fan`` (3 M,)
+    is the fan of each corner (row 3 m + i).
+    """
+    import scipy.sparse as sp
+
+    m, n, f = len(triangles), len(points), len(first)
+    corner_rows = np.arange(3 * m)
+    fan_triangle = sp.csr_matrix((np.ones(3 * m), (fan, corner_rows // 3)), shape=(f, m))
+    reach = (fan_triangle @ fan_triangle.T @ fan_triangle).tocsr()  # fan -> 2-ring triangles
+    triangle_node = sp.csr_matrix((np.ones(3 * m), (corner_rows // 3, triangles.ravel())),
+                                  shape=(m, n))
+    ring = (reach @ triangle_node).tocoo()
+    node_of_fan = np.empty(f, dtype=int)
+    node_of_fan[fan] = triangles.ravel()
+    keep = ring.col != node_of_fan[ring.row]
+    rows, cols = ring.row[keep], ring.col[keep]
+    count = np.bincount(rows, minlength=f)
+    n0 = first
+    helper = np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = unit(np.cross(n0, helper))
+    t2 = np.cross(n0, t1)
+    rel = points[cols] - points[node_of_fan[rows]]
+    scale = np.sqrt(np.bincount(rows, weights=np.einsum("kd,kd->k", rel, rel), minlength=f)
+                    / np.maximum(count, 1))
+    rel = rel / np.maximum(scale[rows], 1e-300)[:, None]
+    a = np.einsum("kd,kd->k", rel, t1[rows])
+    b = np.einsum("kd,kd->k", rel, t2[rows])
+    z = np.einsum("kd,kd->k", rel, n0[rows])
+    design = a[:, None] ** FIT_TERMS[:, 0] * b[:, None] ** FIT_TERMS[:, 1]  # (K, 9)
+    t = len(FIT_TERMS)
+    gram = np.zeros((f, t, t))
+    np.add.at(gram, rows, design[:, :, None] * design[:, None, :])
+    rhs = np.zeros((f, t))
+    np.add.at(rhs, rows, design * z[:, None])
+    ok = count >= min_neighbours
+    ok[ok] = np.linalg.cond(gram[ok]) < 1e10
+    out = first.copy()
+    if ok.any():
+        coef = np.linalg.solve(gram[ok], rhs[ok][:, :, None])[:, :, 0]
+        out[ok] = unit(n0[ok] - coef[:, :1] * t1[ok] - coef[:, 1:2] * t2[ok])
+    return out
 
 
 def nagata_coefficients(d: np.ndarray, n0: np.ndarray, n1: np.ndarray) -> np.ndarray:
@@ -379,6 +446,21 @@ def bernstein(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
     return b, b_u, b_v, b_uu, b_uv, b_vv
 
 
+#: Exponents (i, j) of the monomials u^i v^j of a cubic, in ``closest_on``'s order.
+MONOMIALS = np.array([(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1),
+                      (1, 2), (0, 3)])
+
+
+def bernstein_to_monomial() -> np.ndarray:
+    """T (10, 10) with B_I(u, v) = sum_a T[I, a] u^i_a v^j_a: the cubic Bernstein basis
+    interpolated at the 10 points (i/3, j/3), i + j <= 3 (unisolvent for cubics; a
+    10 x 10 solve, once)."""
+    u, v = (MONOMIALS / 3.0).T
+    values = bernstein(u, v)[0]  # (10 points, 10 basis)
+    powers = u[:, None] ** MONOMIALS[:, 0] * v[:, None] ** MONOMIALS[:, 1]
+    return np.linalg.solve(powers, values).T
+
+
 def clamp_to_triangle(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) moved into {u >= 0, v >= 0, u + v <= 1}: clipped at 0, then shifted
     back along (1, 1) onto u + v = 1 and clipped to [0, 1]."""
@@ -404,14 +486,16 @@ class SmoothSurface:
     """Cubic-patch reconstruction of a triangulated surface in 3D (module docstring).
 
     points (N, 3); triangles (M, 3), consistently oriented; ``scheme`` ``pn`` (default)
-    or ``nagata``; ``weights`` of the corner normals ``max`` (default) or ``angle``.
-    ``bench/reconstruct_accuracy.py``: with Max's normals Nagata is 3 times more
-    accurate on spheres, but its Gram system blows up on a few edges of a torus (error
-    stuck at the polygon's, 7e-4 at h = 0.025), where PN is 15 times below the polygon.
+    or ``nagata``; ``weights`` of the corner normals ``fit`` (default), ``max`` or
+    ``angle``. ``bench/reconstruct_accuracy.py`` (largest distance of the patches from
+    the exact shape): PN with fitted normals 5.7e-7 on a unit sphere at h = 0.05 and
+    3.7e-6 on a torus (1, 0.2) at h = 0.025, order 3.6 to 4.3 (the triangulation:
+    7.1e-4 and 6.9e-4, order 2); Nagata is as good with exact normals, but its Gram
+    system blows up on a few edges of a torus (9.4e-5 there).
     """
 
     def __init__(self, points: np.ndarray, triangles: np.ndarray, scheme: str = "pn",
-                 weights: str = "max", feature_angle: float = 40.0, candidates: int = 16):
+                 weights: str = "fit", feature_angle: float = 40.0, candidates: int = 16):
         points = np.asarray(points, dtype=float)
         triangles = np.asarray(triangles)
         if points.shape[1] != 3 or triangles.shape[1] != 3:
@@ -419,6 +503,8 @@ class SmoothSurface:
         self.corners = points[triangles]
         normals, straight = corner_normals(points, triangles, feature_angle, weights)
         self.control = control_points(self.corners, normals, straight, scheme)  # (M, 10, 3)
+        #: X(u, v) = sum_a C_a u^i v^j over ``MONOMIALS`` (M, 10, 3), for Newton
+        self.monomial = np.einsum("ia,mid->mad", BERNSTEIN_TO_MONOMIAL, self.control)
         flat = np.einsum("cv,mvd->mcd", EXPONENTS / 3.0, self.corners)
         #: |patch(l) - flat(l)| <= deviation (convex combination of control offsets)
         self.deviation = np.linalg.norm(self.control - flat, axis=2).max(axis=1)
@@ -434,30 +520,47 @@ class SmoothSurface:
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def evaluate(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Patch points (n, 3) of cells (n,) at (u, v)."""
-        return np.einsum("nc,ncd->nd", bernstein(u, v)[0], self.control[cell])
+        """Patch points (n, 3) of cells (n,) at (u, v): the monomial form, and the
+        corner node itself where (u, v) is a corner (so a node projects to itself)."""
+        c = self.monomial[cell]
+        uc, vc = u[:, None], v[:, None]
+        point = (c[:, 0] + c[:, 1] * uc + c[:, 2] * vc + c[:, 3] * uc * uc + c[:, 4] * uc * vc
+                 + c[:, 5] * vc * vc + (c[:, 6] * uc + c[:, 7] * vc) * uc * uc
+                 + (c[:, 8] * uc + c[:, 9] * vc) * vc * vc)
+        corner = np.select([(u == 0) & (v == 0), (u == 1) & (v == 0), (u == 0) & (v == 1)],
+                           [0, 1, 2], -1)
+        at = np.flatnonzero(corner >= 0)
+        point[at] = self.corners[cell[at], corner[at]]
+        return point
 
     def closest_on(self, x: np.ndarray, cell: np.ndarray, u: np.ndarray, v: np.ndarray
                    ) -> np.ndarray:
         """Newton on grad (1/2)|X(u, v) - x|^2 = (X_u . r, X_v . r), r = X - x, with the
         Hessian X_a . X_b + X_ab . r (Gauss-Newton X_a . X_b where that is not positive
-        definite), clamped to the triangle after each step. Returns points (n, 3)."""
-        control = self.control[cell]
+        definite), clamped to the triangle after each step; X in the monomial form
+        ``monomial`` (the last evaluation in Bernstein form, exact at the corners).
+        Returns points (n, 3)."""
+        c = self.monomial[cell]  # (n, 10, 3)
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = np.moveaxis(c, 1, 0)
         for _ in range(NEWTON_STEPS):
-            b, b_u, b_v, b_uu, b_uv, b_vv = bernstein(u, v)
-            r = np.einsum("nc,ncd->nd", b, control) - x
-            xu = np.einsum("nc,ncd->nd", b_u, control)
-            xv = np.einsum("nc,ncd->nd", b_v, control)
+            uc, vc = u[:, None], v[:, None]
+            uu, uv, vv = uc * uc, uc * vc, vc * vc
+            r = (c0 + c1 * uc + c2 * vc + c3 * uu + c4 * uv + c5 * vv
+                 + (c6 * uc + c7 * vc) * uu + (c8 * uc + c9 * vc) * vv) - x
+            xu = c1 + 2 * c3 * uc + c4 * vc + 3 * c6 * uu + 2 * c7 * uv + c8 * vv
+            xv = c2 + c4 * uc + 2 * c5 * vc + c7 * uu + 2 * c8 * uv + 3 * c9 * vv
+            xuu = 2 * c3 + 6 * c6 * uc + 2 * c7 * vc
+            xuv = c4 + 2 * c7 * uc + 2 * c8 * vc
+            xvv = 2 * c5 + 2 * c8 * uc + 6 * c9 * vc
             g_u = np.einsum("nd,nd->n", xu, r)
             g_v = np.einsum("nd,nd->n", xv, r)
             h_uu = np.einsum("nd,nd->n", xu, xu)
             h_uv = np.einsum("nd,nd->n", xu, xv)
             h_vv = np.einsum("nd,nd->n", xv, xv)
-            f_uu = h_uu + np.einsum("nc,ncd,nd->n", b_uu, control, r)
-            f_uv = h_uv + np.einsum("nc,ncd,nd->n", b_uv, control, r)
-            f_vv = h_vv + np.einsum("nc,ncd,nd->n", b_vv, control, r)
-            det = f_uu * f_vv - f_uv * f_uv
-            newton = (det > 0) & (f_uu > 0)
+            f_uu = h_uu + np.einsum("nd,nd->n", xuu, r)
+            f_uv = h_uv + np.einsum("nd,nd->n", xuv, r)
+            f_vv = h_vv + np.einsum("nd,nd->n", xvv, r)
+            newton = (f_uu * f_vv - f_uv * f_uv > 0) & (f_uu > 0)
             f_uu = np.where(newton, f_uu, h_uu)
             f_uv = np.where(newton, f_uv, h_uv)
             f_vv = np.where(newton, f_vv, h_vv)
@@ -499,6 +602,9 @@ class SmoothSurface:
         if self._last is not None and np.array_equal(self._last[0], x):
             return np.zeros(len(x))
         return self.project(x)[1]
+
+
+BERNSTEIN_TO_MONOMIAL = bernstein_to_monomial()
 
 
 def reconstruction(points: np.ndarray, cells: np.ndarray, feature_angle: float = 40.0,
