@@ -111,7 +111,7 @@ def variants(kind: str, points: np.ndarray, cells: np.ndarray) -> dict:
 
 def main() -> None:
     rng = np.random.default_rng(0)
-    sizes = {"sphere": (0.2, 0.1, 0.05),
+    sizes = {"circle": (0.2, 0.1, 0.05), "sphere": (0.2, 0.1, 0.05),
              "torus": (0.1, 0.05, 0.025)}
     print(f"{'shape':7} {'h':>6} {'nodes':>6} {'variant':13} {'patch err':>10} {'order':>5}"
           f" {'proj err':>10} {'order':>5} {'project s':>9} {'x poly':>6}")

@@ -33,21 +33,27 @@ def test_projecting_the_input_nodes_of_t13_returns_them():
     assert distance.max() <= 1e-12 * scale
 
 
-def test_t13_shape_deviation_is_the_true_distance():
-    """Points moved off the surface by a known normal offset report that offset, and
-    the input nodes report 0 (not 1.9 as on t13's STL before anything moved)."""
-    points, cells = triangles_of(DATA / "gmsh_t13_remeshed.msh")
-    problem = prepare(read_mesh(DATA / "gmsh_t13_remeshed.msh"), projection="polygon").problem
+@pytest.mark.parametrize("name", ["gmsh_t13_remeshed.msh", "gmsh_t13_data.stl"])
+@pytest.mark.parametrize("projection", ["polygon", "smooth"])
+def test_t13_shape_deviation_is_the_true_distance(name, projection):
+    """The first record's shape deviation (the input nodes, before anything moved) is
+    0, not 1.93 (the STL) or 3.6e-15 for nodes moved by 2.0 (the remeshed surface); the
+    input nodes project onto themselves; points moved off by a known normal offset
+    report their true distance."""
+    points, cells = triangles_of(DATA / name)
     scale = np.ptp(points, axis=0).max()
+    problem = prepare(read_mesh(DATA / name), projection=projection).problem
+    nodes = problem.surface_nodes
     assert problem.shape_deviation(problem.points0)[0] <= 1e-12 * scale
-    from preshape_cli.surface import node_normals
+    closest = problem.projector.project(problem.points0[nodes])[0]
+    assert np.abs(closest - problem.points0[nodes]).max() <= 1e-12 * scale
+    if projection == "polygon":
+        from preshape_cli.surface import node_normals
 
-    normals = node_normals(points, cells)
-    moved = problem.points0 + 1e-3 * normals
-    projector = SurfaceProjector(points, cells)
-    closest, distance = projector.project(moved[np.unique(cells)])
-    brute = brute_force_distance(moved[np.unique(cells)][::37], points, cells)
-    np.testing.assert_allclose(distance[::37], brute, rtol=0, atol=1e-12 * scale)
+        moved = (problem.points0 + 1e-3 * node_normals(problem.points0, cells))[nodes][::17]
+        np.testing.assert_allclose(problem.projector.distance(moved),
+                                   brute_force_distance(moved, points, cells),
+                                   rtol=0, atol=1e-12 * scale)
 
 
 def brute_force_distance(x, points, cells):
@@ -74,3 +80,263 @@ def test_projector_matches_brute_force_near_a_coarse_irregular_surface(seed):
     distance = SurfaceProjector(points, cells).project(x)[1]
     np.testing.assert_allclose(distance, brute_force_distance(x, points, cells),
                                rtol=0, atol=1e-10)
+
+
+# ----------------------------------------------------------------- exact shapes by gmsh
+
+
+def gmsh_shape(kind, h, path=None, minor=0.2):
+    """Nodes (N, 3) and cells of a gmsh mesh of an exact unit circle (segments), unit
+    sphere, torus (1, minor) (triangles), or the disk of radius 1 with a hole of radius
+    0.3 at (0.35, 0.05) ("annulus", triangles in 2D); written to ``path`` if given."""
+    import gmsh
+
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        occ = gmsh.model.occ
+        if kind == "circle":
+            occ.addCircle(0, 0, 0, 1.0)
+        elif kind == "sphere":
+            occ.addSphere(0, 0, 0, 1.0)
+        elif kind == "torus":
+            occ.addTorus(0, 0, 0, 1.0, minor)
+        else:
+            occ.cut([(2, occ.addDisk(0, 0, 0, 1, 1))], [(2, occ.addDisk(0.35, 0.05, 0, 0.3, 0.3))])
+        occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+        dim = 1 if kind == "circle" else 2
+        gmsh.model.mesh.generate(dim)
+        if path is not None:
+            gmsh.write(str(path))
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        _, _, nodes = gmsh.model.mesh.getElements(dim)
+        index = np.zeros(int(tags.max()) + 1, dtype=int)
+        index[tags.astype(int)] = np.arange(len(tags))
+        cells = index[np.asarray(nodes[0], dtype=int).reshape(-1, dim + 1)]
+        return coords.reshape(-1, 3), cells
+    finally:
+        gmsh.finalize()
+
+
+def off_shape(kind, x, minor=0.2):
+    """Distance (n,) of x (n, 2 or 3) from the exact unit circle, unit sphere or torus."""
+    if kind == "circle":
+        return np.abs(np.hypot(x[:, 0], x[:, 1]) - 1.0)
+    if kind == "sphere":
+        return np.abs(np.linalg.norm(x, axis=1) - 1.0)
+    return np.abs(np.hypot(np.hypot(x[:, 0], x[:, 1]) - 1.0, x[:, 2]) - minor)
+
+
+def patch_points(projector, cells):
+    """Points of every cell of a reconstruction on a parameter grid (or the flat cells')."""
+    from preshape_cli.reconstruct import SmoothCurve, SmoothSurface
+
+    m = len(cells)
+    if cells.shape[1] == 2:
+        t = np.tile(np.linspace(0, 1, 9), m)
+        cell = np.repeat(np.arange(m), 9)
+        if isinstance(projector, SmoothCurve):
+            return projector.evaluate(cell, t)[0]
+        c = projector.corners[cell]
+        return c[:, 0] + t[:, None] * (c[:, 1] - c[:, 0])
+    u, v = (np.array(g) for g in zip(*[(i / 6, j / 6) for i in range(7) for j in range(7 - i)]))
+    cell, uu, vv = np.repeat(np.arange(m), len(u)), np.tile(u, m), np.tile(v, m)
+    if isinstance(projector, SmoothSurface):
+        return projector.evaluate(cell, uu, vv)
+    c = projector.corners[cell]
+    return c[:, 0] + uu[:, None] * (c[:, 1] - c[:, 0]) + vv[:, None] * (c[:, 2] - c[:, 0])
+
+
+def build(kind, h, polygon=False, **options):
+    from preshape_cli.reconstruct import reconstruction
+
+    points, cells = gmsh_shape(kind, h)
+    if kind == "circle":
+        points = points[:, :2]
+    projector = (SurfaceProjector(points, cells) if polygon
+                 else reconstruction(points, cells, **options))
+    return points, cells, projector
+
+
+@pytest.mark.parametrize("kind,h,options", [("circle", 0.1, {}), ("sphere", 0.2, {}),
+                                            ("sphere", 0.2, {"scheme": "nagata"}),
+                                            ("torus", 0.1, {}),
+                                            ("torus", 0.1, {"scheme": "nagata",
+                                                            "weights": "angle"})])
+def test_reconstruction_interpolates_the_nodes(kind, h, options):
+    points, cells, projector = build(kind, h, **options)
+    nodes = points[np.unique(cells)]
+    closest, distance = projector.project(nodes)
+    assert np.abs(closest - nodes).max() <= 1e-12
+    assert distance.max() <= 1e-12
+    # Points a little off a node come back to (near) the node, not elsewhere.
+    normal_offset = nodes + 1e-3 * (nodes / np.linalg.norm(nodes, axis=1)[:, None]
+                                    if kind != "torus" else 0.0)
+    assert np.abs(projector.project(normal_offset)[0] - nodes).max() <= 2e-3
+
+
+#: (kind, coarse h, fine h): the largest distance of the patches from the exact shape,
+#: measured (bench/reconstruct_accuracy.py): circle 9.8e-10 -> 1.7e-11 (order 5.9),
+#: sphere 1.4e-4 -> 1.1e-5 (3.7), torus (1, 0.2) 8.1e-4 -> 4.5e-5 (4.2); polygon 4.8e-3
+#: -> 1.2e-3, 1.1e-2 -> 3.8e-3, 9.9e-3 -> 2.7e-3 (order 2 or less).
+ACCURACY = [("circle", 0.2, 0.1, 3e-11, 5.5, 1e-3),
+            ("sphere", 0.2, 0.1, 2e-5, 3.3, 3e-3),
+            ("torus", 0.1, 0.05, 7e-5, 3.5, 2e-3)]
+
+
+@pytest.mark.parametrize("kind,coarse,fine,bound,order,polygon", ACCURACY)
+def test_reconstruction_is_far_closer_to_the_true_shape_than_the_polygon(
+        kind, coarse, fine, bound, order, polygon):
+    errors = []
+    for h in (coarse, fine):
+        points, cells, projector = build(kind, h)
+        errors.append(off_shape(kind, patch_points(projector, cells)).max())
+    flat = off_shape(kind, patch_points(SurfaceProjector(points, cells), cells)).max()
+    assert errors[1] <= bound
+    assert np.log2(errors[0] / errors[1]) >= order
+    assert flat >= polygon  # the reference the reconstruction improves on
+    # Closest points of points scattered near the shape lie on it to the same bound.
+    rng = np.random.default_rng(3)
+    nodes = points[np.unique(cells)]
+    x = nodes + fine / 4 * rng.uniform(-1, 1, nodes.shape)
+    if kind == "circle":
+        x[:, 1:] = nodes[:, 1:]
+    assert off_shape(kind, projector.project(x)[0]).max() <= bound
+
+
+def test_curve_tangents_are_one_sided_at_the_ends_of_an_open_arc():
+    """An open arc (a patch between two corners): its end segments are exact too."""
+    from preshape_cli.reconstruct import SmoothCurve
+
+    angles = np.linspace(0.0, 1.5, 16)
+    points = np.column_stack([np.cos(angles), np.sin(angles)])
+    segments = np.column_stack([np.arange(15), np.arange(1, 16)])
+    curve = SmoothCurve(points, segments)
+    error = off_shape("circle", patch_points(curve, segments))
+    assert error.max() <= 1e-9  # chords: 1.1e-3
+
+
+def test_surface_normals_do_not_mix_across_a_feature_edge():
+    """A cube's faces are flat: with the fans split at its edges the reconstruction is
+    the triangulation itself (a mixed normal would bulge the faces)."""
+    from preshape_cli.reconstruct import SmoothSurface
+
+    mesh = read_mesh(SAMPLES / "cube.msh")
+    from preshape_cli.boundary import oriented_boundary_facets
+
+    cells = np.concatenate([block for kind, block in mesh.blocks if kind == "tetra"])
+    points = mesh.points.astype(float)
+    facets = oriented_boundary_facets(points, cells)
+    surface = SmoothSurface(points, facets)
+    samples = patch_points(surface, facets)
+    off = np.min(np.abs(np.stack([samples, 1.0 - samples])), axis=(0, 2))
+    assert off.max() <= 1e-12
+
+
+# ------------------------------------------------------------------------- end to end
+
+ANNULUS_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+CIRCLES = ((0.0, 0.0, 1.0), (0.35, 0.05, 0.3))
+
+
+def circle_distance(points):
+    """Distance (n,) of points (n, 2) from the nearer of the two true circles."""
+    return np.min([np.abs(np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r)
+                   for cx, cy, r in CIRCLES], axis=0)
+
+
+def curved_area(points, cells, facets):
+    """Area of the domain bounded by circular arcs through the boundary nodes: the
+    triangles plus (outer circle) or minus (hole) the segment between each boundary
+    chord and its arc, R^2 (theta - sin theta) / 2."""
+    from preshape_cli.geometry import cell_volumes
+
+    area = cell_volumes(points, cells).sum()
+    a, b = points[facets[:, 0]], points[facets[:, 1]]
+    for (cx, cy, r), sign in zip(CIRCLES, (1.0, -1.0)):
+        on = circle_distance(a) == np.abs(np.hypot(a[:, 0] - cx, a[:, 1] - cy) - r)
+        chord = np.linalg.norm(b[on] - a[on], axis=1)
+        theta = 2 * np.arcsin(np.minimum(chord / (2 * r), 1.0))
+        area += sign * np.sum(r * r * (theta - np.sin(theta)) / 2)
+    return area
+
+
+@pytest.fixture(scope="module")
+def annulus(tmp_path_factory):
+    path = tmp_path_factory.mktemp("annulus") / "annulus.msh"
+    gmsh_shape("annulus", 0.04, path)
+    return path
+
+
+def test_annulus_boundary_stays_on_the_true_circles(annulus):
+    """Defaults (boundary slide, smooth): measured 2.7e-11 off the circles; the area of
+    the curved domain changes by about 1e-10. With projection="polygon" the nodes end
+    6.4e-4 inside. The mesh's own (polygonal) area changes by 4.3e-5 either way: nodes on
+    the exact circles, redistributed, change the chord-arc segments (predicted from the
+    node angles to 4 digits)."""
+    from preshape_cli import optimize
+
+    result = optimize(annulus, target=ANNULUS_TARGET)
+    problem = result.prepared.problem
+    assert result.J < result.J0 / 10
+    nodes = problem.slider.boundary_nodes
+    assert circle_distance(problem.points0[nodes]).max() <= 1e-12
+    assert circle_distance(result.points[nodes]).max() <= 1e-5
+    moved = np.linalg.norm(result.points[nodes] - problem.points0[nodes], axis=1).max()
+    assert moved >= 0.05  # they did slide
+    before = curved_area(problem.points0, problem.metric_cells, problem.slider.facets)
+    after = curved_area(result.points, problem.metric_cells, problem.slider.facets)
+    assert abs(after - before) / before <= 2e-5
+    polygon = optimize(annulus, target=ANNULUS_TARGET, projection="polygon", max_iter=20)
+    assert circle_distance(polygon.points[nodes]).max() >= 1e-4
+
+
+def test_sphere_in_cube_surface_stays_on_the_true_sphere():
+    """Measured (max_iter 5): 1.8e-6 R off the sphere; projection="polygon": 9.8e-4 R
+    after 10 iterations."""
+    from preshape_cli import optimize
+
+    result = optimize(SAMPLES / "sphere_in_cube.msh", target="1 + 0.5*sin(10*2*pi*x)",
+                      surface="sphere", max_iter=5)
+    problem = result.prepared.problem
+    nodes = problem.surface_nodes
+    off = np.abs(np.linalg.norm(result.points[nodes] - 0.5, axis=1) - 0.3) / 0.3
+    assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 5e-3
+    assert off.max() <= 1e-4
+    assert result.history[-1].shape_deviation <= 1e-12  # on the reconstruction itself
+
+
+def test_stl_sphere_stays_on_the_true_sphere():
+    """sample_meshes/sphere_surface.stl (R 0.3, float32 nodes 1.4e-7 R off): measured
+    1.0e-5 R off after the run, 3.3e-3 R with projection="polygon"."""
+    from preshape_cli import optimize
+
+    target = "1+3*exp(-20*((x-0.5)**2+(y-0.5)**2))"
+    offs = {}
+    for projection in ("smooth", "polygon"):
+        result = optimize(SAMPLES / "sphere_surface.stl", target=target,
+                          projection=projection)
+        nodes = result.prepared.problem.surface_nodes
+        assert result.J < result.J0 / 50
+        offs[projection] = (np.abs(np.linalg.norm(result.points[nodes] - 0.5, axis=1) - 0.3)
+                            / 0.3).max()
+    assert offs["smooth"] <= 1e-4
+    assert offs["polygon"] >= 1e-3
+
+
+def test_stl_torus_stays_on_the_true_torus(tmp_path):
+    """A torus (1, 0.3) at h = 0.05, 10 iterations of a non-uniform target (nodes move
+    up to 0.18): measured 4.8e-5 r off the torus (projection="polygon": 4.3e-3 r)."""
+    from preshape_cli import optimize
+
+    path = tmp_path / "torus.stl"
+    gmsh_shape("torus", 0.05, path, minor=0.3)
+    result = optimize(path, target="1+3*exp(-4*((x-0.8)**2+y**2))", max_iter=10)
+    problem = result.prepared.problem
+    nodes = problem.surface_nodes
+    assert off_shape("torus", problem.points0[nodes], minor=0.3).max() <= 1e-12
+    assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 0.1
+    assert off_shape("torus", result.points[nodes], minor=0.3).max() / 0.3 <= 1e-4
