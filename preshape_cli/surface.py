@@ -120,13 +120,19 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     return np.where(inside[:, None], p, edge_best)
 
 
+#: At most this many pieces per side of one cell (a far-away node of a damaged mesh
+#: must not make millions of samples; the bound then only searches wider).
+MAX_LEVEL = 8
+
+
 class CellTree:
     """A KD-tree of sample points of cells with a bound on what each sample stands for.
 
     Cell j (corners (k+1, d), reach r_j = max distance from its centroid to a corner,
     plus ``extra[j]`` for a curved patch that leaves the flat cell by at most extra[j])
-    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0), r0 = 1.5 times the median r_j),
-    and the centroid of each piece is a sample of j; every point of cell j is within
+    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0) <= ``MAX_LEVEL``, r0 = 1.5
+    times the median r_j), and the centroid of each piece is a sample of j; every point
+    of cell j is within
     ``reach`` = max_j (r_j / L_j + extra_j) <= r0 + max extra of one of j's samples. Big
     or sliver cells thus get more samples instead of inflating the bound for all.
     """
@@ -139,7 +145,7 @@ class CellTree:
         radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
         extra = np.zeros(m) if extra is None else extra
         r0 = max(1.5 * float(np.median(radius)), 1e-300)
-        level = np.maximum(np.ceil(radius / r0 - 1e-9), 1).astype(int)
+        level = np.clip(np.ceil(np.nan_to_num(radius / r0 - 1e-9)), 1, MAX_LEVEL).astype(int)
         samples, owners = [], []
         for L in np.unique(level):
             cells = np.flatnonzero(level == L)
