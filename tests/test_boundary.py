@@ -166,6 +166,7 @@ def quarter_annulus() -> tuple[np.ndarray, np.ndarray]:
 def test_curved_boundary_projection_onto_the_input_polyline():
     points, cells = quarter_annulus()
     s = BoundarySlider(points, cells)
+    s.projection = "polygon"  # the default, smooth, is tested in test_reconstruct.py
     expected = np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
     assert_same_rows(points[s.fixed_nodes], expected)
     v = s.tangential(random_field(points, 2, 0.3 * h_min(points, cells)), points)

@@ -340,3 +340,30 @@ def test_stl_torus_stays_on_the_true_torus(tmp_path):
     assert off_shape("torus", problem.points0[nodes], minor=0.3).max() <= 1e-12
     assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 0.1
     assert off_shape("torus", result.points[nodes], minor=0.3).max() / 0.3 <= 1e-4
+
+
+def test_curved_boundary_projection_onto_the_true_arcs():
+    """The smooth counterpart of test_boundary's polyline test: the quarter annulus'
+    sliding nodes, moved tangentially and projected, land on the true arcs r = 1, 2
+    (measured 1.3e-13 off; on the polyline 3.2e-4 inside)."""
+    from preshape_cli.boundary import BoundarySlider
+
+    mesh = read_mesh(SAMPLES / "square.msh")
+    cells = np.concatenate([block for kind, block in mesh.blocks if kind == "triangle"])
+    square = mesh.points[:, :2].astype(float)
+    r, theta = 1.0 + square[:, 0], 0.5 * np.pi * square[:, 1]
+    points = np.column_stack([r * np.cos(theta), r * np.sin(theta)])
+    rng = np.random.default_rng(0)
+    offs = {}
+    for projection in ("smooth", "polygon"):
+        s = BoundarySlider(points, cells)
+        s.projection = projection
+        v = s.tangential(0.02 * rng.uniform(-1, 1, points.shape), points)
+        moved = s.project(points + v)
+        assert s.distance(moved).max() <= 1e-12
+        radius = np.linalg.norm(moved[s.sliding_nodes], axis=1)
+        radius0 = np.linalg.norm(points[s.sliding_nodes], axis=1)
+        offs[projection] = max(np.abs(radius - arc)[np.abs(radius0 - arc) < 1e-12].max()
+                               for arc in (1.0, 2.0))
+    assert offs["smooth"] <= 1e-10
+    assert offs["polygon"] >= 1e-4
