@@ -38,13 +38,14 @@ on a torus at h = 0.025 falls from 4.5e-5 to 3.7e-6, what exact normals give). A
 feature edge (between two fans) is made a straight edge in both triangles, so the
 patches stay joined.
 
-Closest points: the candidate patches are those whose flat triangle / chord is within
-the patch's deviation bound (``deviation``: max distance of a Bezier control point from
-the flat one, which bounds |patch(l) - flat(l)|) of the best; on each, a few Newton
-steps on the parameters from the flat closest point, clamped to the cell; the nearest
-wins, so a node is handed over to a neighbouring patch when it leaves its cell. The
-KD-tree search widens like :meth:`~preshape_cli.surface.CellTree.nearest` with the
-deviation added to the reach.
+Closest points: a few Newton steps on the parameters from the flat closest point,
+clamped to the cell, on the candidate patches: those whose flat triangle / chord is
+within the patch's deviation bound (``deviation``: max distance of a Bezier control
+point from the flat one, which bounds |patch(l) - flat(l)|) of the best (surfaces: of
+the first patch's distance, and only when that first result is on its cell's border);
+the nearest wins, so a node is handed over to a neighbouring patch when it leaves its
+cell. The KD-tree search widens like :meth:`~preshape_cli.surface.CellTree.nearest`
+with the deviation added to the reach.
 """
 
 from __future__ import annotations
@@ -54,7 +55,12 @@ import math
 import numpy as np
 
 from .errors import MeshError
-from .surface import CellTree, closest_points_on_segments, triangle_candidates
+from .surface import (
+    CellTree,
+    closest_points_on_segments,
+    triangle_candidates,
+    triangle_planes,
+)
 
 SCHEMES = ("nagata", "pn")
 NORMAL_WEIGHTS = ("fit", "max", "angle")
@@ -495,7 +501,7 @@ class SmoothSurface:
     """
 
     def __init__(self, points: np.ndarray, triangles: np.ndarray, scheme: str = "pn",
-                 weights: str = "fit", feature_angle: float = 40.0, candidates: int = 16):
+                 weights: str = "fit", feature_angle: float = 40.0, candidates: int = 10):
         points = np.asarray(points, dtype=float)
         triangles = np.asarray(triangles)
         if points.shape[1] != 3 or triangles.shape[1] != 3:
@@ -508,13 +514,7 @@ class SmoothSurface:
         flat = np.einsum("cv,mvd->mcd", EXPONENTS / 3.0, self.corners)
         #: |patch(l) - flat(l)| <= deviation (convex combination of control offsets)
         self.deviation = np.linalg.norm(self.control - flat, axis=2).max(axis=1)
-        a, b, c = np.swapaxes(self.corners, 0, 1)
-        normal = np.cross(b - a, c - a)
-        self.normals = normal
-        self.scaled_normals = normal / np.maximum(
-            np.einsum("md,md->m", normal, normal), 1e-300)[:, None]
-        self.edge_normals = np.stack([np.cross(normal, q - p)
-                                      for p, q in ((a, b), (b, c), (c, a))], axis=1)
+        self.normals, self.scaled_normals, self.edge_normals = triangle_planes(self.corners)
         self.tree = CellTree(self.corners, self.deviation)
         self.candidates = min(candidates, len(triangles))
         self._last: tuple[np.ndarray, np.ndarray] | None = None
@@ -538,8 +538,8 @@ class SmoothSurface:
         """Newton on grad (1/2)|X(u, v) - x|^2 = (X_u . r, X_v . r), r = X - x, with the
         Hessian X_a . X_b + X_ab . r (Gauss-Newton X_a . X_b where that is not positive
         definite), clamped to the triangle after each step; X in the monomial form
-        ``monomial`` (the last evaluation in Bernstein form, exact at the corners).
-        Returns points (n, 3)."""
+        ``monomial`` (the corners exactly, :meth:`evaluate`).
+        Returns points (n, 3) and their parameters u, v (n,)."""
         c = self.monomial[cell]  # (n, 10, 3)
         c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = np.moveaxis(c, 1, 0)
         for _ in range(NEWTON_STEPS):
@@ -567,27 +567,46 @@ class SmoothSurface:
             det = np.maximum(f_uu * f_vv - f_uv * f_uv, 1e-300)
             u, v = clamp_to_triangle(u - (f_vv * g_u - f_uv * g_v) / det,
                                      v - (f_uu * g_v - f_uv * g_u) / det)
-        return self.evaluate(cell, u, v)
+        return self.evaluate(cell, u, v), u, v
 
     def candidate_points(self, x: np.ndarray, near: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points (n, k, 3) and distances (n, k) on the patches near (n, k); inf
-        for those whose flat triangle is farther than the best plus both deviations."""
+        """Closest points (n, k, 3) and distances (n, k) on the patches near (n, k), inf
+        for those that need not be searched.
+
+        Newton first on the patch of the nearest flat triangle, giving distance D; a
+        patch j is within ``deviation`` d_j of its flat triangle, so it can only be
+        nearer when its flat distance f_j - d_j < D. Those are searched too where the
+        first result lies on the border of its triangle (the closest point may be on
+        the neighbour: the hand-over); a result inside its triangle is a stationary
+        point of the distance there and is kept.
+        """
         n, k = near.shape
         slack = self.deviation[near]
         corners = self.corners[near]
         flat, flat_distance = triangle_candidates(
             x, corners, self.normals[near], self.scaled_normals[near],
             self.edge_normals[near], slack)
-        refine = flat_distance - slack <= (flat_distance + slack).min(axis=1, keepdims=True)
-        rows, cols = np.nonzero(refine)
-        co = corners[rows, cols]
-        u, v = barycentric_uv(flat[rows, cols], co[:, 0], co[:, 1], co[:, 2])
-        point = self.closest_on(x[rows], near[rows, cols], u, v)
+        rows = np.arange(n)
+        first = np.argmin(flat_distance, axis=1)
+        co = corners[rows, first]
+        u, v = barycentric_uv(flat[rows, first], co[:, 0], co[:, 1], co[:, 2])
+        point, u, v = self.closest_on(x, near[rows, first], u, v)
         closest = np.zeros((n, k, 3))
         distance = np.full((n, k), np.inf)
-        closest[rows, cols] = point
-        distance[rows, cols] = np.linalg.norm(point - x[rows], axis=1)
+        closest[rows, first] = point
+        distance[rows, first] = best = np.linalg.norm(point - x, axis=1)
+        border = np.minimum(np.minimum(u, v), 1.0 - u - v) <= 1e-12
+        lower = flat_distance - slack
+        lower[rows, first] = np.inf
+        refine = border[:, None] & (lower <= best[:, None])
+        r, c = np.nonzero(refine)
+        if len(r):
+            co = corners[r, c]
+            u, v = barycentric_uv(flat[r, c], co[:, 0], co[:, 1], co[:, 2])
+            point = self.closest_on(x[r], near[r, c], u, v)[0]
+            closest[r, c] = point
+            distance[r, c] = np.linalg.norm(point - x[r], axis=1)
         return closest, distance
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -198,38 +198,61 @@ class CellTree:
         return closest, distance, cell
 
 
+def triangle_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`triangle_candidates` needs of triangles ``corners`` (M, 3, 3):
+    normals n = (b - a) x (c - a) (M, 3), n / |n|^2 (M, 3), and the unit in-plane
+    inward edge normals n x (q - p) / (|n| |q - p|) of the edges (a, b), (b, c), (c, a)
+    (M, 3, 3): a point y of the plane is inside when (y - p) . e >= 0 on all three, and
+    max(0, -min (y - p) . e) is a lower bound of its distance to the triangle."""
+    a, b, c = np.swapaxes(corners, 0, 1)
+    normal = np.cross(b - a, c - a)
+    norm2 = np.einsum("md,md->m", normal, normal)
+    scaled = normal / np.maximum(norm2, 1e-300)[:, None]
+    edges = np.stack([np.cross(normal, q - p) for p, q in ((a, b), (b, c), (c, a))], axis=1)
+    length = np.linalg.norm(edges, axis=2, keepdims=True)
+    edges = np.divide(edges, length, out=np.zeros_like(edges), where=length > 0)
+    return normal, scaled, edges
+
+
 def triangle_candidates(x: np.ndarray, corners: np.ndarray, normals: np.ndarray,
                         scaled_normals: np.ndarray, edge_normals: np.ndarray,
                         slack: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Closest points (n, k, 3) and distances (n, k) of x (n, 3) on candidate triangles.
 
-    ``corners`` (n, k, 3, 3); ``normals`` n = (b - a) x (c - a), ``scaled_normals``
-    n / |n|^2, ``edge_normals`` n x (q - p) per edge, (n, k, [3,] 3). Where the plane
-    projection ``x - ((x - a).n) n / |n|^2`` lies inside (all ``(y - p).(n x (q - p)) >=
-    0``) it is the closest point. Elsewhere the closest point is on an edge, and the
-    plane distance is a lower bound: the edges are searched for every candidate whose
-    lower bound minus ``slack`` (n, k) is below the best distance plus slack found inside
-    any candidate, the others get inf (they cannot win by more than the slack). A point
+    ``corners`` (n, k, 3, 3); ``normals``, ``scaled_normals``, ``edge_normals`` of
+    :func:`triangle_planes` for them, (n, k, [3,] 3). Where the plane projection y = x -
+    ((x - a).n) n / |n|^2 lies inside it is the closest point. Elsewhere the closest
+    point is on an edge, and hypot(|x - y|, distance of y outside its farthest edge
+    line) is a lower bound: the edges are searched for every candidate whose lower
+    bound minus ``slack`` (n, k) is below the best distance plus slack found inside any
+    candidate, the others get inf (they cannot win by more than the slack). A point
     near a vertex whose own triangles fail the inside test by rounding therefore still
     finds its vertex instead of a triangle farther away whose plane projection passes.
     """
     a = corners[:, :, 0]
     height = np.einsum("nkd,nkd->nk", x[:, None] - a, scaled_normals)
     closest = x[:, None] - height[:, :, None] * normals
-    inside = (np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners,
-                        edge_normals) >= 0).all(axis=2)
+    signed = np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners, edge_normals)
+    inside = (signed >= 0).all(axis=2)
     inside &= np.einsum("nkd,nkd->nk", normals, normals) > 0  # zero-area: edges only
     plane = np.linalg.norm(closest - x[:, None], axis=2)
+    lower = np.hypot(plane, np.maximum(-signed.min(axis=2), 0.0))
     slack = np.broadcast_to(slack, plane.shape)
     distance = np.where(inside, plane, np.inf)
     bound = (distance + slack).min(axis=1, keepdims=True)
-    edges = ~inside & (plane - slack <= bound)
+    edges = ~inside & (lower - slack <= bound)
     if edges.any():
         rows, cols = np.nonzero(edges)
         co = corners[rows, cols]
-        edge = closest_points_on_triangles(x[rows], co[:, 0], co[:, 1], co[:, 2])
-        closest[rows, cols] = edge
-        distance[rows, cols] = np.linalg.norm(edge - x[rows], axis=1)
+        xe = x[rows]
+        # The plane projection is outside: the closest point is on one of the edges.
+        on_edges = np.stack([closest_points_on_segments(xe, co[:, i], co[:, (i + 1) % 3])
+                             for i in range(3)])
+        lengths = np.linalg.norm(on_edges - xe[None], axis=2)
+        best = np.argmin(lengths, axis=0)
+        rows_e = np.arange(len(rows))
+        closest[rows, cols] = on_edges[best, rows_e]
+        distance[rows, cols] = lengths[best, rows_e]
     return closest, distance
 
 
@@ -242,21 +265,13 @@ class SurfaceProjector:
     closer (:meth:`CellTree.nearest`): large or sliver cells cannot hide the closest one.
     """
 
-    def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 16):
+    def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 10):
         self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
         self.tree = CellTree(self.corners)
         self.candidates = min(candidates, len(cells))
         if self.corners.shape[1:] == (3, 3):  # triangles in 3D: what project() reuses
-            a, b, c = np.swapaxes(self.corners, 0, 1)
-            normal = np.cross(b - a, c - a)
-            #: n / |n|^2 per triangle: the plane projection is x - ((x - a) . n) n / |n|^2
-            self.scaled_normals = normal / np.maximum(
-                np.einsum("md,md->m", normal, normal), 1e-300)[:, None]
-            self.normals = normal
-            #: n x (q - p) for the edges (a, b), (b, c), (c, a): a point y of the plane
-            #: is inside when (y - p) . (n x (q - p)) >= 0 on all three, (M, 3, d)
-            self.edge_normals = np.stack([np.cross(normal, q - p)
-                                          for p, q in ((a, b), (b, c), (c, a))], axis=1)
+            self.normals, self.scaled_normals, self.edge_normals = triangle_planes(
+                self.corners)
         #: The last projection's closest points and the cell each lies on.
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
