@@ -99,63 +99,49 @@ def circle_tangent(x: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
 class SmoothCurve:
     """Cubic Hermite reconstruction of a polyline (module docstring).
 
-    points (N, d); segments (M, 2), consistently oriented chains (open or closed), as
-    :func:`~preshape_cli.surface.check_surface` guarantees for curves.
+    points (N, d); segments (M, 2): chains, open or closed, in any orientation (a node
+    of more than two segments is a branch: refused).
     """
 
     def __init__(self, points: np.ndarray, segments: np.ndarray, feature_angle: float = 40.0,
                  candidates: int = 8):
         points = np.asarray(points, dtype=float)
         segments = np.asarray(segments)
-        n = len(points)
-        starts = np.bincount(segments[:, 0], minlength=n)
-        ends = np.bincount(segments[:, 1], minlength=n)
-        if (starts > 1).any() or (ends > 1).any():
-            raise MeshError("smooth reconstruction: the curve branches or is inconsistently"
-                            " oriented at some node, orient the curve")
-        m = len(segments)
-        seg_out = np.full(n, -1)
-        seg_in = np.full(n, -1)
-        seg_out[segments[:, 0]] = np.arange(m)
-        seg_in[segments[:, 1]] = np.arange(m)
+        n, m, d = len(points), len(segments), points.shape[1]
+        # Undirected neighbours: nb[i] = the (up to) two nodes joined to i, -1 if none.
+        src = np.concatenate([segments[:, 0], segments[:, 1]])
+        dst = np.concatenate([segments[:, 1], segments[:, 0]])
+        degree = np.bincount(src, minlength=n)
+        if (degree > 2).any():
+            raise MeshError(f"smooth reconstruction: the curve branches at"
+                            f" {int((degree > 2).sum())} nodes, split it into chains")
+        order = np.argsort(src, kind="stable")
+        rank = np.arange(2 * m) - np.concatenate([[0], np.cumsum(degree)])[src[order]]
+        nb = np.full((n, 2), -1)
+        nb[src[order], rank] = dst[order]
+        # A node joins its two segments smoothly when they turn by <= feature_angle.
+        two = np.flatnonzero(degree == 2)
+        cos_turn = np.einsum("nd,nd->n", unit(points[two] - points[nb[two, 0]]),
+                             unit(points[nb[two, 1]] - points[two]))
+        smooth = np.zeros(n, dtype=bool)
+        smooth[two] = cos_turn >= math.cos(math.radians(feature_angle))
         x0, x1 = points[segments[:, 0]], points[segments[:, 1]]
         chord = x1 - x0
         direction = unit(chord)
-        # A node joins two segments smoothly when both exist and they turn by <= angle.
-        joined = (seg_in >= 0) & (seg_out >= 0)
-        cos_turn = np.ones(n)
-        both = np.flatnonzero(joined)
-        cos_turn[both] = np.einsum("nd,nd->n", direction[seg_in[both]], direction[seg_out[both]])
-        smooth = joined & (cos_turn >= math.cos(math.radians(feature_angle)))
-
-        def one_sided(node: np.ndarray, step: np.ndarray, towards: np.ndarray) -> np.ndarray:
-            """Tangent at node of the circle through it, its neighbour and the next one
-            beyond (``step`` maps a node to that neighbour, -1 if none), oriented along
-            ``towards``; the chord where there is no smooth next node."""
-            near = step[node]
-            far = np.where(smooth[near], step[near], -1)
-            tangent = unit(points[near] - points[node])
-            ok = far >= 0
-            tangent[ok] = circle_tangent(points[node[ok]], points[near[ok]], points[far[ok]])
-            sign = np.sign(np.einsum("nd,nd->n", tangent, towards))
-            return tangent * np.where(sign == 0, 1.0, sign)[:, None]
-
-        next_node = np.full(n, -1)
-        next_node[segments[:, 0]] = segments[:, 1]
-        prev_node = np.full(n, -1)
-        prev_node[segments[:, 1]] = segments[:, 0]
-        # Tangent at each end of each segment, oriented from x0 to x1.
-        tangents = np.empty((m, 2, points.shape[1]))
-        for end, node in ((0, segments[:, 0]), (1, segments[:, 1])):
+        # Tangent at each end of each segment, oriented from x0 to x1: the circle through
+        # the node and its two neighbours, or (curve end, feature) through the node, the
+        # segment's other node q and q's other neighbour (the chord if q has none).
+        tangents = np.empty((m, 2, d))
+        for end in (0, 1):
+            node, other = segments[:, end], segments[:, 1 - end]
+            t = unit(points[other] - points[node])
             inner = smooth[node]
-            t = np.empty((m, points.shape[1]))
-            t[inner] = circle_tangent(points[node[inner]], points[prev_node[node[inner]]],
-                                      points[next_node[node[inner]]])
-            outer = np.flatnonzero(~inner)
-            if end == 0:
-                t[outer] = one_sided(node[outer], next_node, chord[outer])
-            else:
-                t[outer] = -one_sided(node[outer], prev_node, -chord[outer])
+            t[inner] = circle_tangent(points[node[inner]], points[nb[node[inner], 0]],
+                                      points[nb[node[inner], 1]])
+            far = np.where(nb[other, 0] == node, nb[other, 1], nb[other, 0])
+            beyond = ~inner & smooth[other] & (far >= 0)
+            t[beyond] = circle_tangent(points[node[beyond]], points[other[beyond]],
+                                       points[far[beyond]])
             sign = np.sign(np.einsum("md,md->m", t, chord))
             tangents[:, end] = t * np.where(sign == 0, 1.0, sign)[:, None]
         length = np.linalg.norm(chord, axis=1)

@@ -367,3 +367,32 @@ def test_curved_boundary_projection_onto_the_true_arcs():
                                for arc in (1.0, 2.0))
     assert offs["smooth"] <= 1e-10
     assert offs["polygon"] >= 1e-4
+
+
+def test_curve_keeps_corners_and_ignores_segment_orientation():
+    """A closed square polyline (4 nodes a side, segments in random directions): the
+    corners (turn 90 > 40 degrees) split the tangents, so the sides stay straight; an
+    arc reversed segment by segment gives the same curve (interface curves of regions
+    need not be oriented)."""
+    from preshape_cli.reconstruct import SmoothCurve
+
+    s = np.linspace(0.0, 1.0, 5)[:-1]
+    side = [np.column_stack([s, 0 * s]), np.column_stack([1 + 0 * s, s]),
+            np.column_stack([1 - s, 1 + 0 * s]), np.column_stack([0 * s, 1 - s])]
+    points = np.concatenate(side)
+    segments = np.column_stack([np.arange(16), (np.arange(16) + 1) % 16])
+    rng = np.random.default_rng(0)
+    flip = rng.random(16) < 0.5
+    segments[flip] = segments[flip][:, ::-1]
+    curve = SmoothCurve(points, segments)
+    samples = patch_points(curve, segments)
+    off = np.min(np.abs(np.stack([samples, 1.0 - samples])), axis=(0, 2))
+    assert off.max() <= 1e-15
+    angles = np.linspace(0.0, 1.5, 16)
+    arc = np.column_stack([np.cos(angles), np.sin(angles)])
+    forward = np.column_stack([np.arange(15), np.arange(1, 16)])
+    mixed = forward.copy()
+    mixed[::2] = mixed[::2, ::-1]
+    x = arc[:-1] + 0.01 * rng.standard_normal((15, 2))
+    np.testing.assert_allclose(SmoothCurve(arc, mixed).project(x)[0],
+                               SmoothCurve(arc, forward).project(x)[0], rtol=0, atol=1e-14)
