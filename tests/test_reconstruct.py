@@ -396,3 +396,34 @@ def test_curve_keeps_corners_and_ignores_segment_orientation():
     x = arc[:-1] + 0.01 * rng.standard_normal((15, 2))
     np.testing.assert_allclose(SmoothCurve(arc, mixed).project(x)[0],
                                SmoothCurve(arc, forward).project(x)[0], rtol=0, atol=1e-14)
+
+
+def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
+    """A tetrahedral unit ball (gmsh, h = 0.15), 15 iterations: its boundary nodes slide
+    up to 0.19 and stay 3.4e-5 off the sphere (projection="polygon": 4.8e-3)."""
+    import gmsh
+
+    from preshape_cli import optimize
+
+    path = tmp_path / "ball.msh"
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.addSphere(0, 0, 0, 1.0)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.15)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.15)
+        gmsh.model.mesh.generate(3)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    target = "1+3*exp(-4*((x-0.5)**2+y**2+z**2))"
+    offs = {}
+    for projection in ("smooth", "polygon"):
+        result = optimize(path, target=target, max_iter=15, projection=projection)
+        nodes = result.prepared.problem.slider.boundary_nodes
+        moved = np.abs(result.points[nodes] - result.prepared.problem.points0[nodes]).max()
+        assert moved >= 0.1
+        offs[projection] = np.abs(np.linalg.norm(result.points[nodes], axis=1) - 1.0).max()
+    assert offs["smooth"] <= 1e-4
+    assert offs["polygon"] >= 1e-3
