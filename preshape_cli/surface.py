@@ -120,9 +120,25 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     return np.where(inside[:, None], p, edge_best)
 
 
-#: At most this many pieces per side of one cell (a far-away node of a damaged mesh
-#: must not make millions of samples; the bound then only searches wider).
-MAX_LEVEL = 8
+#: Samples per cell on average at most (plus ``SAMPLE_SPARE``): a far-away node of a
+#: damaged mesh must not make millions of them; beyond, the biggest cells get fewer
+#: pieces and the search only widens more.
+SAMPLE_BUDGET = 8
+SAMPLE_SPARE = 100_000
+
+
+def level_cap(wanted: np.ndarray, k: int, budget: int) -> float:
+    """The largest integer cap c >= 1 with sum(min(wanted, c)^k) <= budget (bisection)."""
+    lo, hi = 1.0, float(wanted.max())
+    if np.sum(np.minimum(wanted, hi) ** k) <= budget:
+        return hi
+    while hi - lo > 1:
+        mid = np.floor((lo + hi) / 2)
+        if np.sum(np.minimum(wanted, mid) ** k) <= budget:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 class CellTree:
@@ -130,9 +146,9 @@ class CellTree:
 
     Cell j (corners (k+1, d), reach r_j = max distance from its centroid to a corner,
     plus ``extra[j]`` for a curved patch that leaves the flat cell by at most extra[j])
-    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0) <= ``MAX_LEVEL``, r0 = 1.5
-    times the median r_j), and the centroid of each piece is a sample of j; every point
-    of cell j is within
+    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0), r0 = 1.5 times the median
+    r_j, capped by :func:`level_cap` to a budget of samples), and the centroid of each
+    piece is a sample of j; every point of cell j is within
     ``reach`` = max_j (r_j / L_j + extra_j) <= r0 + max extra of one of j's samples. Big
     or sliver cells thus get more samples instead of inflating the bound for all.
     """
@@ -145,7 +161,9 @@ class CellTree:
         radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
         extra = np.zeros(m) if extra is None else extra
         r0 = max(1.5 * float(np.median(radius)), 1e-300)
-        level = np.clip(np.ceil(np.nan_to_num(radius / r0 - 1e-9)), 1, MAX_LEVEL).astype(int)
+        wanted = np.clip(np.nan_to_num(np.ceil(radius / r0 - 1e-9)), 1, 1e6)
+        level = np.minimum(wanted, level_cap(wanted, k1 - 1, SAMPLE_BUDGET * m + SAMPLE_SPARE))
+        level = level.astype(int)
         samples, owners = [], []
         for L in np.unique(level):
             cells = np.flatnonzero(level == L)
