@@ -65,6 +65,9 @@ from .surface import (
 SCHEMES = ("nagata", "pn")
 NORMAL_WEIGHTS = ("fit", "max", "angle")
 NEWTON_STEPS = 3
+#: A patch leaving its flat cell by more than this times the cell's longest edge (true
+#: shapes: O(h^2 / R)) comes from meaningless tangents or normals: the cell stays flat.
+MAX_DEVIATION = 0.3
 
 #: Exponents (i, j, k) of (l0, l1, l2) = (1 - u - v, u, v) of the cubic Bernstein
 #: polynomials 3! / (i! j! k!) l0^i l1^j l2^k, in the order of the control points.
@@ -154,6 +157,10 @@ class SmoothCurve:
         self.deviation = np.maximum(
             np.linalg.norm(self.vectors[:, 0] / 3 - chord / 3, axis=1),
             np.linalg.norm(self.vectors[:, 1] / 3 - chord / 3, axis=1))
+        # Meaningless tangents (a damaged mesh): the segment stays straight.
+        wild = ~(self.deviation <= MAX_DEVIATION * length)
+        self.vectors[wild] = chord[wild, None]
+        self.deviation[wild] = 0.0
         self.tree = CellTree(self.ends, self.deviation)
         self.candidates = min(candidates, m)
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -496,10 +503,15 @@ class SmoothSurface:
         normals, straight = corner_normals(points, triangles, feature_angle, weights)
         self.control = control_points(self.corners, normals, straight, scheme)  # (M, 10, 3)
         #: X(u, v) = sum_a C_a u^i v^j over ``MONOMIALS`` (M, 10, 3), for Newton
-        self.monomial = np.einsum("ia,mid->mad", BERNSTEIN_TO_MONOMIAL, self.control)
         flat = np.einsum("cv,mvd->mcd", EXPONENTS / 3.0, self.corners)
         #: |patch(l) - flat(l)| <= deviation (convex combination of control offsets)
         self.deviation = np.linalg.norm(self.control - flat, axis=2).max(axis=1)
+        # Meaningless normals (a damaged mesh, a node far away): the flat triangle.
+        edge = np.linalg.norm(self.corners - np.roll(self.corners, 1, axis=1), axis=2)
+        wild = ~(self.deviation <= MAX_DEVIATION * edge.max(axis=1))
+        self.control[wild] = flat[wild]
+        self.deviation[wild] = 0.0
+        self.monomial = np.einsum("ia,mid->mad", BERNSTEIN_TO_MONOMIAL, self.control)
         self.normals, self.scaled_normals, self.edge_normals = triangle_planes(self.corners)
         self.tree = CellTree(self.corners, self.deviation)
         self.candidates = min(candidates, len(triangles))

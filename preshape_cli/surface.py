@@ -125,6 +125,12 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
 #: pieces and the search only widens more.
 SAMPLE_BUDGET = 8
 SAMPLE_SPARE = 100_000
+#: At most this many cells are candidates of every query (``CellTree.big``).
+MAX_BIG = 64
+#: At most this many (point, candidate cell) pairs are evaluated at once.
+MAX_PAIRS = 1 << 18
+#: Searches per point at most: k, 4 k, 16 k nearest samples (``CellTree.nearest``).
+MAX_ROUNDS = 3
 
 
 def level_cap(wanted: np.ndarray, k: int, budget: int) -> float:
@@ -164,9 +170,25 @@ class CellTree:
         wanted = np.clip(np.nan_to_num(np.ceil(radius / r0 - 1e-9)), 1, 1e6)
         level = np.minimum(wanted, level_cap(wanted, k1 - 1, SAMPLE_BUDGET * m + SAMPLE_SPARE))
         level = level.astype(int)
+        piece = radius / level + extra  # what one sample of each cell stands for
+        # Cells whose samples would still stand for far more than typical (a spike, a
+        # far-away node, a patch leaving its flat cell a lot) are always candidates
+        # instead of inflating the reach of all, when there are at most MAX_BIG.
+        big = np.flatnonzero(piece > 4 * (r0 + float(np.median(extra))))
+        #: Searches per point: one on a badly damaged mesh (more big cells than MAX_BIG:
+        #: the reach is then no bound worth searching by, and no cell is always tried).
+        self.rounds = MAX_ROUNDS if len(big) <= MAX_BIG else 1
+        if len(big) > MAX_BIG:  # and the centroids alone are the samples
+            big, level = big[:0], np.ones(m, dtype=int)
+            piece = radius + extra
+        self.big = np.sort(big)
+        small = np.ones(m, dtype=bool)
+        small[self.big] = False
+        if not small.any():  # every cell is big: one sample each, they are all candidates
+            small[:] = True
         samples, owners = [], []
-        for L in np.unique(level):
-            cells = np.flatnonzero(level == L)
+        for L in np.unique(level[small]):
+            cells = np.flatnonzero(small & (level == L))
             if k1 == 2:
                 weights = (np.arange(L) + 0.5)[:, None] / L * np.array([-1.0, 1.0]) + [1.0, 0.0]
             else:
@@ -179,7 +201,7 @@ class CellTree:
             owners.append(np.repeat(cells, len(weights)))
         self.owner = np.concatenate(owners)
         self.tree = cKDTree(np.concatenate(samples))
-        self.reach = float((radius / level + extra).max())
+        self.reach = float(piece[small].max())
         self.n_cells = m
 
     def nearest(self, x: np.ndarray, candidates: int, exact
@@ -188,10 +210,16 @@ class CellTree:
 
         ``exact(x_sub, near)`` with near (n', k) cell indices returns the closest points
         (n', k, d) on those cells and their distances (n', k) (inf for a cell that
-        provably cannot win). A cell none of whose samples is among the k nearest is at
-        distance >= |x - s_k| - reach from x; the search widens (k -> 4 k) for the points
-        where that bound does not exclude every other cell, so the answer is the exact
-        closest cell. Returns closest (n, d), distance (n,), cell (n,).
+        provably cannot win). The candidates are the owners of the k nearest samples
+        and the ``big`` cells. Any other cell is at distance >= |x - s_k| - reach from
+        x; the search widens (k -> 4 k) for the points where that bound does not
+        exclude every other cell, so the answer is the exact closest cell; once k
+        reaches the number of samples, all cells are tried. At most ``MAX_ROUNDS``
+        searches (up to 16 k samples), one on a badly damaged mesh (more than ``MAX_BIG``
+        cells far bigger than the median, nodes far away): the answer is then the
+        closest over the candidates searched. Points go
+        in chunks of at most ``MAX_PAIRS`` (point, candidate) pairs. Returns closest (n,
+        d), distance (n,), cell (n,).
         """
         n = len(x)
         closest = np.empty_like(x)
@@ -199,19 +227,33 @@ class CellTree:
         cell = np.empty(n, dtype=int)
         todo = np.arange(n)
         k = min(candidates, self.tree.n)
-        while len(todo):
-            sample_distance, near = self.tree.query(x[todo], k=k)
-            sample_distance = sample_distance.reshape(len(todo), k)
-            near = self.owner[near.reshape(len(todo), k)]
-            points, dist = exact(x[todo], near)
-            best = np.argmin(dist, axis=1)
-            rows = np.arange(len(todo))
-            closest[todo] = points[rows, best]
-            distance[todo] = dist[rows, best]
-            cell[todo] = near[rows, best]
-            if k == self.tree.n:
+        for _ in range(self.rounds):
+            everything = k >= self.tree.n or k + len(self.big) >= self.n_cells
+            width = self.n_cells if everything else k + len(self.big)
+            unresolved = []
+            for chunk in np.array_split(todo, max(1, -(-len(todo) * width // MAX_PAIRS))):
+                if everything:
+                    near = np.broadcast_to(np.arange(self.n_cells), (len(chunk), self.n_cells))
+                else:
+                    sample_distance, near = self.tree.query(x[chunk], k=k)
+                    near = self.owner[near.reshape(len(chunk), k)]
+                    near = np.concatenate([near, np.broadcast_to(self.big, (len(chunk),
+                                                                            len(self.big)))],
+                                          axis=1)
+                points, dist = exact(x[chunk], near)
+                best = np.argmin(dist, axis=1)
+                rows = np.arange(len(chunk))
+                closest[chunk] = points[rows, best]
+                distance[chunk] = dist[rows, best]
+                cell[chunk] = near[rows, best]
+                if not everything:
+                    far = sample_distance.reshape(len(chunk), k)[:, -1]
+                    unresolved.append(chunk[far - self.reach < distance[chunk]])
+            if everything or not unresolved:
                 break
-            todo = todo[sample_distance[:, -1] - self.reach < distance[todo]]
+            todo = np.concatenate(unresolved)
+            if not len(todo):
+                break
             k = min(4 * k, self.tree.n)
         return closest, distance, cell
 
