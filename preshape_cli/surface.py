@@ -123,8 +123,8 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
 #: Samples per cell on average at most (plus ``SAMPLE_SPARE``): a far-away node of a
 #: damaged mesh must not make millions of them; beyond, the biggest cells get fewer
 #: pieces and the search only widens more.
-SAMPLE_BUDGET = 8
-SAMPLE_SPARE = 100_000
+SAMPLE_BUDGET = 4
+SAMPLE_SPARE = 10_000
 #: At most this many cells are candidates of every query (``CellTree.big``).
 MAX_BIG = 64
 #: At most this many (point, candidate cell) pairs are evaluated at once.
@@ -174,7 +174,7 @@ class CellTree:
         # Cells whose samples would still stand for far more than typical (a spike, a
         # far-away node, a patch leaving its flat cell a lot) are always candidates
         # instead of inflating the reach of all, when there are at most MAX_BIG.
-        big = np.flatnonzero(piece > 4 * (r0 + float(np.median(extra))))
+        big = np.flatnonzero(piece > 2 * (r0 + float(np.median(extra))))
         #: Searches per point: one on a badly damaged mesh (more big cells than MAX_BIG:
         #: the reach is then no bound worth searching by, and no cell is always tried).
         self.rounds = MAX_ROUNDS if len(big) <= MAX_BIG else 1
