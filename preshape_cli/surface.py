@@ -131,6 +131,8 @@ MAX_BIG = 64
 MAX_PAIRS = 1 << 18
 #: Searches per point at most: k, 4 k, 16 k nearest samples (``CellTree.nearest``).
 MAX_ROUNDS = 3
+#: Work of all widenings at most this many times the first search's (pairs).
+MAX_WORK = 4
 
 
 def level_cap(wanted: np.ndarray, k: int, budget: int) -> float:
@@ -216,8 +218,9 @@ class CellTree:
         exclude every other cell, so the answer is the exact closest cell; once k
         reaches the number of samples, all cells are tried. At most ``MAX_ROUNDS``
         searches (up to 16 k samples), one on a badly damaged mesh (more than ``MAX_BIG``
-        cells far bigger than the median, nodes far away): the answer is then the
-        closest over the candidates searched. Points go
+        cells far bigger than the median, nodes far away), and no widening that would
+        take the work beyond ``MAX_WORK`` times the first search's: the answer is then
+        the closest over the candidates searched. Points go
         in chunks of at most ``MAX_PAIRS`` (point, candidate) pairs. Returns closest (n,
         d), distance (n,), cell (n,).
         """
@@ -227,9 +230,15 @@ class CellTree:
         cell = np.empty(n, dtype=int)
         todo = np.arange(n)
         k = min(candidates, self.tree.n)
+        budget, spent = None, 0
         for _ in range(self.rounds):
             everything = k >= self.tree.n or k + len(self.big) >= self.n_cells
             width = self.n_cells if everything else k + len(self.big)
+            if budget is None:
+                budget = MAX_WORK * len(todo) * width
+            elif spent + len(todo) * width > budget:
+                break  # a mesh where most cells are far too big: no bound worth it
+            spent += len(todo) * width
             unresolved = []
             for chunk in np.array_split(todo, max(1, -(-len(todo) * width // MAX_PAIRS))):
                 if everything:
