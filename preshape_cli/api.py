@@ -25,7 +25,7 @@ from .density import (
     expression_target,
 )
 from .descent import OptimizeResult, cell_fields, point_fields, run
-from .errors import ConvergenceError, InputError, MeshError
+from .errors import ConvergenceError, InputError, MeshError, OptionError
 from .mesh_io import MeshFile, Selection, from_meshio, read_mesh, select_cells, write_mesh
 from .options import Options, Problem, split_keywords
 from .problem import TrackingProblem
@@ -230,7 +230,7 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
             selection.points, selection.cells, q, mu=problem.mu, boundary=problem.boundary,
             feature_angle=problem.feature_angle,
             regions=find_regions(mesh, selection, problem.regions),
-            interfaces=problem.interfaces)
+            interfaces=problem.interfaces, projection=volume_projection(problem))
         return Prepared(mesh, selection, tracking)
     projector = None
     if problem.resolved_projection == "cad":
@@ -242,6 +242,18 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
         mu_max=problem.mu_max, mu_min=problem.mu_min, component=problem.component,
         projection=problem.resolved_projection, projector=projector)
     return Prepared(mesh, selection, tracking)
+
+
+def volume_projection(problem: Problem) -> str:
+    """Where the sliding boundary and interface nodes of a volume mesh are put back:
+    ``smooth`` or ``polygon``; CAD geometry and ``none`` apply to tracked surfaces."""
+    projection = problem.resolved_projection
+    if projection in ("cad", "none"):
+        raise OptionError(f"--projection {projection}"
+                          f"{' (given by --geometry)' if problem.projection is None else ''}"
+                          " applies to tracked surfaces (--surface); the boundaries of a"
+                          " volume mesh take smooth or polygon")
+    return projection
 
 
 def output_fields(prepared: Prepared, points: np.ndarray

@@ -23,8 +23,10 @@ around node i, all in its patch), the tangential projection of a nodal vector fi
 
     P_i v_i = (I - n_i n_i^T) v_i   (sliding),   0 (fixed),   v_i (interior),
 
-and :meth:`BoundarySlider.project` maps each sliding node to its closest point on the
-INPUT facets of its own patch, so a node never crosses a feature edge or corner.
+and :meth:`BoundarySlider.project` maps each sliding node to its closest point on its
+own patch, so a node never crosses a feature edge or corner: on the smooth
+reconstruction through the patch's input nodes (``projection = "smooth"``, default:
+curved boundaries keep their shape) or on its INPUT facets (``"polygon"``).
 
 *Interfaces* (:mod:`preshape_cli.regions`) are internal boundaries: facets shared by
 two cells of different regions, and tagged lower-dimensional cells inside the domain,
@@ -50,12 +52,11 @@ import math
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, OptionError
 from .geometry import cell_normals, facets, paired_rows
 from .options import Problem, check_value
+from .reconstruct import SmoothCurve, SmoothSurface, reconstruction
 from .surface import SurfaceProjector, node_normals
-
-#: How the nodes of the outer boundary and of interfaces may move.
 
 
 def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -114,7 +115,8 @@ class BoundarySlider:
                  interface_facets: np.ndarray | None = None,
                  interface_groups: np.ndarray | None = None,
                  fixed_nodes: np.ndarray | None = None,
-                 boundary: str = "slide", interfaces: str = "slide"):
+                 boundary: str = "slide", interfaces: str = "slide",
+                 projection: str = "smooth"):
         points0 = np.asarray(points0, dtype=float)
         cells = np.asarray(cells)
         d = points0.shape[1]
@@ -123,6 +125,10 @@ class BoundarySlider:
                              f" got {cells.shape[1]}")
         for name, mode in (("boundary", boundary), ("interfaces", interfaces)):
             check_value(name, mode, str, Problem.metadata(name))
+        if projection not in ("smooth", "polygon"):
+            raise OptionError(f"boundary nodes slide on the smooth reconstruction or the"
+                              f" polygon of the input boundary, not {projection!r}")
+        self.projection = projection
         self.points0 = points0
         self.facets = oriented_boundary_facets(points0, cells)
         self.n_outer_facets = len(self.facets)
@@ -276,19 +282,25 @@ class BoundarySlider:
         out[self.fixed_nodes] = 0.0
         return out
 
-    def projector(self, patch: int) -> SurfaceProjector:
-        """Closest-point projector onto the input facets of one patch (built lazily)."""
+    def projector(self, patch: int) -> SmoothCurve | SmoothSurface | SurfaceProjector:
+        """Closest-point projector onto one patch (built lazily): the smooth
+        reconstruction through the input nodes of the patch's own facets (tangents and
+        normals never mix across a feature), or the input facets themselves."""
         if patch not in self._projectors:
-            self._projectors[patch] = SurfaceProjector(self.points0,
-                                                       self.facets[self.patch == patch])
+            facets_of = self.facets[self.patch == patch]
+            if self.projection == "smooth":
+                self._projectors[patch] = reconstruction(self.points0, facets_of)
+            else:
+                self._projectors[patch] = SurfaceProjector(self.points0, facets_of)
         return self._projectors[patch]
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """A copy of ``points`` (N, d) with sliding nodes on the input boundary.
 
-        Each sliding node goes to its closest point on the input facets of its own patch
-        (onto its plane for a flat patch, module docstring); fixed nodes are reset to the
-        input; interior nodes are unchanged.
+        Each sliding node goes to its closest point on its own patch (:meth:`projector`:
+        the smooth reconstruction or the input facets; onto its plane for a flat patch,
+        module docstring); fixed nodes are reset to the input; interior nodes are
+        unchanged.
         """
         out = np.array(points, dtype=float, copy=True)
         f = self.flat_nodes
@@ -304,8 +316,8 @@ class BoundarySlider:
         return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Distance (S,) of each sliding node from the input facets of its patch (from
-        its plane for a flat patch: the same for nodes over the patch)."""
+        """Distance (S,) of each sliding node from its patch (:meth:`projector`; from its
+        plane for a flat patch: the same for nodes over the patch)."""
         s = self.sliding_nodes
         out = np.zeros(len(s))
         patches = self.node_patch[s]

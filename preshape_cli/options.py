@@ -20,7 +20,9 @@ STEP_RULES = ("adaptive", "paper")
 METHODS = ("lbfgs", "gradient")
 SOLVER_CHOICES = ("auto", "direct", "cg", "amg")
 COMPONENTS = ("tangential", "full", "normal")
-PROJECTIONS = ("mesh", "cad", "none")
+#: ``smooth``: the reconstruction through the input nodes (:mod:`.reconstruct`);
+#: ``polygon`` (alias ``mesh``): the input triangulation or polyline.
+PROJECTIONS = ("smooth", "polygon", "mesh", "cad", "none")
 BOUNDARY_MODES = ("fixed", "slide")
 #: ftol compares J with its value this many iterations back (per-iteration average).
 FTOL_WINDOW = 5
@@ -168,9 +170,11 @@ class Problem(Validated):
         "tangential", "Surfaces: tangential keeps the shape; full distorts it; normal alone"
                       " is a minimal-surface (Plateau) flow.", choices=COMPONENTS)
     projection: str | None = option(
-        None, "Surfaces: put tracked nodes back onto the input triangulation (mesh), the"
-              " --geometry (cad), or nowhere [default: cad with --geometry, else mesh].",
-        choices=PROJECTIONS)
+        None, "Put tracked (and sliding boundary and interface) nodes back onto the smooth"
+              " reconstruction through the input nodes (smooth), the input triangulation"
+              " (polygon; mesh is an alias), the --geometry (cad, tracked surfaces), or"
+              " nowhere (none, tracked surfaces) [default: cad with --geometry, else"
+              " smooth].", choices=PROJECTIONS)
     geometry: str | os.PathLike | None = option(
         None, "CAD geometry of the surface (.geo, .step, .brep, .msh with its model).",
         metavar="FILE", path=True)
@@ -209,10 +213,11 @@ class Problem(Validated):
 
     @property
     def resolved_projection(self) -> str:
-        """The projection of tracked surface nodes: ``cad`` with a geometry, else mesh."""
+        """Where sliding and tracked nodes are put back: ``projection`` (``mesh`` read
+        as ``polygon``), by default ``cad`` with a geometry, else ``smooth``."""
         if self.projection is not None:
-            return self.projection
-        return "cad" if self.geometry is not None else "mesh"
+            return "polygon" if self.projection == "mesh" else self.projection
+        return "cad" if self.geometry is not None else "smooth"
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from .geometry import (
 )
 from .objective import DensityTracking
 from .options import Problem, check_value
+from .reconstruct import reconstruction
 from .surface import (
     SurfaceProjector,
     check_surface,
@@ -101,7 +102,7 @@ class TrackingProblem:
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
                mu: float = Problem.default("mu"), boundary: str = Problem.default("boundary"),
                feature_angle: float = Problem.default("feature_angle"), regions=None,
-               interfaces: str = Problem.default("interfaces")):
+               interfaces: str = Problem.default("interfaces"), projection: str = "smooth"):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
@@ -110,7 +111,9 @@ class TrackingProblem:
         where the boundary turns by more than ``feature_angle`` degrees) fixed.
         ``regions`` (a :class:`~preshape_cli.regions.Regions`) adds its interfaces as
         internal boundaries: their nodes slide on them (``interfaces="slide"``, also with
-        ``boundary="fixed"``) or stay (``"fixed"``).
+        ``boundary="fixed"``) or stay (``"fixed"``). Sliding nodes are put back onto the
+        ``smooth`` reconstruction through the input nodes of their patch, or onto its
+        ``polygon`` (the input facets).
         """
         for name, value in (("boundary", boundary), ("interfaces", interfaces)):
             check_value(name, value, str, Problem.metadata(name))
@@ -121,10 +124,11 @@ class TrackingProblem:
         slider = None
         if regions is not None and regions.needs_slider(boundary, interfaces):
             slider = BoundarySlider(points0, cells, feature_angle, boundary=boundary,
-                                    interfaces=interfaces, **regions.slider_arguments())
+                                    interfaces=interfaces, projection=projection,
+                                    **regions.slider_arguments())
             fixed = slider.fixed_mask | unused
         elif boundary == "slide":
-            slider = BoundarySlider(points0, cells, feature_angle)
+            slider = BoundarySlider(points0, cells, feature_angle, projection=projection)
             fixed = slider.fixed_mask | unused
         else:
             fixed = boundary_point_mask(len(points0), cells) | unused
@@ -147,7 +151,8 @@ class TrackingProblem:
         on the outer boundary (paper, numerical section). Without, the metric lives on
         the surface itself with constant ``mu``. The surface's own boundary (of an open
         surface) stays fixed. ``projection`` puts the tracked nodes back onto the input
-        triangulation (``mesh``), onto ``projector`` (``cad``) or nowhere (``none``).
+        triangulation (``polygon``, alias ``mesh``), its smooth reconstruction
+        (``smooth``), onto ``projector`` (``cad``) or nowhere (``none``).
         """
         check_value("component", component, str, Problem.metadata("component"))
         check_value("projection", projection, str, Problem.metadata("projection"))
@@ -167,8 +172,10 @@ class TrackingProblem:
                                   mu_max, mu_min)
             mu_cells = mu_nodes[holdall].mean(axis=1)
         problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
-        if projection == "mesh":
+        if projection in ("mesh", "polygon"):
             problem.projector = problem.input_surface
+        elif projection == "smooth":
+            problem.projector = problem.shape_reference = reconstruction(points0, cells)
         elif projection == "cad":
             problem.projector = problem.shape_reference = projector
         return problem

@@ -116,31 +116,227 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     return np.where(inside[:, None], p, edge_best)
 
 
+#: Samples per cell on average at most (plus ``SAMPLE_SPARE``): a far-away node of a
+#: damaged mesh must not make millions of them; beyond, the biggest cells get fewer
+#: pieces and the search only widens more.
+SAMPLE_BUDGET = 4
+SAMPLE_SPARE = 10_000
+#: At most this many cells are candidates of every query (``CellTree.big``).
+MAX_BIG = 64
+#: At most this many (point, candidate cell) pairs are evaluated at once.
+MAX_PAIRS = 1 << 18
+#: Searches per point at most: k, 4 k, 16 k nearest samples (``CellTree.nearest``).
+MAX_ROUNDS = 3
+#: Work of all widenings at most this many times the first search's (pairs).
+MAX_WORK = 4
+
+
+def level_cap(wanted: np.ndarray, k: int, budget: int) -> float:
+    """The largest integer cap c >= 1 with sum(min(wanted, c)^k) <= budget (bisection)."""
+    lo, hi = 1.0, float(wanted.max())
+    if np.sum(np.minimum(wanted, hi) ** k) <= budget:
+        return hi
+    while hi - lo > 1:
+        mid = np.floor((lo + hi) / 2)
+        if np.sum(np.minimum(wanted, mid) ** k) <= budget:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+class CellTree:
+    """A KD-tree of sample points of cells with a bound on what each sample stands for.
+
+    Cell j (corners (k+1, d), reach r_j = max distance from its centroid to a corner,
+    plus ``extra[j]`` for a curved patch that leaves the flat cell by at most extra[j])
+    is cut into L_j^k similar pieces (L_j = ceil(r_j / r0), r0 = 1.5 times the median
+    r_j, capped by :func:`level_cap` to a budget of samples), and the centroid of each
+    piece is a sample of j; every point of cell j is within
+    ``reach`` = max_j (r_j / L_j + extra_j) <= r0 + max extra of one of j's samples. Big
+    or sliver cells thus get more samples instead of inflating the bound for all.
+    """
+
+    def __init__(self, corners: np.ndarray, extra: np.ndarray | None = None):
+        from scipy.spatial import cKDTree
+
+        m, k1, _ = corners.shape
+        centroids = corners.mean(axis=1)
+        radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+        extra = np.zeros(m) if extra is None else extra
+        r0 = max(1.5 * float(np.median(radius)), 1e-300)
+        wanted = np.clip(np.nan_to_num(np.ceil(radius / r0 - 1e-9)), 1, 1e6)
+        level = np.minimum(wanted, level_cap(wanted, k1 - 1, SAMPLE_BUDGET * m + SAMPLE_SPARE))
+        level = level.astype(int)
+        piece = radius / level + extra  # what one sample of each cell stands for
+        # Cells whose samples would still stand for far more than typical (a spike, a
+        # far-away node, a patch leaving its flat cell a lot) are always candidates
+        # instead of inflating the reach of all, when there are at most MAX_BIG.
+        big = np.flatnonzero(piece > 2 * (r0 + float(np.median(extra))))
+        #: Searches per point: one on a badly damaged mesh (more big cells than MAX_BIG:
+        #: the reach is then no bound worth searching by, and no cell is always tried).
+        self.rounds = MAX_ROUNDS if len(big) <= MAX_BIG else 1
+        if len(big) > MAX_BIG:  # and the centroids alone are the samples
+            big, level = big[:0], np.ones(m, dtype=int)
+            piece = radius + extra
+        self.big = np.sort(big)
+        small = np.ones(m, dtype=bool)
+        small[self.big] = False
+        if not small.any():  # every cell is big: one sample each, they are all candidates
+            small[:] = True
+        samples, owners = [], []
+        for L in np.unique(level[small]):
+            cells = np.flatnonzero(small & (level == L))
+            if k1 == 2:
+                weights = (np.arange(L) + 0.5)[:, None] / L * np.array([-1.0, 1.0]) + [1.0, 0.0]
+            else:
+                up = [(i + 1 / 3, j + 1 / 3) for i in range(L) for j in range(L - i)]
+                down = [(i + 2 / 3, j + 2 / 3) for i in range(L - 1) for j in range(L - 1 - i)]
+                uv = np.array(up + down) / L
+                weights = np.column_stack([1.0 - uv.sum(axis=1), uv])
+            pieces = np.einsum("sv,mvd->msd", weights, corners[cells])
+            samples.append(pieces.reshape(-1, corners.shape[2]))
+            owners.append(np.repeat(cells, len(weights)))
+        self.owner = np.concatenate(owners)
+        self.tree = cKDTree(np.concatenate(samples))
+        self.reach = float(piece[small].max())
+        self.n_cells = m
+
+    def nearest(self, x: np.ndarray, candidates: int, exact
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The closest point of x (n, d) over all cells.
+
+        ``exact(x_sub, near)`` with near (n', k) cell indices returns the closest points
+        (n', k, d) on those cells and their distances (n', k) (inf for a cell that
+        provably cannot win). The candidates are the owners of the k nearest samples
+        and the ``big`` cells. Any other cell is at distance >= |x - s_k| - reach from
+        x; the search widens (k -> 4 k) for the points where that bound does not
+        exclude every other cell, so the answer is the exact closest cell; once k
+        reaches the number of samples, all cells are tried. At most ``MAX_ROUNDS``
+        searches (up to 16 k samples), one on a badly damaged mesh (more than ``MAX_BIG``
+        cells far bigger than the median, nodes far away), and no widening that would
+        take the work beyond ``MAX_WORK`` times the first search's: the answer is then
+        the closest over the candidates searched. Points go
+        in chunks of at most ``MAX_PAIRS`` (point, candidate) pairs. Returns closest (n,
+        d), distance (n,), cell (n,).
+        """
+        n = len(x)
+        closest = np.empty_like(x)
+        distance = np.empty(n)
+        cell = np.empty(n, dtype=int)
+        todo = np.arange(n)
+        k = min(candidates, self.tree.n)
+        budget, spent = None, 0
+        for _ in range(self.rounds):
+            everything = k >= self.tree.n or k + len(self.big) >= self.n_cells
+            width = self.n_cells if everything else k + len(self.big)
+            if budget is None:
+                budget = MAX_WORK * len(todo) * width
+            elif spent + len(todo) * width > budget:
+                break  # a mesh where most cells are far too big: no bound worth it
+            spent += len(todo) * width
+            unresolved = []
+            for chunk in np.array_split(todo, max(1, -(-len(todo) * width // MAX_PAIRS))):
+                if everything:
+                    near = np.broadcast_to(np.arange(self.n_cells), (len(chunk), self.n_cells))
+                else:
+                    sample_distance, near = self.tree.query(x[chunk], k=k)
+                    near = self.owner[near.reshape(len(chunk), k)]
+                    near = np.concatenate([near, np.broadcast_to(self.big, (len(chunk),
+                                                                            len(self.big)))],
+                                          axis=1)
+                points, dist = exact(x[chunk], near)
+                best = np.argmin(dist, axis=1)
+                rows = np.arange(len(chunk))
+                closest[chunk] = points[rows, best]
+                distance[chunk] = dist[rows, best]
+                cell[chunk] = near[rows, best]
+                if not everything:
+                    far = sample_distance.reshape(len(chunk), k)[:, -1]
+                    unresolved.append(chunk[far - self.reach < distance[chunk]])
+            if everything or not unresolved:
+                break
+            todo = np.concatenate(unresolved)
+            if not len(todo):
+                break
+            k = min(4 * k, self.tree.n)
+        return closest, distance, cell
+
+
+def triangle_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`triangle_candidates` needs of triangles ``corners`` (M, 3, 3):
+    normals n = (b - a) x (c - a) (M, 3), n / |n|^2 (M, 3), and the unit in-plane
+    inward edge normals n x (q - p) / (|n| |q - p|) of the edges (a, b), (b, c), (c, a)
+    (M, 3, 3): a point y of the plane is inside when (y - p) . e >= 0 on all three, and
+    max(0, -min (y - p) . e) is a lower bound of its distance to the triangle."""
+    a, b, c = np.swapaxes(corners, 0, 1)
+    normal = np.cross(b - a, c - a)
+    norm2 = np.einsum("md,md->m", normal, normal)
+    scaled = normal / np.maximum(norm2, 1e-300)[:, None]
+    edges = np.stack([np.cross(normal, q - p) for p, q in ((a, b), (b, c), (c, a))], axis=1)
+    length = np.linalg.norm(edges, axis=2, keepdims=True)
+    edges = np.divide(edges, length, out=np.zeros_like(edges), where=length > 0)
+    return normal, scaled, edges
+
+
+def triangle_candidates(x: np.ndarray, corners: np.ndarray, normals: np.ndarray,
+                        scaled_normals: np.ndarray, edge_normals: np.ndarray,
+                        slack: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points (n, k, 3) and distances (n, k) of x (n, 3) on candidate triangles.
+
+    ``corners`` (n, k, 3, 3); ``normals``, ``scaled_normals``, ``edge_normals`` of
+    :func:`triangle_planes` for them, (n, k, [3,] 3). Where the plane projection y = x -
+    ((x - a).n) n / |n|^2 lies inside it is the closest point. Elsewhere the closest
+    point is on an edge, and hypot(|x - y|, distance of y outside its farthest edge
+    line) is a lower bound: the edges are searched for every candidate whose lower
+    bound minus ``slack`` (n, k) is below the best distance plus slack found inside any
+    candidate, the others get inf (they cannot win by more than the slack). A point
+    near a vertex whose own triangles fail the inside test by rounding therefore still
+    finds its vertex instead of a triangle farther away whose plane projection passes.
+    """
+    a = corners[:, :, 0]
+    height = np.einsum("nkd,nkd->nk", x[:, None] - a, scaled_normals)
+    closest = x[:, None] - height[:, :, None] * normals
+    signed = np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners, edge_normals)
+    inside = (signed >= 0).all(axis=2)
+    inside &= np.einsum("nkd,nkd->nk", normals, normals) > 0  # zero-area: edges only
+    plane = np.linalg.norm(closest - x[:, None], axis=2)
+    lower = np.hypot(plane, np.maximum(-signed.min(axis=2), 0.0))
+    slack = np.broadcast_to(slack, plane.shape)
+    distance = np.where(inside, plane, np.inf)
+    bound = (distance + slack).min(axis=1, keepdims=True)
+    edges = ~inside & (lower - slack <= bound)
+    if edges.any():
+        rows, cols = np.nonzero(edges)
+        co = corners[rows, cols]
+        xe = x[rows]
+        # The plane projection is outside: the closest point is on one of the edges.
+        on_edges = np.stack([closest_points_on_segments(xe, co[:, i], co[:, (i + 1) % 3])
+                             for i in range(3)])
+        lengths = np.linalg.norm(on_edges - xe[None], axis=2)
+        best = np.argmin(lengths, axis=0)
+        rows_e = np.arange(len(rows))
+        closest[rows, cols] = on_edges[best, rows_e]
+        distance[rows, cols] = lengths[best, rows_e]
+    return closest, distance
+
+
 class SurfaceProjector:
     """Closest-point projection onto a fixed input triangulation or polyline.
 
     A KD-tree of cell centroids gives ``candidates`` nearest cells per query point; the
     exact closest point over those cells is returned, so a node may slide across
-    facets. Candidate count grows with the ratio of cell size to mesh spacing.
+    facets, and the search widens where a cell outside the candidates could still be
+    closer (:meth:`CellTree.nearest`): large or sliver cells cannot hide the closest one.
     """
 
     def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 10):
-        from scipy.spatial import cKDTree
-
         self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
-        self.tree = cKDTree(self.corners.mean(axis=1))
+        self.tree = CellTree(self.corners)
         self.candidates = min(candidates, len(cells))
         if self.corners.shape[1:] == (3, 3):  # triangles in 3D: what project() reuses
-            a, b, c = np.swapaxes(self.corners, 0, 1)
-            normal = np.cross(b - a, c - a)
-            #: n / |n|^2 per triangle: the plane projection is x - ((x - a) . n) n / |n|^2
-            self.scaled_normals = normal / np.maximum(
-                np.einsum("md,md->m", normal, normal), 1e-300)[:, None]
-            self.normals = normal
-            #: n x (q - p) for the edges (a, b), (b, c), (c, a): a point y of the plane
-            #: is inside when (y - p) . (n x (q - p)) >= 0 on all three, (M, 3, d)
-            self.edge_normals = np.stack([np.cross(normal, q - p)
-                                          for p, q in ((a, b), (b, c), (c, a))], axis=1)
+            self.normals, self.scaled_normals, self.edge_normals = triangle_planes(
+                self.corners)
         #: The last projection's closest points and the cell each lies on.
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -157,42 +353,27 @@ class SurfaceProjector:
             return np.linalg.norm(closest - x, axis=1)
         return self.project(x)[1]
 
-    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points (n, d) on the input surface and their distances (n,).
-
-        Among the candidate triangles whose plane projection of x falls inside them,
-        the nearest wins; points with no such candidate (near edges and vertices) take
-        the nearest point on the candidates' edges. This is the exact closest point
-        for points near a surface without folds, at a third of the cost of testing
-        every edge of every candidate.
-        """
-        n, k = len(x), self.candidates
-        _, near = self.tree.query(x, k=k)
-        near = near.reshape(n, k)
+    def candidate_points(self, x: np.ndarray, near: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, k, d) and distances (n, k) of x (n, d) on cells near (n, k)."""
+        n, k = near.shape
         corners = np.take(self.corners, near, axis=0)  # (n, k, k1, d)
         if corners.shape[2] == 2:
             xs = np.repeat(x, k, axis=0)
             flat = corners.reshape(n * k, 2, -1)
             closest = closest_points_on_segments(xs, flat[:, 0], flat[:, 1]).reshape(n, k, -1)
-            distance = np.linalg.norm(closest - x[:, None], axis=2)
-        else:
-            a = corners[:, :, 0]
-            normal = np.take(self.normals, near, axis=0)
-            height = np.einsum("nkd,nkd->nk", x[:, None] - a,
-                               np.take(self.scaled_normals, near, axis=0))
-            closest = x[:, None] - height[:, :, None] * normal
-            edge_normals = np.take(self.edge_normals, near, axis=0)  # (n, k, 3, d)
-            inside = (np.einsum("nkvd,nkvd->nkv", closest[:, :, None] - corners,
-                                edge_normals) >= 0).all(axis=2)
-            distance = np.where(inside, np.linalg.norm(closest - x[:, None], axis=2), np.inf)
-            outside = np.flatnonzero(~np.isfinite(distance.min(axis=1)))
-            if len(outside):
-                xo = np.repeat(x[outside], k, axis=0)
-                co = corners[outside].reshape(len(outside) * k, 3, 3)
-                edge = closest_points_on_triangles(xo, co[:, 0], co[:, 1], co[:, 2])
-                closest[outside] = edge.reshape(len(outside), k, 3)
-                distance[outside] = np.linalg.norm(closest[outside] - x[outside, None], axis=2)
-        best = np.argmin(distance, axis=1)
-        rows = np.arange(n)
-        self._last = (closest[rows, best], near[rows, best])
-        return self._last[0], distance[rows, best]
+            return closest, np.linalg.norm(closest - x[:, None], axis=2)
+        return triangle_candidates(x, corners, np.take(self.normals, near, axis=0),
+                                   np.take(self.scaled_normals, near, axis=0),
+                                   np.take(self.edge_normals, near, axis=0))
+
+    def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) on the input surface and their distances (n,).
+
+        The exact closest point over all cells (:meth:`CellTree.nearest`,
+        :func:`triangle_candidates`); a point of the surface is returned unchanged (to
+        rounding).
+        """
+        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        self._last = (closest, cell)
+        return closest, distance

@@ -326,15 +326,20 @@ def test_square_inclusion(drawn):
 
 
 def test_circular_inclusion(drawn):
-    """A curved interface: its nodes stay on the input polygon; the inclusion's area
-    changes only by the corners its sliding nodes cut (the polygon is not the circle)."""
+    """A curved interface: its nodes slide on the smooth reconstruction through the input
+    nodes, so they stay on the true circle (centre (0.5, 0.5), radius 0.25) and the
+    inclusion keeps its area to the chord-arc segments its nodes redistribute."""
     path = drawn["circle_in_square"]
     result = run(str(path), gaussian((0.5, 0.5), width=200))
-    moved, change, distance = check_result(result, path, straight=False)
-    h = median_edge(result.problem.points0, result.problem.tracked_cells)
-    assert distance <= 1e-9 * h
+    moved, change, _ = check_result(result, path, straight=False)
+    nodes = np.unique(find_regions(read_mesh(path),
+                                   select_cells(read_mesh(path))).interface_facets)
+    radius = np.linalg.norm(result.points[nodes] - 0.5, axis=1)
+    assert np.abs(radius - 0.25).max() <= 1e-8  # 2.6e-10 measured
     assert moved > 0.01
-    assert change <= 5e-3  # 3.3e-3 measured: corner cutting of the polygon (DESIGN 8)
+    # 1.2e-4 measured, the polygon's area change as its nodes move along the circle;
+    # 3.3e-3 with projection="polygon" (corner cutting, DESIGN 8)
+    assert change <= 3e-4
     assert result.J0 / result.J >= 3
 
 
