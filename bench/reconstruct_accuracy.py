@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from preshape_cli.reconstruct import SmoothCurve, SmoothSurface
+from preshape_cli.patches import SmoothSurface
+from preshape_cli.reconstruct import SmoothCurve
 from preshape_cli.surface import SurfaceProjector
 
 R_CIRCLE, R_SPHERE, TORUS = 1.0, 1.0, (1.0, 0.2)

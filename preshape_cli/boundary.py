@@ -55,7 +55,7 @@ import numpy as np
 from .errors import MeshError, OptionError
 from .geometry import cell_normals, facets, paired_rows
 from .options import Problem, check_value
-from .reconstruct import SmoothCurve, SmoothSurface, reconstruction
+from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
 
 
@@ -282,7 +282,7 @@ class BoundarySlider:
         out[self.fixed_nodes] = 0.0
         return out
 
-    def projector(self, patch: int) -> SmoothCurve | SmoothSurface | SurfaceProjector:
+    def projector(self, patch: int):
         """Closest-point projector onto one patch (built lazily): the smooth
         reconstruction through the input nodes of the patch's own facets (tangents and
         normals never mix across a feature), or the input facets themselves."""

@@ -132,7 +132,8 @@ def off_shape(kind, x, minor=0.2):
 
 def patch_points(projector, cells):
     """Points of every cell of a reconstruction on a parameter grid (or the flat cells')."""
-    from preshape_cli.reconstruct import SmoothCurve, SmoothSurface
+    from preshape_cli.patches import SmoothSurface
+    from preshape_cli.reconstruct import SmoothCurve
 
     m = len(cells)
     if cells.shape[1] == 2:
@@ -222,7 +223,7 @@ def test_curve_tangents_are_one_sided_at_the_ends_of_an_open_arc():
 def test_surface_normals_do_not_mix_across_a_feature_edge():
     """A cube's faces are flat: with the fans split at its edges the reconstruction is
     the triangulation itself (a mixed normal would bulge the faces)."""
-    from preshape_cli.reconstruct import SmoothSurface
+    from preshape_cli.patches import SmoothSurface
 
     mesh = read_mesh(SAMPLES / "cube.msh")
     from preshape_cli.boundary import oriented_boundary_facets
