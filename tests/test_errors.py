@@ -20,11 +20,9 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from click.testing import CliRunner
 from helpers import ROOT, SAMPLES
 from helpers import invoke as invoke_command
 
-from preshape_cli.cli import main
 from preshape_cli.errors import (
     EXIT_EXPRESSION,
     EXIT_INPUT,
@@ -687,7 +685,7 @@ def test_two_runs_are_identical(tmp_path):
 def test_other_commands_report_unreadable_meshes(tmp_path, command):
     path = tmp_path / "garbage.vtu"
     path.write_bytes(b"<VTKFile" + bytes(range(256)) * 4)
-    result = CliRunner().invoke(main, [command, str(path)])
+    result = invoke_command(command, path)
     assert result.exit_code == EXIT_INPUT
     assert result.stderr == (f"preshape: error: {path}: not a readable vtu mesh (ReadError),"
                              " check that the file is complete\n")
@@ -857,9 +855,8 @@ def test_tetrahedra_with_a_tagged_surface_track_the_volume_and_say_which_surface
     """Mixed dimensions without --surface: the top dimension is tracked, and the tagged
     surfaces one could choose are named (a note, not an error)."""
     out = tmp_path / "out.vtu"
-    result = CliRunner().invoke(main, ["optimize", str(SAMPLES / "sphere_in_cube.msh"),
-                                       str(out), "--max-iter", "1"])
-    assert result.exit_code in (0, 6)
+    result = invoke_command("optimize", SAMPLES / "sphere_in_cube.msh", out, "--max-iter", "1")
+    assert result.exit_code == 6  # one iteration does not converge
     assert result.stderr.splitlines()[0] == (
         "note: tracking the tetrahedra; tagged surfaces you can track with --surface:"
         " boundary, sphere")

@@ -22,13 +22,12 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from click.testing import CliRunner
 from helpers import SAMPLES, WallTimeout, wall_limit
+from helpers import invoke as invoke_command
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from preshape_cli.api import prepare
-from preshape_cli.cli import main
 from preshape_cli.descent import run
 from preshape_cli.errors import (
     EXIT_CONVERGENCE,
@@ -236,7 +235,7 @@ def invoke(args: list[str], context: str):
     try:
         with wall_limit(WALL_LIMIT), warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            result = CliRunner().invoke(main, args)
+            result = invoke_command(*args)
     except WallTimeout:
         pytest.fail(f"preshape {' '.join(args)} took more than {WALL_LIMIT:g} s: {context}")
     output = result.output  # stdout and stderr, interleaved

@@ -9,9 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from preshape_cli.cli import main
 from preshape_cli.errors import EXIT_INPUT, EXIT_OUTPUT, EXIT_USAGE, InputError
 from preshape_cli.mesh_io import read_mesh
 from preshape_cli.plotting import plot_mesh
@@ -139,9 +137,7 @@ def test_readme_inspection_examples_run(tmp_path, monkeypatch):
         stated = re.search(r"#\s*exits (\d+)", command)
         expected = {int(stated.group(1))} if stated else {0}
         args = shlex.split(command, comments=True)[1:]
-        if args[0] == "optimize":
-            expected = {0, 6}
-        result = CliRunner().invoke(main, args, catch_exceptions=False)
+        result = run(*args)
         assert result.exit_code in expected, (command, result.output)
     assert png_size(tmp_path / "out" / "run.png") == (800, 600)
     assert (tmp_path / "out" / "run-log.png").is_file()

@@ -18,12 +18,10 @@ from contextlib import contextmanager
 import meshio
 import numpy as np
 import pytest
-from click.testing import CliRunner
-from helpers import WallTimeout, wall_limit
+from helpers import WallTimeout, invoke, wall_limit
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from preshape_cli.cli import main
 from preshape_cli.density import ExpressionTarget
 from preshape_cli.descent import run
 from preshape_cli.errors import EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK, EXIT_STALLED
@@ -282,7 +280,7 @@ def test_cli_output_keeps_cells_and_orientation(cli_folder, mesh, data, method, 
     args = ["optimize", str(path), str(out), "--target", expression, "--max-iter", str(max_iter),
             "--method", method, "--step-rule", step_rule, "--boundary", boundary, "-q"]
     with time_limited(WALL_LIMIT, " ".join(args)):
-        result = CliRunner().invoke(main, args)
+        result = invoke(*args)
     assert "Traceback" not in result.output
     event(f"exit code {result.exit_code}")
     assert result.exit_code in (EXIT_OK, EXIT_MAX_ITER, EXIT_CONVERGENCE, EXIT_STALLED), (

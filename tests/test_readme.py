@@ -9,9 +9,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
+from helpers import invoke
 
-from preshape_cli.cli import main
 from preshape_cli.errors import EXIT_CODES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,7 +39,7 @@ def test_readme_has_examples():
 def test_example_runs(command, example_cwd):
     args = shlex.split(command)
     assert args[0] == "preshape"
-    result = CliRunner().invoke(main, args[1:])
+    result = invoke(*args[1:])
     assert "Traceback" not in result.stderr
     assert result.exit_code == 0, (command, result.stderr, repr(result.exception))
     out = next(a for a in args[2:] if a.startswith("out/"))

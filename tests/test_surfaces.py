@@ -8,11 +8,9 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from click.testing import CliRunner
-from helpers import SAMPLES
+from helpers import SAMPLES, invoke
 
 from preshape_cli.api import prepare
-from preshape_cli.cli import main
 from preshape_cli.geometry import cell_normals
 from preshape_cli.mesh_io import read_mesh
 from preshape_cli.surface import node_normals, split_component
@@ -79,9 +77,7 @@ def test_tangential_part_along_tangential_direction(name, target, surface):
 
 
 def run_cli(args):
-    result = CliRunner().invoke(main, args)
-    assert "Traceback" not in result.output
-    return result
+    return invoke(*args)
 
 
 @pytest.fixture(scope="module")
