@@ -1,0 +1,321 @@
+"""The tools of the comparison, each called the same way.
+
+Every runner takes the input mesh as points (N, d) and simplices (M, d+1) (the
+nodes the cells reference, numbered 0..N-1), the target expression q and its
+settings, and returns a :class:`Run`: the output points (N, d) in the input's node
+numbering, the output cells (M', d+1) in the input's cell order when the tool kept
+the connectivity (else as the tool left them), the wall time of the relocation
+itself and a short note (iterations, convergence).
+
+preshape is run through its CLI, as a user runs it; gmsh, mmg (mmgpy) and MFEM
+TMOP (PyMFEM) in-process through their Python APIs. gmsh, mmgpy and mfem are
+imported inside the runners, so that this module imports without them.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import meshio
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .judge import boundary_facets, evaluate, mean_edge_length, signed_volumes
+
+
+@dataclass
+class Run:
+    """What a tool returned: points (N, d), cells (M, d+1), seconds, a note."""
+
+    points: np.ndarray
+    cells: np.ndarray
+    seconds: float
+    note: str = ""
+
+
+def write_mesh(path, points: np.ndarray, cells: np.ndarray) -> None:
+    """Write points (N, d) and simplices as a mesh file (z = 0 added in 2D)."""
+    d = points.shape[1]
+    xyz = np.zeros((len(points), 3))
+    xyz[:, :d] = points
+    meshio.write(path, meshio.Mesh(xyz, [("triangle" if d == 2 else "tetra", cells)]))
+
+
+def in_input_order(cells0: np.ndarray, cells: np.ndarray) -> np.ndarray | None:
+    """cells (M, d+1) put in the order of cells0, if both hold the same simplices.
+
+    Simplices are compared as sets of node indices (a tool may renumber the cells or
+    rotate a cell's vertices); returns None when the sets of simplices differ (the
+    tool changed the connectivity).
+    """
+    if cells.shape != cells0.shape:
+        return None
+    key0 = np.sort(cells0, axis=1)
+    key = np.sort(cells, axis=1)
+    if not np.array_equal(key0[np.lexsort(key0.T[::-1])], key[np.lexsort(key.T[::-1])]):
+        return None
+    return cells0.copy()  # the same simplices: the input's order and vertex order
+
+
+# ---------------------------------------------------------------- preshape
+
+def run_preshape(points, cells, target: str, options: list[str], workdir: Path) -> Run:
+    """``python -m preshape_cli optimize IN OUT --target T OPTIONS --json``.
+
+    The time is that of the whole command (interpreter start, reading, writing).
+    """
+    workdir.mkdir(parents=True, exist_ok=True)
+    in_path, out_path = workdir / "in.vtu", workdir / "preshape_out.vtu"
+    write_mesh(in_path, points, cells)
+    command = [sys.executable, "-m", "preshape_cli", "optimize", str(in_path), str(out_path),
+               "--target", target, "--json", *options]
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if done.returncode not in (0, 6):  # 6: iteration cap reached, a result all the same
+        raise RuntimeError(f"preshape failed ({done.returncode}): {done.stderr[-2000:]}")
+    note = f"exit {done.returncode}"
+    for line in done.stdout.splitlines():
+        if line.startswith("{"):
+            summary = json.loads(line)
+            note = f"{summary['iterations']} it., stop: {summary['stop_reason']}"
+    out = meshio.read(out_path)
+    d = points.shape[1]
+    kind = "triangle" if d == 2 else "tetra"
+    out_cells = np.concatenate([c.data for c in out.cells if c.type == kind])
+    return Run(np.asarray(out.points[:, :d], float), out_cells.astype(np.int64), seconds, note)
+
+
+# ---------------------------------------------------------------- gmsh
+
+def run_gmsh(points, cells, method: str, passes: int) -> Run:
+    """gmsh.model.mesh.optimize(method, niter=passes) on the imported mesh.
+
+    2D: the triangles go into one discrete surface, then classifySurfaces (boundary
+    kept, curves split at corners sharper than 30 degrees) and createGeometry
+    recreate curves and a parametrised surface (without them the 2D optimizers move
+    nothing). 3D: classifySurfaces stops with "Wrong topology of boundary mesh for
+    parametrization" on a volume mesh, so the boundary triangles go into a discrete
+    surface that bounds the discrete volume of the tetrahedra; the nodes on it are
+    the surface's, which the volume optimizers do not move.
+    """
+    import gmsh
+
+    d = points.shape[1]
+    n = len(points)
+    xyz = np.zeros((n, 3))
+    xyz[:, :d] = points
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Verbosity", 1)
+        gmsh.option.setNumber("Mesh.Renumber", 0)  # else optimize renumbers the nodes
+        gmsh.model.add("imported")
+        if d == 2:
+            surface = gmsh.model.addDiscreteEntity(2)
+            gmsh.model.mesh.addNodes(2, surface, np.arange(1, n + 1), xyz.ravel())
+            gmsh.model.mesh.addElementsByType(surface, 2, [], (cells + 1).ravel())
+            gmsh.model.mesh.classifySurfaces(np.pi / 4, True, False, np.pi / 6)
+            gmsh.model.mesh.createGeometry()
+            element_type = 2
+        else:
+            facets = boundary_facets(cells)
+            on_boundary = np.unique(facets)
+            inner = np.setdiff1d(np.arange(n), on_boundary)
+            surface = gmsh.model.addDiscreteEntity(2)
+            volume = gmsh.model.addDiscreteEntity(3, -1, [surface])
+            gmsh.model.mesh.addNodes(2, surface, on_boundary + 1, xyz[on_boundary].ravel())
+            gmsh.model.mesh.addNodes(3, volume, inner + 1, xyz[inner].ravel())
+            gmsh.model.mesh.addElementsByType(surface, 2, [], (facets + 1).ravel())
+            gmsh.model.mesh.addElementsByType(volume, 4, [], (cells + 1).ravel())
+            element_type = 4
+        # createGeometry may renumber the nodes: map the tags back by position
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        distance, index = cKDTree(xyz).query(coords.reshape(-1, 3))
+        if len(tags) != n or distance.max() > 0 or len(np.unique(index)) != n:
+            raise RuntimeError("gmsh changed the nodes before optimizing")
+        node_of_tag = np.zeros(int(tags.max()) + 1, np.int64)
+        node_of_tag[tags.astype(np.int64)] = index
+        start = time.perf_counter()
+        gmsh.model.mesh.optimize(method, niter=passes)
+        seconds = time.perf_counter() - start
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        _, element_nodes = gmsh.model.mesh.getElementsByType(element_type)
+    finally:
+        gmsh.finalize()
+    tags = tags.astype(np.int64)
+    if len(tags) != n or tags.max() >= len(node_of_tag):
+        return Run(points.copy(), np.zeros((0, d + 1), np.int64), seconds,
+                   f"{len(tags)} nodes after optimizing")
+    out_points = np.zeros((n, d))
+    out_points[node_of_tag[tags]] = coords.reshape(-1, 3)[:, :d]
+    out_cells = node_of_tag[element_nodes.astype(np.int64)].reshape(-1, d + 1)
+    ordered = in_input_order(cells, out_cells)
+    return Run(out_points, out_cells if ordered is None else ordered, seconds)
+
+
+# ---------------------------------------------------------------- mmg
+
+def mmg_size_map(points, cells, target: str) -> np.ndarray:
+    """Nodal sizes h (N,) with h ~ q^(-1/d), scaled so that mean(h) = the input's mean
+    edge length (one cell of the target density has the size of a mean input cell)."""
+    d = points.shape[1]
+    h = evaluate(target, points) ** (-1.0 / d)
+    return h * mean_edge_length(points, cells) / h.mean()
+
+
+def run_mmg(points, cells, target: str, passes: int) -> Run:
+    """mmg2d / mmg3d move-only (noinsert=1, noswap=1) through mmgpy, ``passes`` times,
+    each pass with the size map re-evaluated at the current nodes."""
+    import mmgpy
+
+    d = points.shape[1]
+    mesh_class = mmgpy.MmgMesh2D if d == 2 else mmgpy.MmgMesh3D
+    current, current_cells = np.ascontiguousarray(points, float), cells
+    seconds = 0.0
+    for _ in range(passes):
+        mesh = mesh_class(current, np.ascontiguousarray(current_cells, dtype=np.int32))
+        h = mmg_size_map(current, current_cells, target)
+        mesh.set_field("metric", np.ascontiguousarray(h[:, None]))
+        start = time.perf_counter()
+        mesh.remesh(noinsert=1, noswap=1, verbose=-1)
+        seconds += time.perf_counter() - start
+        current = np.ascontiguousarray(np.asarray(mesh.get_vertices())[:, :d], float)
+        current_cells = np.asarray(
+            mesh.get_triangles() if d == 2 else mesh.get_tetrahedra(), np.int64)
+        if len(current) != len(points):
+            return Run(points.copy(), current_cells, seconds, f"{len(current)} nodes")
+    ordered = in_input_order(cells, current_cells)
+    return Run(current, current_cells if ordered is None else ordered, seconds)
+
+
+# ---------------------------------------------------------------- MFEM TMOP
+
+#: metric ids used in 3D for the 2D ones of the comparison (the same formulas in 3D)
+TMOP_3D = {2: 303, 7: 321, 80: 332, 94: 338}
+
+
+def tmop_sizes(points, cells, target: str) -> np.ndarray:
+    """Target cell volumes at the nodes (N,): A*(x) = c / q(x), with c such that the
+    targets at the cell centroids tile the domain, sum_C A*(x_C) = sum_C |C|."""
+    volume = np.abs(signed_volumes(points, cells))
+    c = volume.sum() / np.sum(1.0 / evaluate(target, points[cells].mean(axis=1)))
+    return c / evaluate(target, points)
+
+
+def run_tmop(points, cells, target: str, metric_id: int, gamma: float | None = None,
+             max_iter: int = 200, quad_order: int = 4) -> Run:
+    """MFEM TMOP (PyMFEM's mfem.ser), boundary fixed, P1 nodes, Newton + MINRES.
+
+    metric_id is the 2D id (2: shape; 7, 80, 94: shape and size); in 3D the
+    matching 3D metric of :data:`TMOP_3D` is used. Shape only: target
+    IDEAL_SHAPE_UNIT_SIZE. With size: DiscreteAdaptTC(IDEAL_SHAPE_GIVEN_SIZE) with the
+    nodal target volumes of :func:`tmop_sizes`, carried to the moving nodes by
+    AdvectorCG (this wheel has no GSLIB). Calls as in MFEM's
+    miniapps/meshing/mesh-optimizer.cpp and PyMFEM's test/test_tmop.py.
+    """
+    import mfem.ser as mfem
+
+    tmop = mfem.tmop
+    d = points.shape[1]
+    facets = boundary_facets(cells)
+    mesh = mfem.Mesh(d, len(points), len(cells), len(facets), d)
+    add_cell = mesh.AddTriangle if d == 2 else mesh.AddTet
+    add_facet = mesh.AddBdrSegment if d == 2 else mesh.AddBdrTriangle
+    for p in points:
+        mesh.AddVertex([float(v) for v in p])
+    for c in cells:
+        add_cell([int(v) for v in c], 1)
+    for f in facets:
+        add_facet([int(v) for v in f], 1)
+    if d == 2:
+        mesh.FinalizeTriMesh(1, 0, True)
+    else:
+        mesh.FinalizeTetMesh(1, 0, True)
+    fec = mfem.H1_FECollection(1, d)
+    fes = mfem.FiniteElementSpace(mesh, fec, d)  # ordering by nodes: x..., y..., z...
+    mesh.SetNodalFESpace(fes)
+    x = mfem.GridFunction(fes)
+    mesh.SetNodalGridFunction(x)
+    x.SetTrueVector()
+    x.SetFromTrueVector()
+    x0 = mfem.GridFunction(fes)
+    x0.Assign(x)
+
+    mid = metric_id if d == 2 else TMOP_3D[metric_id]
+    metric_class = getattr(tmop, f"TMOP_Metric_{mid:03d}")
+    metric = metric_class(gamma) if gamma is not None else metric_class()
+    keep = []  # objects the C++ side refers to must outlive the solve
+    if metric_id == 2:
+        target_c = tmop.TargetConstructor(tmop.TargetConstructor.IDEAL_SHAPE_UNIT_SIZE)
+    else:
+        target_c = tmop.DiscreteAdaptTC(tmop.TargetConstructor.IDEAL_SHAPE_GIVEN_SIZE)
+        advector = tmop.AdvectorCG()
+        target_c.SetAdaptivityEvaluator(advector)
+        size_fes = mfem.FiniteElementSpace(mesh, fec)
+        size = mfem.GridFunction(size_fes)
+        size.GetDataArray()[:] = tmop_sizes(points, cells, target)
+        target_c.SetSerialDiscreteTargetSize(size)
+        keep += [advector, size_fes, size]
+    target_c.SetNodes(x0)
+    integrator = tmop.TMOP_Integrator(metric, target_c)
+    rules = mfem.IntegrationRules(0, mfem.Quadrature1D.GaussLobatto)
+    integrator.SetIntegrationRules(rules, quad_order)
+    form = mfem.NonlinearForm(fes)
+    form.AddDomainIntegrator(integrator)
+    form.SetEssentialBC(mfem.intArray([1]))  # every boundary node fixed
+    linear = mfem.MINRESSolver()
+    linear.SetMaxIter(100)
+    linear.SetRelTol(1e-12)
+    linear.SetAbsTol(0.0)
+    linear.SetPrintLevel(-1)
+    solver = tmop.TMOPNewtonSolver(rules.Get(fes.GetFE(0).GetGeomType(), quad_order), 0)
+    solver.SetIntegrationRules(rules, quad_order)
+    solver.SetPreconditioner(linear)
+    solver.SetMaxIter(max_iter)
+    solver.SetRelTol(1e-10)
+    solver.SetAbsTol(0.0)
+    solver.SetPrintLevel(-1)
+    solver.SetOperator(form)
+    energy0 = form.GetGridFunctionEnergy(x)
+    start = time.perf_counter()
+    solver.Mult(mfem.Vector(0), x.GetTrueVector())
+    seconds = time.perf_counter() - start
+    x.SetFromTrueVector()
+    energy = form.GetGridFunctionEnergy(x)
+    out = x.GetDataArray().reshape(d, -1).T.copy()
+    state = "converged" if solver.GetConverged() else "not converged"
+    note = (f"metric {mid}" + (f", γ {gamma}" if gamma is not None else "")
+            + f"; Newton {solver.GetNumIterations()} it., {state}; "
+            f"TMOP energy {energy0:.3g} -> {energy:.3g}")
+    del keep
+    return Run(out, cells.copy(), seconds, note)
+
+
+def versions() -> dict:
+    """Versions of the tools that are installed (absent ones are left out)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    result = {"python": sys.version.split()[0]}
+    for name in ("preshape", "gmsh", "mmgpy", "mfem", "numpy", "scipy", "meshio"):
+        try:
+            result[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    try:
+        import mmgpy
+
+        result["mmg"] = mmgpy.MMG_VERSION
+    except ImportError:
+        pass
+    return result
+
+
+def temporary_directory() -> Path:
+    """A fresh directory for one run's files."""
+    return Path(tempfile.mkdtemp(prefix="preshape-compare-"))
