@@ -3,9 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+COMPARE_STAMP := $(VENV)/.installed-compare
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo test samples lint paper bench fuzz clean
+.PHONY: help venv demo test samples lint paper bench fuzz compare clean
 
 help: ## Show this help
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
@@ -31,7 +32,7 @@ samples: $(STAMP) ## Regenerate sample_meshes/ with gmsh
 	$(BIN)/python -m preshape_cli.gmsh_tools --all
 
 lint: $(STAMP) ## ruff
-	$(BIN)/ruff check preshape_cli tests
+	$(BIN)/ruff check preshape_cli tests compare
 
 paper: $(STAMP) ## Reproduce the paper's examples into docs/paper/REPORT.md
 	$(BIN)/python docs/paper/make_report.py
@@ -41,6 +42,13 @@ fuzz: $(STAMP) ## Long fuzzing and property runs (5000 property examples, 2000+ 
 
 bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
 	$(BIN)/python bench/bench.py $(BENCH_ARGS)
+
+$(COMPARE_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[dev,compare]'
+	touch $(COMPARE_STAMP)
+
+compare: $(COMPARE_STAMP) ## Run gmsh, mmg and MFEM TMOP beside preshape into docs/COMPARE.md (not in make test)
+	$(BIN)/python -m compare.run $(COMPARE_ARGS)
 
 clean: ## Remove .venv and outputs
 	rm -rf $(VENV) out .pytest_cache .hypothesis

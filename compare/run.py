@@ -4,7 +4,8 @@
 
 writes DIR/results.json (default out/compare), docs/COMPARE.md and the numbers
 block of README.md's "How it compares" section (between the compare markers).
-Each row runs twice and keeps the faster wall time.
+Each row runs twice and keeps the faster wall time (once if the first run took
+longer than ONE_RUN_SECONDS).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from .cases import ROOT, Case, all_cases
 from .judge import judge
 
 PAPER = ["--boundary", "fixed", "--shape-weight", "0"]
+#: a row whose first run takes longer than this is not run a second time (time budget)
+ONE_RUN_SECONDS = 10.0
 
 
 def settings(case: Case, workdir: Path) -> list[tuple[str, str, object]]:
@@ -59,16 +62,19 @@ def run_case(case: Case, workdir: Path) -> list[dict]:
     """Every row of one case: the judge's measures, the faster of two wall times."""
     results = []
     for tool, setting, runner in settings(case, workdir):
-        first = runner()
-        second = runner()
-        seconds = min(first.seconds, second.seconds)
+        last = runner()
+        seconds = last.seconds
+        runs = 1
+        if seconds <= ONE_RUN_SECONDS:
+            last = runner()
+            seconds, runs = min(seconds, last.seconds), 2
+        note = last.note if runs == 2 else "; ".join(filter(None, [last.note, "one run"]))
         row = {"case": case.name, "tool": tool, "setting": setting, "seconds": seconds,
-               "note": second.note}
-        row.update(judge(case.points, case.cells, second.points, second.cells, case.target))
-        if tool == "mmg" and case.target != "1" and row["connectivity"]:
-            uniform = tools.run_mmg(case.points, case.cells, "1", 1 if "1 pass" in setting
-                                    else 10)
-            row["same_as_uniform_map"] = bool(np.array_equal(uniform.points, second.points))
+               "runs": runs, "note": note}
+        row.update(judge(case.points, case.cells, last.points, last.cells, case.target))
+        if tool == "mmg" and setting.endswith("1 pass") and case.target != "1":
+            uniform = tools.run_mmg(case.points, case.cells, "1", 1)
+            row["same_as_uniform_map"] = bool(np.array_equal(uniform.points, last.points))
         results.append(row)
         print(f"{case.name:22s} {tool:10s} {setting:40s} "
               f"J0/J {row.get('ratio', float('nan')):8.3g}  {seconds:6.2f} s  {row['note']}",
@@ -147,9 +153,9 @@ def readme_block(results: list[dict]) -> str:
         f"- gmsh Relocate2D, 20 passes: {row(relocate)} (gmsh's best J0/J on this case: "
         f"{fmt(gmsh_best)}; its optimizers take no density target);\n"
         f"- mmg move-only (`noinsert`, `noswap`), 10 passes with the size map: {row(mmg)}"
-        + ("; its nodes are bitwise identical with those it moves to for a uniform size "
-           "map, on every case: move-only mmg does not follow a size map"
-           if identical else "") + ".\n\n"
+        + ("; after one pass its nodes are bitwise identical with those of a run with "
+           "a uniform size map, on every graded case: move-only mmg does not follow the "
+           "size map" if identical else "") + ".\n\n"
         "gmsh and mmg aim at cell shape and are better on angles; preshape and TMOP are "
         "the ones that follow the density. Times are wall times on a shared 2-core "
         "machine (noisy); preshape's include starting its CLI and reading and writing "
@@ -186,8 +192,10 @@ def compare_md(results: list[dict], cases: list[Case], info: dict, total: float)
         "boundary, in mean edge lengths of the input.",
         "- **connectivity**: a row whose tool changed the cells is left out (the judge "
         "needs the same cells).",
-        "- **time**: wall time, the faster of two runs; for gmsh, mmg and TMOP the "
-        "optimizer call alone (in-process), for preshape the whole CLI command.",
+        "- **time**: wall time, the faster of two runs (one run when the first took "
+        f"over {ONE_RUN_SECONDS:.0f} s, to keep `make compare` under 15 minutes); for "
+        "gmsh, mmg and TMOP the optimizer call alone (in-process), for preshape the "
+        "whole CLI command.",
         "",
         "## Tools and settings",
         "",
@@ -205,8 +213,9 @@ def compare_md(results: list[dict], cases: list[Case], info: dict, total: float)
         "nodes before each pass.",
         "- **MFEM TMOP** through PyMFEM (`mfem.ser`): P1 nodes, every boundary node "
         "fixed, Newton (`TMOPNewtonSolver`) with MINRES, relative tolerance 1e-10, at "
-        "most 200 iterations, Gauss–Lobatto rules of order 4. Shape only: metric 2 (3D: "
-        "303) with `IDEAL_SHAPE_UNIT_SIZE`. Size target: metrics 7, 80 (γ = 0.5), 94 "
+        "most 200 iterations, Gauss–Lobatto rules of order 4 in 2D and 2 in 3D. Shape "
+        "only: metric 2 (3D: 303) with `IDEAL_SHAPE_UNIT_SIZE`. Size target: metrics 7, "
+        "80 (γ = 0.5), 94 "
         "(3D: 321, 332, 338; 94 and 338 take no γ in this version) with "
         "`DiscreteAdaptTC(IDEAL_SHAPE_GIVEN_SIZE)`, nodal target volumes c/q(x) "
         "normalised so that the targets at the centroids tile the domain, carried by "

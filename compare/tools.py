@@ -209,7 +209,7 @@ def tmop_sizes(points, cells, target: str) -> np.ndarray:
 
 
 def run_tmop(points, cells, target: str, metric_id: int, gamma: float | None = None,
-             max_iter: int = 200, quad_order: int = 4) -> Run:
+             max_iter: int = 200, quad_order: int | None = None) -> Run:
     """MFEM TMOP (PyMFEM's mfem.ser), boundary fixed, P1 nodes, Newton + MINRES.
 
     metric_id is the 2D id (2: shape; 7, 80, 94: shape and size); in 3D the
@@ -217,12 +217,16 @@ def run_tmop(points, cells, target: str, metric_id: int, gamma: float | None = N
     IDEAL_SHAPE_UNIT_SIZE. With size: DiscreteAdaptTC(IDEAL_SHAPE_GIVEN_SIZE) with the
     nodal target volumes of :func:`tmop_sizes`, carried to the moving nodes by
     AdvectorCG (this wheel has no GSLIB). Calls as in MFEM's
-    miniapps/meshing/mesh-optimizer.cpp and PyMFEM's test/test_tmop.py.
+    miniapps/meshing/mesh-optimizer.cpp and PyMFEM's test/test_tmop.py. Gauss-Lobatto
+    rules of order quad_order, by default 4 in 2D and 2 in 3D (on the cube order 2
+    gave the same J0/J as 4 in half the time).
     """
     import mfem.ser as mfem
 
     tmop = mfem.tmop
     d = points.shape[1]
+    if quad_order is None:
+        quad_order = 4 if d == 2 else 2
     facets = boundary_facets(cells)
     mesh = mfem.Mesh(d, len(points), len(cells), len(facets), d)
     add_cell = mesh.AddTriangle if d == 2 else mesh.AddTet
