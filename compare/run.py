@@ -60,7 +60,9 @@ def settings(case: Case, workdir: Path) -> list[tuple[str, str, object]]:
 
 def run_case(case: Case, workdir: Path) -> list[dict]:
     """Every row of one case: the judge's measures, the faster of two wall times."""
-    results = []
+    results = [{"case": case.name, "tool": "input", "setting": "no tool (the baseline)",
+                "seconds": 0.0, "runs": 0, "note": "",
+                **judge(case.points, case.cells, case.points, case.cells, case.target)}]
     for tool, setting, runner in settings(case, workdir):
         last = runner()
         seconds = last.seconds
@@ -104,8 +106,9 @@ def table(rows: list[dict]) -> str:
             continue
         note = r["note"]
         if "same_as_uniform_map" in r:
-            note += ("; nodes bitwise identical with the uniform size map"
-                     if r["same_as_uniform_map"] else "; differs from the uniform size map")
+            note = "; ".join(filter(None, [note, (
+                "nodes bitwise identical with a uniform size map's" if r["same_as_uniform_map"]
+                else "differs from a uniform size map's run")]))
         lines.append(
             f"| {r['tool']} | {r['setting']} | {fmt(r['ratio'])} "
             f"| {fmt(r['carried_p1'])}–{fmt(r['carried_p99'])} "
@@ -255,7 +258,8 @@ def write_readme(block: str) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", help="run the cases whose name contains this")
+    parser.add_argument("--only", help="run the cases whose name contains this (then the "
+                        "docs are not written)")
     parser.add_argument("--out", default=str(ROOT / "out" / "compare"))
     parser.add_argument("--no-docs", action="store_true",
                         help="do not write docs/COMPARE.md and README.md")
@@ -271,7 +275,7 @@ def main(argv=None) -> None:
     info = {"versions": tools.versions(),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"}
     (out / "results.json").write_text(json.dumps({"info": info, "rows": results}, indent=1))
-    if not args.no_docs:
+    if not args.no_docs and not args.only:  # the docs need every case
         (ROOT / "docs" / "COMPARE.md").write_text(compare_md(results, cases, info, total))
         write_readme(readme_block(results))
         print("wrote docs/COMPARE.md and README.md's comparison numbers")
