@@ -70,7 +70,10 @@ def run_case(case: Case, workdir: Path) -> list[dict]:
         if seconds <= ONE_RUN_SECONDS:
             last = runner()
             seconds, runs = min(seconds, last.seconds), 2
-        note = last.note if runs == 2 else "; ".join(filter(None, [last.note, "one run"]))
+        moved = last.points.shape == case.points.shape and not np.array_equal(
+            last.points, case.points)
+        note = "; ".join(filter(None, [last.note, "" if runs == 2 else "one run",
+                                       "" if moved else "no node moved"]))
         row = {"case": case.name, "tool": tool, "setting": setting, "seconds": seconds,
                "runs": runs, "note": note}
         row.update(judge(case.points, case.cells, last.points, last.cells, case.target))
