@@ -15,6 +15,7 @@ import json
 import math
 import os
 import platform
+import textwrap
 import time
 from pathlib import Path
 
@@ -162,6 +163,7 @@ def readme_block(results: list[dict]) -> str:
         + ("; after one pass its nodes are bitwise identical with those of a run with "
            "a uniform size map, on every graded case: move-only mmg does not follow the "
            "size map" if identical else "") + ".\n\n"
+        + others(results) +
         "gmsh and mmg aim at cell shape and are better on angles; preshape and TMOP are "
         "the ones that follow the density. Times are wall times on a shared 2-core "
         "machine (noisy); preshape's include starting its CLI and reading and writing "
@@ -176,6 +178,26 @@ def connectivity_sentence(results: list[dict]) -> str:
         return ("No tool changed the connectivity in these settings (the default gmsh tet "
                 "optimizer included), so no row is left out.")
     return "Left out because the tool changed the connectivity: " + "; ".join(changed) + "."
+
+
+def others(results: list[dict]) -> str:
+    """J0/J of the main rows on the disk with a hole and the cube, as a paragraph."""
+    parts = []
+    for case, relocate, mid in (("disk with a hole", "Relocate2D, 20", 80),
+                                ("cube", "Relocate3D, 20", 332)):
+        values = [
+            ("preshape (defaults)", find(results, case, "preshape", "defaults")),
+            ("preshape (paper)", find(results, case, "preshape", "paper")),
+            (f"TMOP (metric {mid})", find(results, case, "MFEM TMOP",
+                                          f"size target, metric {mid}")),
+            (f"gmsh {relocate.split(',')[0]} (20 passes)", find(results, case, "gmsh",
+                                                                 relocate)),
+            ("mmg (10 passes)", find(results, case, "mmg", "move only, 10")),
+        ]
+        parts.append(f"on the {case}: " + ", ".join(
+            f"{name} {fmt(r.get('ratio'))} (smallest angle {r['angle_min']:.1f}°)"
+            for name, r in values))
+    return "J0/J " + "; ".join(parts) + ".\n\n"
 
 
 def compare_md(results: list[dict], cases: list[Case], info: dict, total: float) -> str:
@@ -263,14 +285,30 @@ def compare_md(results: list[dict], cases: list[Case], info: dict, total: float)
                   f"{case.source}: {len(case.points)} nodes, {len(case.cells)} "
                   f"{'triangles' if case.dim == 2 else 'tetrahedra'}; target "
                   f"`{case.target}`.", "", table(rows)]
-    parts += ["", "## Commands", "", "```", "make compare            # all of the above",
-              "python -m compare.run --only cube --no-docs   # one case, no files changed",
-              "```", ""]
+    parts += ["", "## Commands", "", "```",
+              "make compare                    # installs preshape[dev,compare], runs all "
+              "of the above",
+              "python -m compare.run --only cube           # one case, docs untouched",
+              "python -m compare.run --from out/compare/results.json   # docs from a run",
+              "```", "",
+              "Tools' outputs of the last run: `out/compare/case*/` (preshape's) and "
+              "`out/compare/results.json` (every row's measures).", ""]
     return "\n".join(parts)
 
 
+def wrap(text: str, width: int = 88) -> str:
+    """Wrap Markdown paragraphs and '- ' list items to ``width`` columns."""
+    out = []
+    for paragraph in text.split("\n"):
+        indent = "  " if paragraph.startswith("- ") else ""
+        out.append(textwrap.fill(paragraph, width, subsequent_indent=indent,
+                                 break_long_words=False, break_on_hyphens=False)
+                   if paragraph else "")
+    return "\n".join(out)
+
+
 def write_readme(block: str) -> None:
-    """Replace the text between README's compare markers with ``block``."""
+    """Replace the text between README's compare markers with ``block`` (wrapped)."""
     path = ROOT / "README.md"
     text = path.read_text()
     start, end = "<!-- compare:start -->", "<!-- compare:end -->"
@@ -278,7 +316,7 @@ def write_readme(block: str) -> None:
         raise SystemExit("README.md has no compare markers")
     head, rest = text.split(start)
     _, tail = rest.split(end)
-    path.write_text(head + start + "\n" + block + "\n" + end + tail)
+    path.write_text(head + start + "\n" + wrap(block) + "\n" + end + tail)
 
 
 def main(argv=None) -> None:
@@ -288,18 +326,26 @@ def main(argv=None) -> None:
     parser.add_argument("--out", default=str(ROOT / "out" / "compare"))
     parser.add_argument("--no-docs", action="store_true",
                         help="do not write docs/COMPARE.md and README.md")
+    parser.add_argument("--from", dest="results", metavar="JSON",
+                        help="write the docs from the results.json of an earlier run "
+                        "instead of running the tools")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
     cases = [c for c in all_cases() if not args.only or args.only in c.name]
-    results = []
-    for i, case in enumerate(cases):
-        results += run_case(case, out / f"case{i}")
-    total = time.perf_counter() - start
-    info = {"versions": tools.versions(),
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"}
-    (out / "results.json").write_text(json.dumps({"info": info, "rows": results}, indent=1))
+    if args.results:
+        saved = json.loads(Path(args.results).read_text())
+        info, results, total = saved["info"], saved["rows"], saved["total"]
+    else:
+        start = time.perf_counter()
+        results = []
+        for i, case in enumerate(cases):
+            results += run_case(case, out / f"case{i}")
+        total = time.perf_counter() - start
+        info = {"versions": tools.versions(), "machine":
+                f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"}
+        (out / "results.json").write_text(
+            json.dumps({"info": info, "total": total, "rows": results}, indent=1))
     if not args.no_docs and not args.only:  # the docs need every case
         (ROOT / "docs" / "COMPARE.md").write_text(compare_md(results, cases, info, total))
         write_readme(readme_block(results))
