@@ -175,6 +175,42 @@ def boundary_facets(cells: np.ndarray) -> np.ndarray:
     return unique[counts == 1]
 
 
+def folded_cells(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Boolean (M,): full-dimensional cells (k = d) that fold over a neighbour.
+
+    Two cells that share a facet must lie on opposite sides of it; a cell is folded
+    when, across one of its facets, the neighbour's opposite vertex lies on the same
+    side as its own (or on the facet). This depends on the geometry only, not on the
+    order in which a cell's nodes are numbered: a mesh numbered in both orientations is
+    not folded, a node moved across the opposite facet of its cell is. Facets shared by
+    more than two cells (non-manifold) fold their cells too. Marked are the cells with
+    more folded than unfolded shared facets (the ones against most of their
+    neighbours), or, when no cell has, every cell with a folded facet.
+    """
+    k1 = cells.shape[1]
+    local = np.array([[j for j in range(k1) if j != i] for i in range(k1)])
+    rows = np.sort(cells[:, local].reshape(-1, k1 - 1), axis=1)  # (M*(k+1), k), sorted
+    opposite = cells.reshape(-1)  # vertex i of cell m is opposite its facet i
+    # The side of the opposite vertex: the sign of the simplex (sorted facet, vertex).
+    side = np.sign(map_rows(lambda f, o: signed_cell_volumes(points, np.column_stack([f, o])),
+                            rows, opposite))
+    order = np.lexsort(rows.T[::-1])  # equal facets next to each other
+    ordered = rows[order]
+    starts = np.flatnonzero(np.r_[True, (ordered[1:] != ordered[:-1]).any(axis=1)])
+    sizes = np.diff(np.r_[starts, len(rows)])
+    two = starts[sizes == 2]
+    pairs = np.column_stack([order[two], order[two + 1]])  # the rows of a facet of 2 cells
+    same = (side[pairs[:, 0]] * side[pairs[:, 1]]) >= 0
+    many = np.repeat(sizes > 2, sizes)  # non-manifold facets
+    n = len(cells)
+    bad = (np.bincount(pairs[same].ravel() // k1, minlength=n)
+           + np.bincount(order[many] // k1, minlength=n))
+    good = np.bincount(pairs[~same].ravel() // k1, minlength=n)
+    # The cells folded against most of their neighbours; in a tie, all cells of a fold.
+    folded = bad > good
+    return folded if folded.any() or not bad.any() else bad > 0
+
+
 def boundary_point_mask(n_points: int, cells: np.ndarray) -> np.ndarray:
     """Boolean mask (N,): True for nodes on a boundary facet of the cell complex."""
     mask = np.zeros(n_points, dtype=bool)

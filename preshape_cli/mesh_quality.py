@@ -15,7 +15,13 @@ import math
 import numpy as np
 
 from .errors import MeshError, OptionError
-from .geometry import cell_angles, cell_volumes, radius_ratio, signed_cell_volumes
+from .geometry import (
+    cell_angles,
+    cell_volumes,
+    folded_cells,
+    radius_ratio,
+    signed_cell_volumes,
+)
 from .mesh_io import SIMPLEX_TYPES, MeshFile, select_cells
 
 #: Bins of the histograms in a quality report: (number of bins, range).
@@ -83,9 +89,10 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Scaled Jacobian per cell (M,): 1 for a regular simplex, <= 0 when degenerate.
 
     Triangles: min over corners of 2A / (|e1| |e2|) / sin 60°; tetrahedra: min over
-    corners of 6V / (|e1| |e2| |e3|) * sqrt 2, with e the edges at the corner. The sign
-    is that of the cell's signed volume for full-dimensional cells (k = d), + for
-    surface triangles.
+    corners of 6V / (|e1| |e2| |e3|) * sqrt 2, with e the edges at the corner. Each
+    cell is measured in its own orientation (cells may be numbered either way): the
+    value is negative only for full-dimensional cells (k = d) that fold over a
+    neighbour (:func:`~preshape_cli.geometry.folded_cells`).
     """
     k = cells.shape[1] - 1
     if k not in _JACOBIAN_REGULAR:
@@ -95,7 +102,7 @@ def scaled_jacobian(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     lengths += np.eye(k + 1)[None]  # the diagonal does not count in the product
     products = lengths.prod(axis=2)  # (M, k+1): product of the edges at each corner
     if k == points.shape[1]:
-        sign = np.sign(signed_cell_volumes(points, cells))
+        sign = np.where(folded_cells(points, cells), -1.0, 1.0)
     else:
         sign = np.ones(len(cells))
     measure = cell_volumes(points, cells) * math.factorial(k)  # 2|A| or 6|V|
@@ -110,11 +117,12 @@ def quality_report(points: np.ndarray, cells: np.ndarray) -> dict:
     Keys: ``cell_type``, ``cells``, ``angle`` (triangle angles or tetrahedron dihedral
     angles in degrees: min, p01, p05, p50, mean, max), ``radius_ratio`` (min, p01, p05,
     p50, mean), ``scaled_jacobian`` (min, mean), ``volume`` (min, max, ``ratio``
-    max/min, ``cv`` = std/mean), ``inverted_cells`` (cells whose orientation is the
-    minority one, for full-dimensional cells; None for surface triangles) and
-    ``histograms`` of the radius ratio and the angles as [lo, hi, count] rows.
-    Orientation-dependent numbers (scaled Jacobian) are taken relative to the majority
-    orientation, so a consistently clockwise mesh is not "inverted".
+    max/min, ``cv`` = std/mean), ``inverted_cells`` (cells that fold over a neighbour,
+    for full-dimensional cells; None for surface triangles), ``mixed_orientation``
+    (cells numbered in the minority orientation: not an error, 0 when all agree; None
+    for surface triangles) and ``histograms`` of the radius ratio and the angles as
+    [lo, hi, count] rows. Each cell is measured in its own orientation, so neither a
+    clockwise nor a mixed numbering makes a cell "inverted".
     """
     points = np.asarray(points, dtype=float)
     cells = np.asarray(cells)
@@ -125,12 +133,11 @@ def quality_report(points: np.ndarray, cells: np.ndarray) -> dict:
     ratio = radius_ratio(points, cells)
     jacobian = scaled_jacobian(points, cells)
     volumes = cell_volumes(points, cells)
-    inverted = None
+    inverted = mixed = None
     if k == points.shape[1]:
         signs = np.sign(signed_cell_volumes(points, cells))
-        majority = 1.0 if np.sum(signs > 0) >= np.sum(signs < 0) else -1.0
-        inverted = int(np.sum(signs == -majority))
-        jacobian = jacobian * majority
+        mixed = int(min(np.sum(signs > 0), np.sum(signs < 0)))
+        inverted = int(np.sum(jacobian < 0))
     mean_volume = volumes.mean()
     with np.errstate(divide="ignore", invalid="ignore"):
         volume_ratio = volumes.max() / volumes.min()
@@ -150,6 +157,7 @@ def quality_report(points: np.ndarray, cells: np.ndarray) -> dict:
             "cv": _finite(cv),
         },
         "inverted_cells": inverted,
+        "mixed_orientation": mixed,
         "histograms": {
             "radius_ratio": histogram(ratio, *RADIUS_RATIO_BINS),
             "angle": histogram(angles, *ANGLE_BINS),
@@ -334,6 +342,9 @@ def quality_rows(report: dict) -> list[tuple[str, str]]:
         ("scaled jacobian", line(report["scaled_jacobian"])),
         ("cell volume", line(report["volume"])),
         ("inverted cells", "n/a (surface)" if inverted is None else str(inverted)),
+        *([("note", f"cells numbered in both orientations ({report['mixed_orientation']} of"
+                    f" {report['cells']} the other way round): normal input, each cell"
+                    " keeps its own")] if report.get("mixed_orientation") else []),
     ]
 
 

@@ -18,6 +18,7 @@ from .errors import MeshError, plural
 from .geometry import (
     boundary_point_mask,
     cell_volumes,
+    folded_cells,
     map_rows,
     orientation_changed,
     reference_orientation,
@@ -244,7 +245,12 @@ def laplace_mu(points: np.ndarray, cells: np.ndarray, surface_nodes: np.ndarray,
 
 
 def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
-    """Refuse inverted or zero-volume cells in the input, counted and named."""
+    """Refuse tangled (folded) or zero-volume cells in the input, counted and named.
+
+    points : (N, d); cells : (M, k+1). Volume cells (k = d) may be numbered in either
+    orientation; a cell is inverted when it folds over a neighbour
+    (:func:`~preshape_cli.geometry.folded_cells`).
+    """
     if not np.isfinite(points).all():
         bad = int((~np.isfinite(points).all(axis=1)).sum())
         raise MeshError(f"mesh has {plural(bad, 'node')} with NaN or infinite coordinates,"
@@ -260,14 +266,16 @@ def check_input_cells(points: np.ndarray, cells: np.ndarray) -> None:
     longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
                       for i in range(k + 1) for j in range(i)], axis=0)
     zero = ~(np.abs(volumes) > 1e-8 * longest**k)
-    negative = (volumes < 0) & ~zero
-    positive = (volumes > 0) & ~zero
     if zero.any():
         raise MeshError(f"mesh has {plural(int(zero.sum()), 'zero-volume cell')}"
                         f" (first: cell {int(np.flatnonzero(zero)[0])}), remove or repair them")
-    if negative.any() and positive.any():
-        minority = negative if negative.sum() <= positive.sum() else positive
-        raise MeshError(f"mesh has {plural(int(minority.sum()), 'inverted cell')}"
-                        f" (first: cell {int(np.flatnonzero(minority)[0])}),"
-                        " repair the mesh first")
+    if k == points.shape[1]:
+        # Cells numbered in both orientations are normal input (the descent compares
+        # each cell with its own input orientation); only cells that fold over a
+        # neighbour make the mesh tangled.
+        folded = folded_cells(points, cells)
+        if folded.any():
+            raise MeshError(f"mesh has {plural(int(folded.sum()), 'inverted cell')}"
+                            f" (first: cell {int(np.flatnonzero(folded)[0])}),"
+                            " repair the mesh first")
 

@@ -432,15 +432,27 @@ def test_grid_mesh_is_accepted(tmp_path):
 
 
 def test_inverted_triangle(tmp_path):
+    """A node moved across the opposite edge of its triangle folds the mesh: refused."""
     points, cells = grid_mesh()
-    cells[5] = cells[5][::-1]
+    points[4, :2] = [0.8, 1.1]  # the centre node, moved across edge 7-8 of cell 7
     given = tmp_path / "inverted.vtu"
     meshio.write(given, meshio.Mesh(points, [("triangle", cells)]))
     result = invoke("optimize", given, tmp_path / "out.vtu", "-q")
     assert result.exit_code == 4
-    assert error_of(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 5),"
+    assert error_of(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 7),"
                                 " repair the mesh first\n")
     assert not (tmp_path / "out.vtu").exists()
+
+
+def test_reversed_triangle_is_normal_input(tmp_path):
+    """A cell numbered clockwise among counter-clockwise ones is not inverted."""
+    points, cells = grid_mesh()
+    cells[5] = cells[5][::-1]
+    given = tmp_path / "mixed.vtu"
+    meshio.write(given, meshio.Mesh(points, [("triangle", cells)]))
+    result = invoke("optimize", given, tmp_path / "out.vtu", "-q", "--max-iter", "2")
+    assert result.exit_code in (0, 6), result.stderr
+    assert (meshio.read(tmp_path / "out.vtu").cells[0].data == cells).all()
 
 
 def test_quad_only_mesh(tmp_path):

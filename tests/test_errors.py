@@ -338,11 +338,20 @@ def test_segments_off_a_plane(tmp_path):
 
 
 def test_inverted_cell(tmp_path):
-    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    """The centre node moved across the edge 0-1: cell 0 folds over its neighbours."""
+    points = FAN_POINTS.copy()
+    points[4] = [0.5, -0.2, 0.0]
+    path = fan(tmp_path, points=points)
     result = invoke(path, tmp_path / "out.vtu")
     assert result.exit_code == EXIT_MESH
-    assert error_line(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 2),"
+    assert error_line(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 0),"
                                   " repair the mesh first")
+
+
+def test_cell_numbered_the_other_way_is_accepted(tmp_path):
+    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == 0, result.stderr
 
 
 def test_zero_area_cell(tmp_path):
@@ -356,11 +365,13 @@ def test_zero_area_cell(tmp_path):
 
 def test_error_after_progress_header_is_the_last_line(tmp_path):
     """Without -q the progress header may precede the error; the error is still one line."""
-    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    points = FAN_POINTS.copy()
+    points[4] = [0.5, -0.2, 0.0]
+    path = fan(tmp_path, points=points)
     result = invoke(path, tmp_path / "out.vtu", quiet=False)
     assert result.exit_code == EXIT_MESH
     errors = [line for line in result.stderr.splitlines() if line.startswith("preshape:")]
-    assert errors == ["preshape: error: mesh has 1 inverted cell (first: cell 2),"
+    assert errors == ["preshape: error: mesh has 1 inverted cell (first: cell 0),"
                       " repair the mesh first"]
     assert result.stderr.splitlines()[-1] == errors[0]
 

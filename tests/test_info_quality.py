@@ -53,15 +53,21 @@ def test_scaled_jacobian_of_a_right_triangle_and_orientation():
     # The 45 degree corners: sin 45 / sin 60.
     expected = math.sin(math.radians(45)) / math.sin(math.radians(60))
     assert scaled_jacobian(right, np.array([[0, 1, 2]]))[0] == pytest.approx(expected)
-    assert scaled_jacobian(right, np.array([[0, 2, 1]]))[0] == pytest.approx(-expected)
-    # A consistently clockwise mesh is not inverted; one flipped cell among three is.
+    # each cell in its own orientation: clockwise numbering does not change it
+    assert scaled_jacobian(right, np.array([[0, 2, 1]]))[0] == pytest.approx(expected)
+    # Neither a clockwise nor a mixed numbering is inverted; a fold is.
     points = np.array([[0.0, 0], [1, 0], [0, 1], [1, 1], [2, 0]])
     clockwise = np.array([[0, 2, 1], [1, 2, 3], [1, 3, 4]])
     assert quality_report(points, clockwise)["inverted_cells"] == 0
     assert quality_report(points, clockwise)["scaled_jacobian"]["min"] > 0
     mixed = np.array([[0, 2, 1], [1, 3, 2], [1, 4, 3]])
     report = quality_report(points, mixed)
-    assert report["inverted_cells"] == 1
+    assert report["inverted_cells"] == 0 and report["mixed_orientation"] == 1
+    assert report["scaled_jacobian"]["min"] > 0
+    folded = points.copy()
+    folded[3] = [0.2, 0.4]  # node 3 moved across edge 1-2 of cell 1
+    report = quality_report(folded, clockwise)
+    assert report["inverted_cells"] >= 1
     assert report["scaled_jacobian"]["min"] < 0
 
 
