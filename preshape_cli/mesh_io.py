@@ -25,6 +25,28 @@ SIMPLEX_TYPES = {"line": 1, "triangle": 2, "tetra": 3}
 HIGHER_ORDER_SIMPLICES = {"line3", "triangle6", "triangle10", "tetra10", "tetra20"}
 
 
+def cell_dimension(cell_type: str) -> int:
+    """Intrinsic dimension of a meshio cell type (0 for vertices and unknown types)."""
+    base = cell_type.rstrip("0123456789")
+    if base in ("line",):
+        return 1
+    if base in ("triangle", "quad", "polygon"):
+        return 2
+    if base in ("tetra", "hexahedron", "wedge", "pyramid", "polyhedron"):
+        return 3
+    return 0
+
+
+def non_simplex_top(mesh: MeshFile) -> tuple[int, dict[str, int]]:
+    """The top intrinsic dimension of ``mesh``'s cells and its cells that are not linear
+    simplices, by type ({} when that dimension is all linear simplices)."""
+    counts = {t: n for t, n in mesh.cell_counts().items() if n}
+    top = max((cell_dimension(t) for t in counts), default=0)
+    other = {t: n for t, n in counts.items()
+             if cell_dimension(t) == top and t not in SIMPLEX_TYPES}
+    return top, other
+
+
 @contextlib.contextmanager
 def _silenced():
     """meshio prints warnings and progress to stdout and stderr (through rich); preshape
@@ -356,6 +378,15 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
     counts = mesh.cell_counts()
     simplex = {t: n for t, n in counts.items() if t in SIMPLEX_TYPES and n > 0}
     where = f"{mesh.path}: " if mesh.path else ""
+    top, other = non_simplex_top(mesh)
+    if simplex and other:
+        # Never track lower-dimensional cells (boundary lines of a quad mesh) instead.
+        found = ", ".join(f"{t} ({n})" for t, n in other.items())
+        higher = sorted(set(other) & HIGHER_ORDER_SIMPLICES)
+        what = ("quadratic cells: convert to linear cells first" if higher == sorted(other)
+                else "split them into triangles/tetrahedra first")
+        raise MeshError(f"{where}the mesh's {top}D cells include {found}, which are not linear"
+                        f" simplices; preshape tracks only triangles and tetrahedra ({what})")
     if not simplex:
         higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
         found = ", ".join(f"{n} {t}" for t, n in counts.items() if n) or "no cells"

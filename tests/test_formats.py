@@ -91,3 +91,34 @@ def test_a_node_moved_across_its_opposite_facet_is_refused(tmp_path, name):
     assert result.exit_code == 4
     assert "inverted cell" in result.stderr
     assert not (tmp_path / "out.vtu").exists()
+
+
+def test_quad_mesh_with_boundary_lines_is_refused_not_tracked_as_its_lines(tmp_path):
+    """SU2 cantilever: 1000 quads and boundary lines; the lines must not be optimized."""
+    out = tmp_path / "out.vtu"
+    result = invoke("optimize", DATA / "cantilever.su2", out, "-q")
+    assert result.exit_code == 4
+    assert result.stderr.count("\n") == 1
+    assert "2D cells include quad (1000), which are not linear simplices" in result.stderr
+    assert not out.exists()
+    with pytest.raises(MeshError, match="quad"):
+        select_cells(read_mesh(DATA / "cantilever.su2"), surface="1")
+
+
+def test_polygon_surface_is_refused(tmp_path):
+    result = invoke("optimize", DATA / "shark.ply", tmp_path / "out.vtu", "-q")
+    assert result.exit_code == 4
+    assert "quad" in result.stderr and "polygon" in result.stderr
+    assert "not linear simplices" in result.stderr
+
+
+def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1],
+                       [0, 1, 1], [1, 1, 1], [2, 0, 0]], float)
+    mesh = meshio.Mesh(points, [("hexahedron", np.array([[0, 1, 4, 2, 3, 5, 7, 6]])),
+                                ("tetra", np.array([[1, 8, 4, 5]])),
+                                ("triangle", np.array([[1, 8, 4]]))])
+    given = tmp_path / "mixed.vtu"
+    meshio.write(given, mesh)
+    with pytest.raises(MeshError, match=r"3D cells include hexahedron \(1\)"):
+        select_cells(read_mesh(given))
