@@ -184,10 +184,11 @@ def run_prepared(prepared: Prepared, options: Options, callback=None) -> Optimiz
     return result
 
 
-def write_result(path: str | os.PathLike, result: OptimizeResult) -> None:
-    """Write an ``optimize`` result (with its fields) to ``path`` atomically."""
+def write_result(path: str | os.PathLike, result: OptimizeResult) -> list[str]:
+    """Write an ``optimize`` result (with its fields) to ``path`` atomically; returns
+    the writer's notes (data the format cannot store)."""
     points, point_data, cell_data = output_fields(result.prepared, result.points)
-    write_mesh(path, result.prepared.mesh, points, point_data, cell_data)
+    return write_mesh(path, result.prepared.mesh, points, point_data, cell_data)
 
 
 def derivative(mesh_or_path: MeshFile | str | os.PathLike, **keywords

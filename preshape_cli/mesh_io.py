@@ -48,20 +48,55 @@ def non_simplex_top(mesh: MeshFile) -> tuple[int, dict[str, int]]:
 
 
 @contextlib.contextmanager
-def _silenced():
+def _captured(notes: list[str]):
     """meshio prints warnings and progress to stdout and stderr (through rich); preshape
-    keeps stdout for --json and stderr for its own one-line messages."""
-    with warnings.catch_warnings(), open(os.devnull, "w") as devnull, \
-            contextlib.redirect_stdout(devnull), contextlib.redirect_stderr(devnull):
-        warnings.simplefilter("ignore")
-        yield
+    keeps stdout for --json and stderr for its own lines. While active, meshio's
+    warnings (its ``warn`` and Python warnings) are appended to ``notes``, one line
+    each, and everything else it prints is dropped."""
+    import sys
+
+    import meshio._common
+    import meshio.gmsh._gmsh22 as gmsh22
+
+    def warn(string, highlight: bool = True) -> None:
+        notes.append(" ".join(str(string).split()))
+
+    def split_cell_data(cells, raw):
+        # meshio's MSH 2.2 reader hands (type, data) pairs to a function that takes
+        # len() of each: every MSH 2.2 file with $ElementData failed to read.
+        return meshio._common.cell_data_from_raw(
+            [c[1] if isinstance(c, tuple) else c for c in cells], raw)
+
+    patched = [(module, module.warn) for name, module in list(sys.modules.items())
+               if name.startswith("meshio") and callable(getattr(module, "warn", None))
+               and getattr(module.warn, "__module__", "") == "meshio._common"]
+    for module, _ in patched:
+        module.warn = warn
+    gmsh22.cell_data_from_raw = split_cell_data
+    try:
+        with warnings.catch_warnings(record=True) as caught, open(os.devnull, "w") as null, \
+                contextlib.redirect_stdout(null), contextlib.redirect_stderr(null):
+            warnings.simplefilter("always")
+            yield
+        notes.extend(" ".join(str(w.message).split()) for w in caught
+                     if not issubclass(w.category, (DeprecationWarning, RuntimeWarning)))
+    finally:
+        for module, original in patched:
+            module.warn = original
+        gmsh22.cell_data_from_raw = meshio._common.cell_data_from_raw
+
+
+#: Extensions read by preshape's own readers (formats.py) that meshio does not know.
+EXTRA_EXTENSIONS = {".vtp": "vtp"}
+#: Extensions that fall back to VTK (through pyvista) when meshio cannot read them.
+VTK_EXTENSIONS = (".vtk", ".vtu", ".vtp")
 
 
 def supported_extensions() -> list[str]:
-    """File extensions meshio can read, sorted."""
+    """File extensions preshape can read, sorted."""
     import meshio
 
-    return sorted(meshio._helpers.extension_to_filetypes)
+    return sorted({*meshio._helpers.extension_to_filetypes, *EXTRA_EXTENSIONS})
 
 
 @dataclass
@@ -75,6 +110,14 @@ class MeshFile:
     cell_data: dict[str, list[np.ndarray]] = field(default_factory=dict)
     cell_sets: dict[str, list[np.ndarray]] = field(default_factory=dict)
     field_data: dict[str, np.ndarray] = field(default_factory=dict)
+    #: The reader's remarks, one line each, starting with "note: " (meshio's warnings,
+    #: dropped data, a fallback reader used).
+    notes: list[str] = field(default_factory=list)
+    #: The format it was read in ("gmsh22" or "gmsh" for MSH 2.2 / 4.1, "su2", "medit",
+    #: "vtk", "vtu", ...), or None; OUT in the same format follows it.
+    file_format: str | None = None
+    #: Whether the file was binary (gmsh, legacy VTK); OUT in that format follows it.
+    binary: bool = False
 
     def cell_counts(self) -> dict[str, int]:
         """Number of cells by type, summed over blocks."""
@@ -92,6 +135,8 @@ def _mesh_formats(path: Path) -> list[str]:
     for ext in (suffixes, path.suffix.lower()):
         if ext in meshio._helpers.extension_to_filetypes:
             return list(meshio._helpers.extension_to_filetypes[ext])
+        if ext in EXTRA_EXTENSIONS:
+            return [EXTRA_EXTENSIONS[ext]]
     return []
 
 
@@ -162,9 +207,13 @@ def _numbers(tokens: list[bytes]):
 
 
 def read_mesh(path: str | os.PathLike) -> MeshFile:
-    """Read any mesh meshio reads; raise InputError with a one-line reason otherwise."""
-    import meshio
+    """Read a mesh file; raise InputError with a one-line reason if it cannot be read.
 
+    meshio reads most formats; SU2 is read by :func:`~preshape_cli.formats.read_su2`
+    (marker names kept), VTK files meshio cannot read (binary legacy ``.vtk``, ``.vtp``)
+    through pyvista, and ``.msh`` files meshio cannot read (partitioned meshes) through
+    gmsh. meshio's warnings and the fallbacks used are in ``MeshFile.notes``.
+    """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file, check the path")
@@ -187,21 +236,8 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
         if tags is not None and tags[1] > MAX_TAG_PER_NODE * max(tags[0], 1) + 1_000_000:
             raise InputError(f"{path}: node tags go up to {tags[1]} for {tags[0]} nodes,"
                              " renumber the nodes (e.g. gmsh -renumber) first")
-    reason = None
-    # Call the readers directly: meshio.read prints to stderr and calls sys.exit(1)
-    # when every reader of an extension raises ReadError.
-    for file_format in [preferred, *(f for f in _mesh_formats(path) if f != preferred)]:
-        try:
-            with _silenced():
-                mesh = meshio._helpers.reader_map[file_format](str(path))
-            break
-        except (Exception, SystemExit) as error:  # anything from ReadError to IndexError
-            if reason is None:
-                text = str(error).strip()
-                reason = text.splitlines()[0] if text else type(error).__name__
-    else:
-        raise InputError(f"{path}: not a readable {preferred} mesh ({reason[:200]}),"
-                         " check that the file is complete")
+    notes: list[str] = []
+    mesh, (file_format, binary) = _read_any(path, preferred, notes)
     points = np.asarray(mesh.points, dtype=float)
     if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
         raise MeshError(f"{path}: mesh has no points with 2 or 3 coordinates")
@@ -219,7 +255,91 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
         cell_sets={k: [np.asarray(a) if a is not None else np.zeros(0, int) for a in v]
                    for k, v in mesh.cell_sets.items()},
         field_data={k: np.asarray(v) for k, v in mesh.field_data.items()},
+        notes=[n if n.startswith("note: ") else f"note: {path.name}: {n}"
+               for n in dict.fromkeys(notes)],
+        file_format=file_format,
+        binary=binary,
     )
+
+
+def _read_any(path: Path, preferred: str, notes: list[str]):
+    """(meshio.Mesh, format read) of ``path``: preshape's SU2 reader for .su2, else
+    meshio's readers for the extension, then VTK through pyvista for VTK files and the
+    gmsh module for .msh files meshio cannot read. InputError with meshio's reason if
+    none can."""
+    import meshio
+
+    from . import formats
+
+    suffix = path.suffix.lower()
+    if suffix == ".su2":
+        return formats.read_su2(path), ("su2", False)
+    if suffix == ".vtp":
+        return formats.read_vtk(path), ("vtp", True)
+    reason = None
+    # Call the readers directly: meshio.read prints to stderr and calls sys.exit(1)
+    # when every reader of an extension raises ReadError.
+    for file_format in [preferred, *(f for f in _mesh_formats(path) if f != preferred)]:
+        attempt: list[str] = []
+        try:
+            with _captured(attempt):
+                mesh = meshio._helpers.reader_map[file_format](str(path))
+            notes.extend(attempt)
+            return _complete(path, mesh, file_format), _version(path, file_format)
+        except (Exception, SystemExit) as error:  # anything from ReadError to IndexError
+            if reason is None:
+                text = str(error).strip()
+                reason = text.splitlines()[0] if text else type(error).__name__
+    fallback = None
+    if suffix in VTK_EXTENSIONS:
+        fallback, name, how = formats.read_vtk, "vtk", "VTK (pyvista)"
+    elif preferred == "gmsh":
+        fallback, name, how = formats.read_gmsh_api, "gmsh22", "gmsh"
+    if fallback is not None:
+        try:
+            mesh = fallback(path)
+        except InputError:
+            pass
+        else:
+            notes.append(f"meshio cannot read it ({reason[:120]}), read through {how}")
+            return mesh, (name, name == "vtk")
+    raise InputError(f"{path}: not a readable {preferred} mesh ({reason[:200]}),"
+                     " check that the file is complete")
+
+
+def _version(path: Path, file_format: str) -> tuple[str, bool]:
+    """The format to write back in ("gmsh22" for MSH 2.x files, "gmsh" for 4.x, else
+    ``file_format``) and whether the file is binary (gmsh, legacy VTK)."""
+    try:
+        with path.open("rb") as handle:
+            head = [handle.readline() for _ in range(3)]
+    except OSError:
+        return file_format, False
+    if file_format == "gmsh" and head[0].startswith(b"$MeshFormat"):
+        version = head[1].split()
+        return ("gmsh22" if head[1].startswith(b"2") else "gmsh",
+                version[1:2] == [b"1"])
+    if file_format == "vtk" and len(head) == 3:
+        return file_format, head[2].strip().upper() == b"BINARY"
+    return file_format, False
+
+
+def _complete(path: Path, mesh, file_format: str):
+    """``mesh`` with the physical groups of an MSH 2.2 file as cell sets (meshio keeps
+    only their names and tags): cells of dimension ``dim`` whose gmsh:physical is
+    ``tag``, for each ``field_data`` entry [tag, dim]."""
+    if not file_format.startswith("gmsh") or "gmsh:physical" not in mesh.cell_data:
+        return mesh
+    for name, value in mesh.field_data.items():
+        value = np.ravel(value)
+        if name in mesh.cell_sets or len(value) < 2:
+            continue
+        tag, dim = int(value[0]), int(value[1])
+        mesh.cell_sets[name] = [
+            np.flatnonzero(np.ravel(tags) == tag) if cell_dimension(block.type) == dim
+            else np.zeros(0, np.int64)
+            for block, tags in zip(mesh.cells, mesh.cell_data["gmsh:physical"])]
+    return mesh
 
 
 def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
@@ -236,41 +356,104 @@ def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
     return file_format, folder_of(path)
 
 
+#: Cell data and point data names a format stores itself (not as fields).
+_TAGS = ("gmsh:physical", "gmsh:geometrical", "gmsh:dim_tags", "medit:ref", "su2:tag")
+
+
 def write_mesh(
     path: str | os.PathLike,
     mesh: MeshFile,
     points: np.ndarray,
     point_data: dict[str, np.ndarray],
     cell_data: dict[str, list[np.ndarray]],
-) -> None:
-    """Write ``mesh`` with new ``points`` and extra fields to ``path``, atomically.
+) -> list[str]:
+    """Write ``mesh`` with new ``points`` (N, D) and extra fields to ``path``, atomically.
 
     ``cell_data`` maps a name to one array per block of ``mesh.blocks``. Input fields
-    are kept unless overridden. The file appears complete or not at all.
+    are kept unless overridden; cells, their node order, tags and groups are written as
+    read. ``.msh`` is written in the input's MSH version (4.1 only when the input was a
+    4.1 file, else 2.2, with gmsh:physical from medit:ref or su2:tag when the input had
+    none), ``.su2`` and ``.mesh`` by :mod:`preshape_cli.formats`, legacy ``.vtk`` binary or
+    ASCII as the input was, ``.msh`` in ASCII (its fields as gmsh views). The file
+    appears complete or not at all. Returns notes (one line each) naming the data the
+    format cannot store.
     """
     import meshio
 
+    from . import formats
+
     path = Path(path)
-    file_format, folder = check_output_path(path)
+    file_format, _ = check_output_path(path)
     data = {**mesh.point_data, **point_data}
     cells_data = {**{k: v for k, v in mesh.cell_data.items() if k not in cell_data}, **cell_data}
-    if file_format.startswith("gmsh"):
-        # meshio's gmsh writer needs physical/geometrical tags on every block.
-        for key in ("gmsh:physical", "gmsh:geometrical"):
-            if key not in cells_data:
-                cells_data[key] = [np.zeros(len(b), dtype=int) for _, b in mesh.blocks]
-    out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
-                      field_data=mesh.field_data)
-    kwargs = {"data_format": "XML"} if file_format == "xdmf" else {}
+    fields = [k for k in (*data, *cells_data) if k not in _TAGS]
+    notes = []
+    if file_format in ("su2", "medit") and fields:
+        notes.append(f"note: {path.name}: {file_format} stores no fields, not written:"
+                     f" {', '.join(fields)} (write .vtu to keep them)")
     with atomic_output(path, "".join(path.suffixes[-2:])) as tmp:
         try:
-            with _silenced():
-                meshio.write(tmp, out, file_format=file_format, **kwargs)
-        except OSError:
+            if file_format == "su2":
+                formats.write_su2(tmp, points, mesh.blocks, cells_data, mesh.field_data)
+            elif file_format == "medit":
+                from .regions import read_medit_features
+
+                features = (read_medit_features(mesh.path) if mesh.file_format == "medit"
+                            and mesh.path is not None else None)
+                formats.write_medit(tmp, points, mesh.blocks, cells_data,
+                                    data.get("medit:ref"), features)
+            else:
+                kwargs = {}
+                if file_format == "xdmf":
+                    kwargs = {"data_format": "XML"}
+                elif file_format == "vtk":
+                    kwargs = {"binary": mesh.binary or mesh.file_format != "vtk"}
+                gmsh = file_format.startswith("gmsh")
+                if gmsh:  # meshio writes the mesh, formats.py the fields (ASCII)
+                    kwargs = {"binary": False}
+                    file_format = _gmsh_version(mesh, data)
+                    _gmsh_tags(mesh, cells_data)
+                    if file_format == "gmsh22":
+                        data.pop("gmsh:dim_tags", None)
+                    fields_out = ({k: v for k, v in data.items() if not k.startswith("gmsh:")},
+                                  {k: v for k, v in cells_data.items()
+                                   if not k.startswith("gmsh:")})
+                    data = {k: v for k, v in data.items() if k.startswith("gmsh:")}
+                    cells_data = {k: v for k, v in cells_data.items() if k.startswith("gmsh:")}
+                out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
+                                  field_data=mesh.field_data)
+                with _captured(notes):
+                    meshio.write(tmp, out, file_format=file_format, **kwargs)
+                if gmsh:
+                    skipped = formats.append_gmsh_data(tmp, *fields_out)
+                    if skipped:
+                        notes.append(f"note: {path.name}: gmsh views have 1, 3 or 9"
+                                     f" components, not written: {', '.join(skipped)}")
+        except (OSError, OutputError):
             raise
         except Exception as error:
             raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
                               " try another output format such as .vtu") from None
+    return notes
+
+
+def _gmsh_version(mesh: MeshFile, point_data: dict) -> str:
+    """MSH 4.1 ("gmsh") for a 4.1 input with its entities (gmsh:dim_tags), else 2.2."""
+    if mesh.file_format == "gmsh" and "gmsh:dim_tags" in point_data:
+        return "gmsh"
+    return "gmsh22"
+
+
+def _gmsh_tags(mesh: MeshFile, cells_data: dict) -> None:
+    """Give every block gmsh:physical and gmsh:geometrical (in place): the input's, or
+    its medit:ref / su2:tag, or 0 (physical) and 1 (geometrical)."""
+    source = next((k for k in ("gmsh:physical", "medit:ref", "su2:tag") if k in cells_data),
+                  None)
+    tags = ([np.asarray(a).reshape(len(b), -1)[:, 0].astype(np.int64)
+             for a, (_, b) in zip(cells_data[source], mesh.blocks)] if source
+            else [np.zeros(len(b), dtype=np.int64) for _, b in mesh.blocks])
+    cells_data.setdefault("gmsh:physical", tags)
+    cells_data.setdefault("gmsh:geometrical", [np.where(t > 0, t, 1) for t in tags])
 
 
 @dataclass

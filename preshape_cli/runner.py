@@ -128,6 +128,8 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
                          " or pass --in-place")
     check_output_path(output)
     mesh = read_mesh(inputs)
+    for text in mesh.notes if notify is not None else ():  # the reader's, before any error
+        notify(text)
     prepared = prepare(mesh, problem)
     note = surface_note(mesh) if problem.surface is None else None
     if note is not None and notify is not None:
@@ -142,7 +144,8 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     finally:
         for writer in writers:
             writer.close()
-    write_result(output, result)
+    for text in write_result(output, result) if notify is not None else ():
+        notify(text)
     return summarize(result, inputs, output, time.perf_counter() - start,
                      str(series_writer.index_path) if series_writer is not None else None)
 

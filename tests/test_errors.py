@@ -408,14 +408,18 @@ def test_unreferenced_nodes_kept_and_numbering_preserved(tmp_path):
     assert np.allclose(mesh.point_data["displacement"][[2, 3]], 0)
 
 
-def test_mixed_cells_track_triangles_keep_the_rest(tmp_path):
+def test_triangles_with_a_quad_are_refused(tmp_path):
+    """A quad among the triangles: refused, never optimized around (issue 15)."""
     points = np.vstack([FAN_POINTS, [[2, 0, 0], [2, 1, 0]]])
     path = write(tmp_path / "m.vtu", points,
                  [("triangle", FAN_CELLS), ("quad", np.array([[1, 5, 6, 3]]))])
-    mesh = optimized(path, tmp_path / "out.vtu", 20)
-    assert [c.type for c in mesh.cells] == ["triangle", "quad"]
-    assert np.isnan(mesh.cell_data["density_ratio"][1]).all()
-    assert np.allclose(mesh.points[5:], points[5:])  # quad-only nodes stay put
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == EXIT_MESH
+    assert error_line(result) == (
+        f"preshape: error: {path}: the mesh's 2D cells include quad (1), which are not"
+        " linear simplices; preshape tracks only triangles and tetrahedra (split them"
+        " into triangles/tetrahedra first)")
+    assert not (tmp_path / "out.vtu").exists()
 
 
 def test_duplicate_referenced_nodes(tmp_path):

@@ -1,0 +1,422 @@
+"""The file formats meshio reads or writes wrongly, read and written here.
+
+- SU2 (``.su2``): meshio drops marker names and its writer fails; :func:`read_su2` and
+  :func:`write_su2` keep the cells in the file's order, the markers by name
+  (``field_data[name] = [tag, dim]``, ``cell_sets``) and ``su2:tag`` per cell (0 for
+  the volume cells, the marker's 1-based position otherwise).
+- Medit (``.mesh``): meshio's writer picks the first integer field as refs (and fails
+  on a (N, 2) one); :func:`write_medit` writes ``medit:ref`` (or the gmsh physical tag)
+  on every cell kind and vertex, and Corners, RequiredVertices, Ridges and
+  RequiredEdges back.
+- VTK files meshio cannot read (binary legacy ``.vtk``, ``.vtp``): :func:`read_vtk`
+  through pyvista.
+- Gmsh files meshio cannot read (partitioned meshes): :func:`read_gmsh_api` through
+  the gmsh module.
+
+Readers return a ``meshio.Mesh``; writers write to the path they are given (the caller
+makes the write atomic). Arrays are handled whole or per block, never per cell.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MeshError
+
+#: SU2 (VTK) element type ids and meshio cell types.
+SU2_TYPES = {3: "line", 5: "triangle", 9: "quad", 10: "tetra", 12: "hexahedron",
+             13: "wedge", 14: "pyramid"}
+SU2_IDS = {name: tag for tag, name in SU2_TYPES.items()}
+_NODES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8, "wedge": 6,
+          "pyramid": 5}
+
+
+def _rows(text: str, dtype=float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The numbers of ``text`` line by line: (tokens (T,), row starts (R,), row lengths
+    (R,)) of its non-empty lines, parsed at once (a newline becomes a NaN marker)."""
+    tokens = np.array(text.replace("\n", " nan ").split(), dtype=float)
+    marks = np.flatnonzero(np.isnan(tokens))
+    starts = np.r_[0, marks + 1]
+    ends = np.r_[marks, len(tokens)]
+    keep = ends > starts
+    return tokens, starts[keep], (ends - starts)[keep]
+
+
+def _elements(text: str, count: int, path: Path, what: str
+              ) -> list[tuple[str, np.ndarray]]:
+    """The first ``count`` element rows of ``text`` ("type n0 n1 ... [index]") as cell
+    blocks, one per run of equal types (so the file's cell order is kept)."""
+    tokens, starts, lengths = _rows(text)
+    if len(starts) < count:
+        raise MeshError(f"{path}: {what} lists {len(starts)} of its {count} elements,"
+                        " the file is truncated")
+    starts, lengths = starts[:count], lengths[:count]
+    kinds = tokens[starts].astype(np.int64)
+    unknown = ~np.isin(kinds, list(SU2_TYPES))
+    if unknown.any():
+        raise MeshError(f"{path}: {what} has elements of unknown type"
+                        f" {int(kinds[unknown][0])}, the file is corrupt")
+    nodes = np.array([0, *(_NODES[SU2_TYPES[k]] for k in SU2_TYPES)])[
+        np.searchsorted([0, *SU2_TYPES], kinds)]
+    if (lengths < nodes + 1).any():
+        raise MeshError(f"{path}: {what} has an element with too few nodes,"
+                        " the file is corrupt")
+    runs = np.flatnonzero(np.r_[True, kinds[1:] != kinds[:-1], True])
+    blocks = []
+    for a, b in zip(runs[:-1], runs[1:]):
+        kind = SU2_TYPES[int(kinds[a])]
+        index = starts[a:b, None] + 1 + np.arange(_NODES[kind])
+        blocks.append((kind, tokens[index].astype(np.int64)))
+    return blocks
+
+
+def read_su2(path: str | Path):
+    """An ASCII SU2 mesh as a ``meshio.Mesh``: points (N, NDIME), the NELEM cells and the
+    marker cells as blocks in file order, ``su2:tag`` per cell, markers by name.
+
+    Multi-zone files (NZONE > 1) are refused with an InputError that says so.
+    """
+    import meshio
+
+    path = Path(path)
+    text = re.sub(r"%[^\n]*", "", path.read_text(errors="replace"))
+    keys = list(re.finditer(r"^[ \t]*([A-Z_]+)[ \t]*=[ \t]*([^\n]*)$", text, re.MULTILINE))
+    if not keys:
+        raise InputError(f"{path}: no SU2 keywords (NDIME=, NELEM=, NPOIN=), not an SU2 mesh")
+    values = {m.group(1): m.group(2).strip() for m in keys}
+    if "NZONE" in values and values["NZONE"].split()[:1] != ["1"]:
+        raise InputError(f"{path}: multi-zone SU2 file (NZONE= {values['NZONE']}), preshape"
+                         " reads one zone: write each zone to its own file")
+    try:
+        dim = int(values["NDIME"])
+        body = {i: text[m.end():keys[i + 1].start() if i + 1 < len(keys) else len(text)]
+                for i, m in enumerate(keys)}
+        n_points = int(values["NPOIN"].split()[0])
+        at = next(i for i, m in enumerate(keys) if m.group(1) == "NPOIN")
+        tokens, starts, _ = _rows(body[at])
+        if len(starts) < n_points:
+            raise MeshError(f"{path}: NPOIN lists {len(starts)} of its {n_points} points,"
+                            " the file is truncated")
+        points = tokens[starts[:n_points, None] + np.arange(dim)]
+        blocks, tags, markers = [], [], {}
+        for i, m in enumerate(keys):
+            name = m.group(1)
+            if name == "NELEM":
+                found = _elements(body[i], int(m.group(2).split()[0]), path, "NELEM")
+                blocks += found
+                tags += [0] * len(found)
+            elif name == "MARKER_ELEMS":
+                marker = keys[i - 1].group(2).strip() if i and keys[i - 1].group(1) == \
+                    "MARKER_TAG" else f"marker{len(markers) + 1}"
+                markers.setdefault(marker, len(markers) + 1)
+                found = _elements(body[i], int(m.group(2).split()[0]), path,
+                                  f"marker {marker}")
+                blocks += found
+                tags += [markers[marker]] * len(found)
+    except (KeyError, ValueError, IndexError, StopIteration):
+        raise MeshError(f"{path}: NDIME, NPOIN or NELEM missing or malformed,"
+                        " the file is corrupt") from None
+    cell_data = {"su2:tag": [np.full(len(data), tag, dtype=np.int64)
+                             for (_, data), tag in zip(blocks, tags)]}
+    cell_sets = {name: [np.arange(len(data)) if tag == t else np.zeros(0, np.int64)
+                        for (_, data), t in zip(blocks, tags)]
+                 for name, tag in markers.items()}
+    field_data = {name: np.array([tag, dim - 1]) for name, tag in markers.items()}
+    return meshio.Mesh(points, blocks, cell_data=cell_data, cell_sets=cell_sets,
+                       field_data=field_data)
+
+
+def _cell_dimension(cell_type: str) -> int:
+    from .mesh_io import cell_dimension
+
+    return cell_dimension(cell_type)
+
+
+def _tags(blocks, cell_data, keys=("su2:tag", "gmsh:physical", "medit:ref")):
+    """One integer tag array per block from the first of ``keys`` present (zeros)."""
+    for key in keys:
+        if key in cell_data:
+            return [np.asarray(a).reshape(len(b), -1)[:, 0].astype(np.int64)
+                    if len(b) else np.zeros(0, np.int64)
+                    for a, (_, b) in zip(cell_data[key], blocks)]
+    return [np.zeros(len(b), np.int64) for _, b in blocks]
+
+
+def _planar(points: np.ndarray) -> bool:
+    return points.shape[1] == 2 or np.ptp(points[:, 2]) <= 1e-12 * max(
+        float(np.ptp(points[:, :2])), 1.0)
+
+
+def write_su2(path: str | Path, points: np.ndarray, blocks, cell_data: dict,
+              field_data: dict) -> None:
+    """Write an ASCII SU2 mesh: the top-dimensional cells as NELEM (in block order),
+    points (2 coordinates for planar meshes of triangles/quads), and one marker per tag
+    of the cells one dimension lower (``su2:tag``, else ``gmsh:physical``, else
+    ``medit:ref``), named from ``field_data`` ({name: [tag, dim]}) or by the tag."""
+    top = max((_cell_dimension(t) for t, b in blocks if len(b)), default=0)
+    if top < 1:
+        raise MeshError(f"{path}: no cells to write as SU2")
+    dim = 2 if top <= 2 and _planar(points) else 3
+    tags = _tags(blocks, cell_data)
+    names = {int(v[0]): name for name, v in field_data.items()
+             if len(np.ravel(v)) > 1 and int(np.ravel(v)[1]) == top - 1}
+    with open(path, "w") as out:
+        volume = [(t, b) for t, b in blocks if _cell_dimension(t) == top and t in SU2_IDS]
+        out.write(f"NDIME= {dim}\nNELEM= {sum(len(b) for _, b in volume)}\n")
+        start = 0
+        for cell_type, data in volume:
+            rows = np.column_stack([np.full(len(data), SU2_IDS[cell_type]), data,
+                                    start + np.arange(len(data))])
+            np.savetxt(out, rows, fmt="%d", delimiter="\t")
+            start += len(data)
+        out.write(f"NPOIN= {len(points)}\n")
+        np.savetxt(out, points[:, :dim], fmt="%.17g", delimiter="\t")
+        lower = [(i, t, b) for i, (t, b) in enumerate(blocks)
+                 if _cell_dimension(t) == top - 1 and t in SU2_IDS and len(b)]
+        marker_tags = np.unique(np.concatenate([tags[i] for i, _, _ in lower])) \
+            if lower else np.zeros(0, np.int64)
+        out.write(f"NMARK= {len(marker_tags)}\n")
+        for tag in marker_tags:
+            parts = [(t, b[tags[i] == tag]) for i, t, b in lower]
+            out.write(f"MARKER_TAG= {names.get(int(tag), int(tag))}\n"
+                      f"MARKER_ELEMS= {sum(len(b) for _, b in parts)}\n")
+            for cell_type, data in parts:
+                if len(data):
+                    np.savetxt(out, np.column_stack([np.full(len(data), SU2_IDS[cell_type]),
+                                                     data]), fmt="%d", delimiter="\t")
+
+
+#: Medit keywords of meshio cell types, in the order they are written.
+MEDIT_NAMES = {"line": "Edges", "triangle": "Triangles", "quad": "Quadrilaterals",
+               "tetra": "Tetrahedra", "wedge": "Prisms", "pyramid": "Pyramids",
+               "hexahedron": "Hexahedra"}
+
+
+def write_medit(path: str | Path, points: np.ndarray, blocks, cell_data: dict,
+                point_refs: np.ndarray | None = None, features=None) -> None:
+    """Write an ASCII Medit mesh: vertices with ``point_refs`` (N,) (0 without), one
+    section per cell kind (the blocks of a kind concatenated in order) with refs from
+    ``medit:ref`` (else ``gmsh:physical``, else 0), then the ``features``
+    (:class:`~preshape_cli.regions.MeditFeatures`: Corners, RequiredVertices, Ridges,
+    RequiredEdges, 0-based) as 1-based sections. Cell kinds Medit lacks raise MeshError.
+    """
+    other = sorted({t for t, b in blocks if t not in MEDIT_NAMES and len(b)})
+    if other:
+        raise MeshError(f"{path}: Medit has no {', '.join(other)} cells, write another format")
+    dim = 2 if _planar(points) and not any(t in ("tetra", "wedge", "pyramid", "hexahedron")
+                                           for t, _ in blocks) else 3
+    tags = _tags(blocks, cell_data, ("medit:ref", "gmsh:physical"))
+    refs = np.zeros(len(points), np.int64) if point_refs is None else \
+        np.asarray(point_refs).reshape(len(points), -1)[:, 0].astype(np.int64)
+    with open(path, "w") as out:
+        out.write(f"MeshVersionFormatted 2\n\nDimension {dim}\n\nVertices\n{len(points)}\n")
+        np.savetxt(out, np.column_stack([points[:, :dim], refs]),
+                   fmt=["%.17g"] * dim + ["%d"], delimiter=" ")
+        for cell_type, keyword in MEDIT_NAMES.items():
+            parts = [(b, tags[i]) for i, (t, b) in enumerate(blocks) if t == cell_type]
+            if not parts:
+                continue
+            data = np.concatenate([b for b, _ in parts])
+            ref = np.concatenate([r for _, r in parts])
+            out.write(f"\n{keyword}\n{len(data)}\n")
+            np.savetxt(out, np.column_stack([data + 1, ref]), fmt="%d", delimiter=" ")
+        if features is not None:
+            edges = np.concatenate([b for t, b in blocks if t == "line"] or
+                                   [np.zeros((0, 2), np.int64)])
+            for keyword, index in (("Corners", features.corners),
+                                   ("RequiredVertices", features.required_vertices),
+                                   ("Ridges", _edge_index(edges, features.ridges)),
+                                   ("RequiredEdges", _edge_index(edges,
+                                                                 features.required_edges))):
+                index = np.asarray(index, dtype=np.int64).ravel()
+                if len(index):
+                    out.write(f"\n{keyword}\n{len(index)}\n")
+                    np.savetxt(out, index + 1, fmt="%d")
+        out.write("\nEnd\n")
+
+
+def _edge_index(edges: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Positions (P',) in ``edges`` (E, 2) of the node ``pairs`` (P, 2), either order;
+    pairs that are not an edge are left out."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if not len(edges) or not len(pairs):
+        return np.zeros(0, np.int64)
+    scale = int(max(edges.max(), pairs.max())) + 1
+    keys = np.sort(edges, axis=1) @ np.array([scale, 1])
+    wanted = np.sort(pairs, axis=1) @ np.array([scale, 1])
+    order = np.argsort(keys, kind="stable")
+    at = np.minimum(np.searchsorted(keys[order], wanted), len(keys) - 1)
+    found = keys[order][at] == wanted
+    return order[at[found]]
+
+
+def read_vtk(path: str | Path):
+    """A VTK file (legacy, binary or ASCII, or XML) read through pyvista, as a
+    ``meshio.Mesh`` (vertex cells included; the caller ignores them)."""
+    import pyvista
+
+    try:
+        data = pyvista.read(str(path))
+    except Exception as error:  # vtk raises plain exceptions or returns nothing
+        raise InputError(f"{path}: not a readable VTK file ({error}),"
+                         " check that the file is complete") from None
+    if data is None or getattr(data, "n_points", 0) == 0:
+        raise InputError(f"{path}: VTK found no points in it, check that the file is complete")
+    if isinstance(data, pyvista.MultiBlock):
+        data = data.combine()
+    return pyvista.to_meshio(data)
+
+
+def read_gmsh_api(path: str | Path):
+    """A gmsh file read by the gmsh module (partitioned meshes, any version), as a
+    ``meshio.Mesh`` (see :func:`_read_gmsh_here`). gmsh runs in a separate process: a
+    file it cannot parse leaves its parser broken for the rest of the process (and
+    damaged files can crash it)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    import meshio
+
+    try:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            parts = pool.submit(_read_gmsh_here, str(path)).result(timeout=600)
+    except BrokenProcessPool:
+        raise InputError(f"{path}: gmsh crashed reading it, check that the file is complete"
+                         ) from None
+    return meshio.Mesh(**parts)
+
+
+def _read_gmsh_here(path: str) -> dict:
+    """The parts of a ``meshio.Mesh`` of gmsh file ``path``, read in this process: one
+    block per (entity, element type) with ``gmsh:physical`` (the entity's first physical
+    group, 0 without) and ``gmsh:geometrical`` (the entity, or
+    for a partition entity its parent), physical groups by name in ``field_data`` and
+    ``cell_sets``; node and element data (gmsh views) as point and cell data."""
+    import gmsh
+    from meshio.gmsh import gmsh_to_meshio_type
+
+    initialized = gmsh.isInitialized()
+    if not initialized:
+        gmsh.initialize(readConfigFiles=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("preshape-read")
+    try:
+        try:
+            gmsh.merge(str(path))
+        except Exception as error:
+            raise InputError(f"{path}: gmsh cannot read it ({error}),"
+                             " check that the file is complete") from None
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        tags = np.asarray(tags, dtype=np.int64)
+        if not len(tags):
+            raise MeshError(f"{path}: mesh has no nodes")
+        order = np.argsort(tags, kind="stable")  # nodes in tag order, as in the file
+        lookup = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        lookup[tags[order]] = np.arange(len(tags))
+        points = np.asarray(coords, dtype=float).reshape(-1, 3)[order]
+        names = {}
+        for dim, tag in gmsh.model.getPhysicalGroups():
+            name = gmsh.model.getPhysicalName(dim, tag) or str(tag)
+            names[(dim, tag)] = name
+        blocks, physical, geometrical, owner, element_tags = [], [], [], [], []
+        for dim, tag in gmsh.model.getEntities():
+            groups = gmsh.model.getPhysicalGroupsForEntity(dim, tag)
+            parent_dim, parent = gmsh.model.getParent(dim, tag)
+            geometric = parent if parent_dim == dim and parent > 0 else tag
+            if not len(groups) and parent_dim == dim and parent > 0:
+                groups = gmsh.model.getPhysicalGroupsForEntity(dim, parent)
+            types, elements, nodes = gmsh.model.mesh.getElements(dim, tag)
+            for kind, element, node_tags in zip(types, elements, nodes):
+                name = gmsh_to_meshio_type.get(int(kind))
+                if name is None:
+                    continue
+                element_tags.append(np.asarray(element, dtype=np.int64))
+                cells = lookup[np.asarray(node_tags, dtype=np.int64)]
+                blocks.append((name, cells.reshape(-1, _count(name))))
+                physical.append(int(groups[0]) if len(groups) else 0)
+                geometrical.append(geometric)
+                owner.append((dim, [int(g) for g in groups]))
+        point_data, views = _views(lookup, element_tags, len(points))
+    finally:
+        gmsh.model.remove()
+        if not initialized:
+            gmsh.finalize()
+    cell_data = {**views, "gmsh:physical": [np.full(len(b), p, np.int64)
+                                   for (_, b), p in zip(blocks, physical)],
+                 "gmsh:geometrical": [np.full(len(b), g, np.int64)
+                                      for (_, b), g in zip(blocks, geometrical)]}
+    field_data = {name: np.array([tag, dim]) for (dim, tag), name in names.items()}
+    cell_sets = {name: [np.arange(len(b)) if d == dim and tag in groups
+                        else np.zeros(0, np.int64)
+                        for (_, b), (d, groups) in zip(blocks, owner)]
+                 for (dim, tag), name in names.items()}
+    return dict(points=points, cells=blocks, point_data=point_data, cell_data=cell_data,
+                field_data=field_data, cell_sets=cell_sets)
+
+
+def _views(node_lookup: np.ndarray, element_tags: list[np.ndarray], n_points: int):
+    """The gmsh views loaded with a file ($NodeData, $ElementData, first step), as
+    point data (N, c) and per-block cell data (NaN where a view has no value); views of
+    other kinds are left out. Removes the views."""
+    import gmsh
+
+    point_data, cell_data = {}, {}
+    every = np.concatenate(element_tags) if element_tags else np.zeros(0, np.int64)
+    element_lookup = np.full(int(every.max(initial=0)) + 1, -1, dtype=np.int64)
+    element_lookup[every] = np.arange(len(every))
+    sizes = np.cumsum([0, *map(len, element_tags)])
+    for view in gmsh.view.getTags():
+        name = gmsh.option.getString(f"View[{gmsh.view.getIndex(view)}].Name")
+        kind, tags, data, _, components = gmsh.view.getModelData(view, 0)
+        tags = np.asarray(tags, dtype=np.int64)
+        values = np.asarray(data, dtype=float).reshape(len(tags), -1)
+        if kind == "NodeData":
+            out = np.full((n_points, values.shape[1]), np.nan)
+            out[node_lookup[tags]] = values
+            point_data[name] = out[:, 0] if values.shape[1] == 1 else out
+        elif kind == "ElementData":
+            out = np.full((len(every), values.shape[1]), np.nan)
+            out[element_lookup[tags]] = values
+            out = out[:, 0] if values.shape[1] == 1 else out
+            cell_data[name] = [out[a:b] for a, b in zip(sizes[:-1], sizes[1:])]
+        gmsh.view.remove(view)
+    return point_data, cell_data
+
+
+def _count(cell_type: str) -> int:
+    """Nodes per cell of a meshio cell type."""
+    from meshio._common import num_nodes_per_cell
+
+    return num_nodes_per_cell[cell_type]
+
+
+def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> list[str]:
+    """Append ``point_data`` ({name: (N, c)}) as $NodeData and ``cell_data`` ({name: one
+    array per block}) as $ElementData sections to the ASCII gmsh file ``path`` (node and
+    element tags 1, 2, ... in order, as meshio writes them). meshio's own ASCII data
+    writer prints numpy reprs that no reader parses. Two-component fields get a zero
+    third component (gmsh views have 1, 3 or 9); other shapes are skipped and named in
+    the returned notes."""
+    skipped = []
+    with open(path, "a") as out:
+        for section, fields in (("NodeData", point_data), ("ElementData", cell_data)):
+            for name, values in fields.items():
+                if section == "ElementData":
+                    values = np.concatenate([np.asarray(v, dtype=float).reshape(len(v), -1)
+                                             for v in values])
+                values = np.asarray(values, dtype=float).reshape(len(values), -1)
+                if values.shape[1] == 2:
+                    values = np.column_stack([values, np.zeros(len(values))])
+                if values.shape[1] not in (1, 3, 9):
+                    skipped.append(name)
+                    continue
+                out.write(f'${section}\n1\n"{name}"\n1\n0.0\n3\n0\n{values.shape[1]}\n'
+                          f"{len(values)}\n")
+                np.savetxt(out, np.column_stack([np.arange(1, len(values) + 1), values]),
+                           fmt=["%d"] + ["%.17g"] * values.shape[1])
+                out.write(f"$End{section}\n")
+    return skipped
