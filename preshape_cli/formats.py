@@ -256,10 +256,14 @@ def _edge_index(edges: np.ndarray, pairs: np.ndarray) -> np.ndarray:
 def read_vtk(path: str | Path):
     """A VTK file (legacy, binary or ASCII, or XML) read through pyvista, as a
     ``meshio.Mesh`` (vertex cells included; the caller ignores them)."""
+    import warnings
+
     import pyvista
 
     try:
-        data = pyvista.read(str(path))
+        with warnings.catch_warnings():  # VTK's errors come as warnings: the caller says
+            warnings.simplefilter("ignore")
+            data = pyvista.read(str(path))
     except Exception as error:  # vtk raises plain exceptions or returns nothing
         raise InputError(f"{path}: not a readable VTK file ({error}),"
                          " check that the file is complete") from None

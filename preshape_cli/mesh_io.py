@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -284,7 +285,10 @@ def _read_any(path: Path, preferred: str, notes: list[str]):
         try:
             with _captured(attempt):
                 mesh = meshio._helpers.reader_map[file_format](str(path))
-            notes.extend(attempt)
+            # preshape reads and writes back the Medit sections meshio skips
+            notes.extend(n for n in attempt if not re.match(
+                r"Meshio doesn't know keyword (Corners|RequiredVertices|Ridges|RequiredEdges)\b",
+                n))
             return _complete(path, mesh, file_format), _version(path, file_format)
         except (Exception, SystemExit) as error:  # anything from ReadError to IndexError
             if reason is None:

@@ -122,3 +122,267 @@ def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
     meshio.write(given, mesh)
     with pytest.raises(MeshError, match=r"3D cells include hexahedron \(1\)"):
         select_cells(read_mesh(given))
+
+
+# --- readers and round trips -------------------------------------------------------
+
+GAUSS = "1+3*exp(-((x-0.3)**2+(y-0.6)**2)/0.05)"
+TAG_FIELDS = ("gmsh:physical", "gmsh:geometrical", "medit:ref", "su2:tag")
+
+
+def grid(n: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A unit square of (n-1)^2 squares split into triangles: points (n^2, 2),
+    triangles (2 (n-1)^2, 3) and its boundary segments (4 (n-1), 2), counter-clockwise."""
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    points = np.column_stack([x.ravel(), y.ravel()])
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1))
+    a = (j * n + i).ravel()
+    triangles = np.concatenate([np.column_stack([a, a + 1, a + n + 1]),
+                                np.column_stack([a, a + n + 1, a + n])])
+    k = np.arange(n - 1)
+    ring = np.concatenate([k, (n - 1) + n * k, n * n - 1 - k, n * (n - 1) - n * k])
+    lines = np.column_stack([ring, np.roll(ring, -1)])
+    return points, triangles, lines
+
+
+def su2_text(points, triangles, lines) -> str:
+    """An SU2 file with the grid: two named markers (bottom edge, the rest)."""
+    bottom = np.isclose(points[lines, 1], 0).all(axis=1)
+    rows = lambda kind, cells: "\n".join("\t".join(map(str, [kind, *c])) for c in cells)  # noqa: E731
+    return (f"NDIME= 2\nNELEM= {len(triangles)}\n{rows(5, triangles)}\n"
+            f"NPOIN= {len(points)}\n" + "\n".join(f"{x:.17g}\t{y:.17g}\t{i}" for i, (x, y)
+                                                 in enumerate(points))
+            + f"\nNMARK= 2\nMARKER_TAG= bottom\nMARKER_ELEMS= {bottom.sum()}\n"
+            f"{rows(3, lines[bottom])}\nMARKER_TAG= far field\nMARKER_ELEMS= {(~bottom).sum()}\n"
+            f"{rows(3, lines[~bottom])}\n")
+
+
+def medit_text(points, triangles, lines) -> str:
+    """A Medit file with refs on vertices, edges and triangles, and Corners,
+    RequiredVertices and Ridges."""
+    def rows(cells, refs):
+        return "\n".join(" ".join(map(str, [*(c + 1), r])) for c, r in zip(cells, refs))
+    vertices = "\n".join(f"{x:.17g} {y:.17g} {i % 3}" for i, (x, y) in enumerate(points))
+    tri_refs = np.where(points[triangles, 0].mean(axis=1) < 0.5, 1, 2)
+    return (f"MeshVersionFormatted 2\nDimension 2\nVertices\n{len(points)}\n{vertices}\n"
+            f"Edges\n{len(lines)}\n{rows(lines, np.arange(len(lines)) % 4 + 10)}\n"
+            f"Triangles\n{len(triangles)}\n{rows(triangles, tri_refs)}\n"
+            "Corners\n4\n1\n6\n31\n36\nRequiredVertices\n1\n3\nRidges\n2\n1\n7\nEnd\n")
+
+
+def round_trip(tmp_path: Path, given: Path, out_name: str, *args) -> tuple:
+    """optimize ``given`` into ``out_name`` (two iterations); the input and the output
+    as read by preshape, and the run's stderr."""
+    out = tmp_path / out_name
+    result = invoke("optimize", given, out, "--max-iter", "2", "--target", GAUSS, *args)
+    assert result.exit_code in (0, 6), result.stderr
+    return read_mesh(given), read_mesh(out), result.stderr
+
+
+def assert_kept(before, after, point_fields=(), cell_fields=()):
+    """Same cells in the same blocks, tags, groups and named input fields; moved points."""
+    assert [t for t, _ in after.blocks] == [t for t, _ in before.blocks]
+    for (_, a), (_, b) in zip(before.blocks, after.blocks):
+        assert np.array_equal(a, b)
+    for key in (*TAG_FIELDS, *cell_fields):
+        if key in before.cell_data:
+            for a, b in zip(before.cell_data[key], after.cell_data[key]):
+                assert np.array_equal(np.ravel(a), np.ravel(b)), key
+    for key in point_fields:
+        assert np.allclose(before.point_data[key], after.point_data[key]), key
+    assert {k: list(np.ravel(v)) for k, v in before.field_data.items()} == \
+        {k: list(np.ravel(v)) for k, v in after.field_data.items()}
+    for name, index in before.cell_sets.items():
+        if not name.startswith("gmsh:"):
+            assert [len(i) for i in index] == [len(i) for i in after.cell_sets[name]], name
+    d = min(before.points.shape[1], after.points.shape[1])
+    assert not np.allclose(before.points[:, :d], after.points[:, :d])
+
+
+def gmsh_groups(path: Path) -> dict:
+    """{(dim, name): number of elements} of the physical groups gmsh finds in ``path``."""
+    import gmsh
+
+    gmsh.initialize(readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(path))
+        return {(d, gmsh.model.getPhysicalName(d, t)): sum(
+            len(e) for entity in gmsh.model.getEntitiesForPhysicalGroup(d, t)
+            for e in gmsh.model.mesh.getElements(d, entity)[1])
+            for d, t in gmsh.model.getPhysicalGroups()}
+    finally:
+        gmsh.finalize()
+
+
+@pytest.mark.parametrize("name, version", [("skfem_box.msh", b"2.2"),
+                                           ("skfem_cuubat.msh", b"4.1")])
+def test_msh_round_trip_keeps_version_groups_and_lower_cells(tmp_path, name, version):
+    before, after, _ = round_trip(tmp_path, DATA / name, "out.msh")
+    assert (tmp_path / "out.msh").read_bytes().splitlines()[1].startswith(version)
+    assert after.file_format == before.file_format
+    assert_kept(before, after)
+    assert "density_ratio" in after.cell_data and "g" in after.point_data
+    assert gmsh_groups(tmp_path / "out.msh") == gmsh_groups(DATA / name)
+
+
+def test_msh_22_physical_names_in_info_and_surface(tmp_path):
+    info = mesh_info(read_mesh(DATA / "skfem_box.msh"))
+    assert info["physical_groups"]["front"] == {"tag": 1, "dim": 2, "cells": 104}
+    assert info["physical_groups"]["all"]["cells"] == 1105
+    out = tmp_path / "out.vtu"
+    result = invoke("optimize", DATA / "skfem_box.msh", out, "--surface", "front",
+                    "--max-iter", "1", "-q", "--target", GAUSS)
+    assert result.exit_code in (0, 6), result.stderr
+    assert select_cells(read_mesh(DATA / "skfem_box.msh"), "front").cells.shape == (104, 3)
+
+
+def test_su2_round_trip_keeps_markers_by_name(tmp_path):
+    given = tmp_path / "grid.su2"
+    given.write_text(su2_text(*grid()))
+    before, after, _ = round_trip(tmp_path, given, "out.su2", "--boundary", "slide")
+    assert list(before.field_data) == ["bottom", "far field"]
+    assert [len(i) for i in before.cell_sets["bottom"]] == [0, 5, 0]
+    assert_kept(before, after)
+    assert after.points.shape[1] == 2
+    text = (tmp_path / "out.su2").read_text()
+    assert "MARKER_TAG= bottom\nMARKER_ELEMS= 5\n" in text
+    assert "MARKER_TAG= far field\nMARKER_ELEMS= 15\n" in text
+
+
+def test_su2_from_other_formats_and_multi_zone(tmp_path):
+    _, after, _ = round_trip(tmp_path, DATA / "skfem_interface.msh", "out.su2")
+    assert after.cell_counts()["triangle"] == read_mesh(DATA / "skfem_interface.msh"
+                                                        ).cell_counts()["triangle"]
+    zones = tmp_path / "zones.su2"
+    zones.write_text("NZONE= 2\n\nIZONE= 1\n" + su2_text(*grid()) + "\nIZONE= 2\n"
+                     + su2_text(*grid()))
+    result = invoke("info", zones)
+    assert result.exit_code == 3
+    assert result.stderr.startswith("preshape: error:") and "multi-zone" in result.stderr
+
+
+def test_medit_round_trip_keeps_refs_and_features(tmp_path):
+    from preshape_cli.regions import read_medit_features
+
+    given = tmp_path / "grid.mesh"
+    given.write_text(medit_text(*grid()))
+    before, after, stderr = round_trip(tmp_path, given, "out.mesh", "--regions", "none")
+    assert_kept(before, after)
+    assert np.array_equal(after.point_data["medit:ref"], before.point_data["medit:ref"])
+    a, b = read_medit_features(given), read_medit_features(tmp_path / "out.mesh")
+    for name in ("corners", "required_vertices", "ridges", "required_edges"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(b.corners) == 4 and len(b.ridges) == 2
+    assert "medit stores no fields, not written: g," in stderr
+
+
+def test_msh_to_medit_writes_physical_tags_as_refs(tmp_path):
+    before, after, _ = round_trip(tmp_path, DATA / "skfem_interface.msh", "out.mesh")
+    tags = np.concatenate([t for (kind, _), t in zip(before.blocks,
+                                                     before.cell_data["gmsh:physical"])
+                           if kind == "triangle"])
+    refs = np.concatenate([r for (kind, _), r in zip(after.blocks, after.cell_data["medit:ref"])
+                           if kind == "triangle"])
+    assert np.array_equal(tags, refs)
+
+
+def with_fields(tmp_path: Path, name: str, **kwargs) -> Path:
+    """A grid with point and cell fields and a tag, written to ``name`` by meshio."""
+    points, triangles, lines = grid()
+    mesh = meshio.Mesh(np.column_stack([points, np.zeros(len(points))]),
+                       [("line", lines), ("triangle", triangles)],
+                       point_data={"temperature": points[:, 0] + 2,
+                                   "velocity": np.column_stack([points, points[:, 0]])},
+                       cell_data={"material": [np.full(len(lines), 7),
+                                               np.arange(len(triangles)) % 3],
+                                  "pressure": [np.ones(len(lines)),
+                                               np.linspace(0, 1, len(triangles))]})
+    path = tmp_path / name
+    meshio.write(path, mesh, **kwargs)
+    return path
+
+
+@pytest.mark.parametrize("name, kwargs", [("in.vtu", {}), ("in.vtk", {"binary": False}),
+                                          ("in.vtk", {"binary": True}), ("in.xdmf", {})])
+def test_vtk_family_round_trip_keeps_all_data(tmp_path, name, kwargs):
+    given = with_fields(tmp_path, name, **kwargs)
+    out = "out" + Path(name).suffix
+    before, after, _ = round_trip(tmp_path, given, out)
+    assert_kept(before, after, point_fields=("temperature", "velocity"),
+                cell_fields=("material", "pressure"))
+    if Path(name).suffix == ".vtk":
+        header = (tmp_path / out).read_bytes().splitlines()[2].strip()
+        assert header == (b"BINARY" if kwargs["binary"] else b"ASCII")
+
+
+def test_binary_legacy_vtk_and_vtp_are_read_through_vtk(tmp_path):
+    cylinder = read_mesh(DATA / "CylinderLinear.vtk")
+    assert cylinder.cell_counts() == {"tetra": 1522}
+    assert "velocity" in cylinder.point_data
+    assert any("read through VTK" in note for note in cylinder.notes)
+    bunny = read_mesh(DATA / "Bunny.vtp")
+    assert bunny.cell_counts()["triangle"] == 1000
+    result = invoke("optimize", DATA / "Bunny.vtp", tmp_path / "bunny.vtu", "--max-iter", "2",
+                    "-q")
+    assert result.exit_code in (0, 6), result.stderr
+    written = meshio.read(tmp_path / "bunny.vtu")
+    assert np.array_equal(written.cells_dict["triangle"], bunny.blocks[1][1])
+
+
+def partitioned_msh(path: Path, version: float = 4.1) -> None:
+    """A meshed unit square with a named physical surface, partitioned in two, written
+    by gmsh."""
+    import gmsh
+
+    gmsh.initialize(readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("square")
+        surface = gmsh.model.occ.addRectangle(0, 0, 0, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [surface], name="plate")
+        gmsh.model.addPhysicalGroup(1, [1, 2, 3, 4], name="rim")
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.1)
+        gmsh.model.mesh.generate(2)
+        gmsh.option.setNumber("Mesh.PartitionCreateTopology", 1)
+        gmsh.model.mesh.partition(2)
+        gmsh.option.setNumber("Mesh.MshFileVersion", version)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+
+
+def test_partitioned_gmsh_file_is_read_through_gmsh(tmp_path):
+    given = tmp_path / "parts.msh"
+    partitioned_msh(given)
+    with pytest.raises(meshio.ReadError):  # meshio alone cannot read it
+        meshio.read(given)
+    mesh = read_mesh(given)
+    assert any("read through gmsh" in note for note in mesh.notes)
+    info = mesh_info(mesh)
+    triangles = info["cells"]["triangle"]
+    assert info["physical_groups"]["plate"]["cells"] == triangles > 100
+    result = invoke("optimize", given, tmp_path / "out.msh", "--max-iter", "2",
+                    "--target", GAUSS)
+    assert result.exit_code in (0, 6), result.stderr
+    assert "note: parts.msh: meshio cannot read it" in result.stderr
+    assert gmsh_groups(tmp_path / "out.msh")[(2, "plate")] == triangles
+
+
+def test_meshio_warnings_are_note_lines(tmp_path):
+    """An MSH 2.2 file with a third element tag (partition): meshio warns, preshape shows
+    it as one note line, and -q hides it."""
+    points, triangles, _ = grid(4)
+    nodes = "\n".join(f"{i + 1} {x} {y} 0" for i, (x, y) in enumerate(points))
+    elements = "\n".join(f"{i + 1} 2 3 1 1 1 {' '.join(map(str, t + 1))}"
+                         for i, t in enumerate(triangles))
+    given = tmp_path / "tags.msh"
+    given.write_text(f"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n{len(points)}\n{nodes}\n"
+                     f"$EndNodes\n$Elements\n{len(triangles)}\n{elements}\n$EndElements\n")
+    result = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1")
+    notes = [line for line in result.stderr.splitlines() if line.startswith("note:")]
+    assert notes[0] == ("note: tags.msh: The file contains tag data that couldn't be"
+                        " processed.")
+    quiet = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1", "-q")
+    assert "note:" not in quiet.stderr
