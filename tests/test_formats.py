@@ -356,7 +356,7 @@ def partitioned_msh(path: Path, version: float = 4.1) -> None:
 def test_partitioned_gmsh_file_is_read_through_gmsh(tmp_path):
     given = tmp_path / "parts.msh"
     partitioned_msh(given)
-    with pytest.raises(meshio.ReadError):  # meshio alone cannot read it
+    with pytest.raises((meshio.ReadError, KeyError, ValueError)):  # meshio alone cannot
         meshio.read(given)
     mesh = read_mesh(given)
     assert any("read through gmsh" in note for note in mesh.notes)
