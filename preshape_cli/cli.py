@@ -177,7 +177,8 @@ def optimize(paths, log_path, series_dir, every, out_dir, suffix, jobs, as_json,
 
     Batch: preshape optimize A.msh B.msh ... --out-dir DIR [--jobs N] writes
     DIR/A.vtu, DIR/B.vtu, ... and one summary line per mesh on stdout; a mesh that
-    fails does not stop the others, and the exit code is the worst of them.
+    fails does not stop the others. The exit code: 130 if interrupted, else the first
+    error among the meshes (70, 3, 4, 5, 8), else 7, else 6, else 0.
     """
     ctx = click.get_current_context()
     if quiet and verbose:
@@ -237,7 +238,8 @@ def optimize_one(inputs: Path, output: Path, *, problem, options, quiet: bool,
     return summary
 
 
-from . import cli_inspect  # noqa: E402,F401  (registers info, quality, plot, sample, derivative)
+# registers info, quality, convert, plot, sample, derivative
+from . import cli_inspect  # noqa: E402,F401
 
 if __name__ == "__main__":
     main()

@@ -13,7 +13,14 @@ from pathlib import Path
 import click
 
 from .cli_display import error_text, internal_error
-from .errors import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, InputError, PreshapeError
+from .errors import (
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    InputError,
+    PreshapeError,
+    batch_exit_code,
+)
 
 
 def substitute(template: str | None, stem: str) -> Path | None:
@@ -95,7 +102,8 @@ def make_batch_folders(paths, out_dir: Path, suffix: str, log_path, series_dir) 
 
 def optimize_batch(ctx, paths, out_dir: Path, suffix: str, jobs: int, job: dict, *,
                    log_path, series_dir, quiet, as_json, debug) -> int:
-    """Optimize each of ``paths`` into ``out_dir``; returns the worst exit code."""
+    """Optimize each of ``paths`` into ``out_dir``; returns the batch's exit code
+    (:func:`~preshape_cli.errors.batch_exit_code`: errors before early stops)."""
     import json
 
     from .cli import fail
@@ -110,11 +118,10 @@ def optimize_batch(ctx, paths, out_dir: Path, suffix: str, jobs: int, job: dict,
     tasks = [dict(input=str(path), output=str(out_dir / f"{path.stem}{suffix}"),
                   log=substitute(log_path, path.stem), series=substitute(series_dir, path.stem),
                   job=job, quiet=quiet or jobs > 1, debug=debug) for path in paths]
-    worst = EXIT_OK
+    codes: list[int] = []
 
     def report(outcome: dict) -> None:
-        nonlocal worst
-        worst = max(worst, outcome["code"])
+        codes.append(outcome["code"])
         if outcome["error"] is not None:
             click.echo(outcome["error"], err=True)
         summary = outcome["summary"]
@@ -126,9 +133,9 @@ def optimize_batch(ctx, paths, out_dir: Path, suffix: str, jobs: int, job: dict,
             report(outcome)
             if outcome["code"] == EXIT_INTERRUPTED:
                 break
-        return worst
-    interrupted = run_pool(tasks, jobs, report)
-    return max(worst, interrupted)
+        return batch_exit_code(codes)
+    codes.append(run_pool(tasks, jobs, report))
+    return batch_exit_code(codes)
 
 
 def run_pool(tasks: list[dict], jobs: int, report) -> int:

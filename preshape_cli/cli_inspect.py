@@ -14,6 +14,12 @@ from .cli_display import print_quality, print_rows
 from .errors import EXIT_OK, InputError, PreshapeError
 
 
+def print_notes(mesh) -> None:
+    """The reader's notes of ``mesh`` on stderr, one line each."""
+    for note in mesh.notes:
+        click.echo(note, err=True)
+
+
 @main.command()
 @click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
@@ -24,7 +30,9 @@ def info(mesh_path, as_json, debug):
     from .mesh_quality import info_rows, mesh_info
 
     try:
-        summary = mesh_info(read_mesh(mesh_path))
+        mesh = read_mesh(mesh_path)
+        print_notes(mesh)
+        summary = mesh_info(mesh)
     except PreshapeError as error:
         fail(error, debug)
     if as_json:
@@ -70,6 +78,7 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
                                ctx=click.get_current_context())
     try:
         mesh = read_mesh(mesh_path)
+        print_notes(mesh)
         selected = quality_cells(mesh)
         if selected is None:
             found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
@@ -91,6 +100,48 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
     else:
         print_quality(mesh_path, report, density, checks, target)
     sys.exit(EXIT_OK if passed else EXIT_QUALITY_FAILED)
+
+
+@main.command()
+@click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
+@click.option("-q", "--quiet", is_flag=True, help="No notes on stderr.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def convert(inputs, output, quiet, debug):
+    """Read IN, check it and write it to OUT in OUT's format, without optimizing.
+
+    Everything is kept that OUT's format can hold: points, cells in their order and
+    node order, physical groups, markers and refs, point and cell fields (notes name
+    what the format drops). A mesh that optimize would refuse is still converted, with
+    a note that says why.
+    """
+    import numpy as np
+
+    from .files import same_file
+    from .mesh_io import check_output_path, read_mesh, select_cells, write_mesh
+    from .problem import check_input_cells
+
+    try:
+        if same_file(inputs, output):
+            raise InputError(f"{output}: OUT is the same file as IN, give another OUT")
+        check_output_path(output)
+        mesh = read_mesh(inputs)
+        notes = list(mesh.notes)
+        if not np.isfinite(mesh.points).all():
+            raise InputError(f"{inputs}: mesh has NaN or infinite coordinates, fix them")
+        try:
+            selection = select_cells(mesh)
+            check_input_cells(selection.points, selection.cells)
+        except PreshapeError as error:
+            notes.append(f"note: {inputs.name}: optimize would refuse it ({error})")
+        notes += write_mesh(output, mesh, mesh.points, {}, {})
+    except PreshapeError as error:
+        fail(error, debug)
+    if not quiet:
+        for note in notes:
+            click.echo(note, err=True)
+        click.echo(f"wrote {output}", err=True)
+    sys.exit(EXIT_OK)
 
 
 @main.command()

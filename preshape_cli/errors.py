@@ -37,6 +37,26 @@ EXIT_CODES = {
     EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM): last accepted iterate written",
 }
 
+#: The exit code of a batch, from its meshes' codes: the first of these that occurs.
+#: An interruption first, then a bug, then the errors that left a mesh unoptimized
+#: (input, mesh, target, output), then the runs that stopped early (line search, then
+#: iteration cap), then success. Every mesh keeps its own code in its summary line.
+BATCH_PRECEDENCE = (EXIT_INTERRUPTED, EXIT_INTERNAL, EXIT_INPUT, EXIT_MESH, EXIT_EXPRESSION,
+                    EXIT_OUTPUT, EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK)
+
+
+def batch_exit_code(codes) -> int:
+    """The exit code of a batch whose meshes ended with ``codes``
+    (:data:`BATCH_PRECEDENCE`; a code not listed there comes right after the bugs)."""
+    codes = set(codes)
+    for code in BATCH_PRECEDENCE[:2]:
+        if code in codes:
+            return code
+    other = sorted(codes - set(BATCH_PRECEDENCE))
+    if other:
+        return other[0]
+    return next((code for code in BATCH_PRECEDENCE if code in codes), EXIT_OK)
+
 
 class PreshapeError(Exception):
     """Root of all errors raised by preshape on purpose."""

@@ -50,7 +50,7 @@ def test_batch_writes_the_good_meshes_and_reports_the_broken_one(batch, inputs):
 def test_batch_json_lines(inputs, tmp_path):
     result = invoke("optimize", *inputs, "--out-dir", tmp_path, "--json", "--max-iter", "2",
                     "--log", tmp_path / "logs" / "{stem}.jsonl")
-    assert result.exit_code == 6, result.stderr  # max_iter (6) is worse than input (3)
+    assert result.exit_code == 3, result.stderr  # an input error (3) before max_iter (6)
     records = [json.loads(line) for line in result.stdout.splitlines()]
     assert len(records) == 3
     assert [r["input"] for r in records] == [str(p) for p in inputs]
@@ -60,6 +60,16 @@ def test_batch_json_lines(inputs, tmp_path):
     assert records[2]["error"].startswith(f"{inputs[2]}: not a readable ")
     logs = sorted(p.name for p in (tmp_path / "logs").iterdir())
     assert logs == ["distorted.jsonl", "square.jsonl"]
+
+
+@pytest.mark.parametrize(("codes", "expected"), [
+    ([0, 0], 0), ([0, 6], 6), ([6, 7, 0], 7), ([6, 3], 3), ([7, 4, 6], 4), ([8, 3], 3),
+    ([5, 8, 6], 5), ([6, 8], 8), ([3, 70, 6], 70), ([3, 130, 70], 130), ([], 0),
+])
+def test_batch_exit_code_precedence(codes, expected):
+    from preshape_cli.errors import batch_exit_code
+
+    assert batch_exit_code(codes) == expected
 
 
 def test_jobs_2_gives_the_same_files_as_jobs_1(inputs, tmp_path):

@@ -386,3 +386,29 @@ def test_meshio_warnings_are_note_lines(tmp_path):
                         " processed.")
     quiet = invoke("optimize", given, tmp_path / "out.vtu", "--max-iter", "1", "-q")
     assert "note:" not in quiet.stderr
+
+
+def test_convert_keeps_everything_and_converts_back(tmp_path):
+    given = tmp_path / "grid.su2"
+    given.write_text(su2_text(*grid()))
+    result = invoke("convert", given, tmp_path / "grid.msh")
+    assert result.exit_code == 0, result.stderr
+    result = invoke("convert", tmp_path / "grid.msh", tmp_path / "back.su2", "-q")
+    assert result.exit_code == 0 and result.stderr == ""
+    before, after = read_mesh(given), read_mesh(tmp_path / "back.su2")
+    assert [t for t, _ in after.blocks] == [t for t, _ in before.blocks]
+    for (_, a), (_, b) in zip(before.blocks, after.blocks):
+        assert np.array_equal(a, b)
+    assert np.array_equal(after.points, before.points)
+    assert list(after.field_data) == ["bottom", "far field"]
+    assert gmsh_groups(tmp_path / "grid.msh") == {(1, "bottom"): 5, (1, "far field"): 15}
+
+
+def test_convert_notes_what_optimize_would_refuse(tmp_path):
+    result = invoke("convert", DATA / "cantilever.su2", tmp_path / "cantilever.vtu")
+    assert result.exit_code == 0, result.stderr
+    assert "note: cantilever.su2: optimize would refuse it (" in result.stderr
+    written = meshio.read(tmp_path / "cantilever.vtu")
+    assert written.cells_dict["quad"].shape == (1000, 4)
+    same = invoke("convert", DATA / "cantilever.su2", DATA / "cantilever.su2")
+    assert same.exit_code == 3 and "OUT is the same file as IN" in same.stderr
