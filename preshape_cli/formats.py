@@ -424,3 +424,36 @@ def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> lis
                            fmt=["%d"] + ["%.17g"] * values.shape[1])
                 out.write(f"$End{section}\n")
     return skipped
+
+
+#: VTK PolyData's cell lists, by meshio cell type; the file stores them in this order.
+POLYDATA = {"vertex": "verts", "line": "lines", "triangle": "faces", "quad": "faces"}
+
+
+def write_vtp(path: str | Path, points: np.ndarray, blocks, point_data: dict,
+              cell_data: dict) -> None:
+    """Write VTK PolyData (``.vtp``) through pyvista: vertices, lines, triangles and
+    quads (N, 2 or 3) points, with all point data and cell data (one array per block).
+    PolyData keeps vertices, then lines, then polygons: blocks in that order (as read
+    from a ``.vtp``) keep their cell order. Other cell kinds raise MeshError."""
+    import pyvista
+
+    other = sorted({t for t, b in blocks if t not in POLYDATA and len(b)})
+    if other:
+        raise MeshError(f"{path}: VTK PolyData has no {', '.join(other)} cells,"
+                        " write .vtu instead")
+    points = np.column_stack([points, np.zeros((len(points), 3 - points.shape[1]))])
+    order = [i for kind in ("verts", "lines", "faces")
+             for i, (t, b) in enumerate(blocks) if POLYDATA.get(t) == kind and len(b)]
+    lists = {}
+    for kind in ("verts", "lines", "faces"):
+        rows = [np.column_stack([np.full(len(b), b.shape[1]), b]).ravel()
+                for i, (t, b) in ((i, blocks[i]) for i in order) if POLYDATA[t] == kind]
+        if rows:
+            lists[kind] = np.concatenate(rows)
+    poly = pyvista.PolyData(points, **lists)
+    for name, values in point_data.items():
+        poly.point_data[name] = np.asarray(values)
+    for name, per_block in cell_data.items():
+        poly.cell_data[name] = np.concatenate([np.asarray(per_block[i]) for i in order])
+    poly.save(str(path))

@@ -399,6 +399,8 @@ def write_mesh(
         try:
             if file_format == "su2":
                 formats.write_su2(tmp, points, mesh.blocks, cells_data, mesh.field_data)
+            elif file_format == "vtp":
+                formats.write_vtp(tmp, points, mesh.blocks, data, cells_data)
             elif file_format == "medit":
                 from .regions import read_medit_features
 

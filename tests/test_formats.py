@@ -412,3 +412,10 @@ def test_convert_notes_what_optimize_would_refuse(tmp_path):
     assert written.cells_dict["quad"].shape == (1000, 4)
     same = invoke("convert", DATA / "cantilever.su2", DATA / "cantilever.su2")
     assert same.exit_code == 3 and "OUT is the same file as IN" in same.stderr
+
+
+def test_vtp_round_trip(tmp_path):
+    before, after, _ = round_trip(tmp_path, DATA / "Bunny.vtp", "out.vtp")
+    assert_kept(before, after, point_fields=("Normals",))
+    assert [t for t, _ in after.blocks] == ["vertex", "triangle"]
+    assert np.isfinite(after.cell_data["density_ratio"][1]).all()
