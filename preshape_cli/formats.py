@@ -457,3 +457,25 @@ def write_vtp(path: str | Path, points: np.ndarray, blocks, point_data: dict,
     for name, per_block in cell_data.items():
         poly.cell_data[name] = np.concatenate([np.asarray(per_block[i]) for i in order])
     poly.save(str(path))
+
+
+def drop_zero_physicals(path: str | Path) -> None:
+    """In the ASCII MSH 4.1 file ``path`` (as meshio writes it), remove the physical tag 0
+    that meshio gives every entity without a physical group: gmsh would read it as a
+    physical group 0 the input did not have. One pass over the entity lines."""
+    path = Path(path)
+    text = path.read_text()
+    start, end = text.find("$Entities\n"), text.find("$EndEntities")
+    if start < 0 or end < 0:
+        return
+    lines = text[start + len("$Entities\n"):end].splitlines()
+    counts = [int(n) for n in lines[0].split()]
+    kinds = np.repeat(np.arange(4), counts)  # 0: points, else curves, surfaces, volumes
+    out = [lines[0]]
+    for kind, line in zip(kinds, lines[1:]):
+        tokens = line.split()
+        at = 4 if kind == 0 else 7
+        if tokens[at:at + 2] == ["1", "0"]:
+            tokens[at:at + 2] = ["0"]
+        out.append(" ".join(tokens))
+    path.write_text(text[:start] + "$Entities\n" + "\n".join(out) + "\n" + text[end:])

@@ -431,6 +431,8 @@ def write_mesh(
                 with _captured(notes):
                     meshio.write(tmp, out, file_format=file_format, **kwargs)
                 if gmsh:
+                    if file_format == "gmsh":
+                        formats.drop_zero_physicals(tmp)
                     skipped = formats.append_gmsh_data(tmp, *fields_out)
                     if skipped:
                         notes.append(f"note: {path.name}: gmsh views have 1, 3 or 9"

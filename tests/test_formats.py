@@ -216,7 +216,8 @@ def gmsh_groups(path: Path) -> dict:
 
 
 @pytest.mark.parametrize("name, version", [("skfem_box.msh", b"2.2"),
-                                           ("skfem_cuubat.msh", b"4.1")])
+                                           ("skfem_cuubat.msh", b"4.1"),
+                                           ("skfem_ex28.msh", b"4.1")])  # binary, no groups
 def test_msh_round_trip_keeps_version_groups_and_lower_cells(tmp_path, name, version):
     before, after, _ = round_trip(tmp_path, DATA / name, "out.msh")
     assert (tmp_path / "out.msh").read_bytes().splitlines()[1].startswith(version)
