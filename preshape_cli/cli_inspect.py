@@ -153,8 +153,13 @@ def convert(inputs, output, quiet, debug):
 @click.option("--edges/--no-edges", default=True, show_default=True, help="Draw cell edges.")
 @click.option("--size", nargs=2, type=click.IntRange(16, 8192), default=(1024, 768),
               show_default=True, metavar="W H", help="Image size in pixels.")
+@click.option("--range", "value_range", nargs=2, type=float, default=None, metavar="LO HI",
+              help="Colour bar limits [default: the field's min and max].")
+@click.option("--log-scale/--linear-scale", default=None,
+              help="Colour scale [default: log for positive ratios and sizes, e.g."
+                   " density_ratio, else linear].")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def plot(paths, log_path, field, edges, size, debug):
+def plot(paths, log_path, field, edges, size, value_range, log_scale, debug):
     """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
 
     Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
@@ -165,8 +170,9 @@ def plot(paths, log_path, field, edges, size, debug):
         if len(paths) != 1:
             raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
                                    ctx=ctx)
-        if field is not None:
-            raise click.UsageError("--field does not apply to --log plots", ctx=ctx)
+        if field is not None or value_range is not None or log_scale is not None:
+            raise click.UsageError("--field, --range and --log-scale do not apply to --log"
+                                   " plots", ctx=ctx)
     elif len(paths) != 2:
         raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
     from .plotting import plot_log, plot_mesh
@@ -178,7 +184,10 @@ def plot(paths, log_path, field, edges, size, debug):
         else:
             from .mesh_io import read_mesh
 
-            plot_mesh(read_mesh(paths[0]), out, field=field, show_edges=edges, size=size)
+            mesh = read_mesh(paths[0])
+            print_notes(mesh)
+            plot_mesh(mesh, out, field=field, show_edges=edges, size=size,
+                      value_range=value_range, log_scale=log_scale)
     except PreshapeError as error:
         fail(error, debug)
     click.echo(f"wrote {out}", err=True)

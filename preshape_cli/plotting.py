@@ -95,14 +95,70 @@ def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndar
     return values, where
 
 
+def is_ratio(field: str) -> bool:
+    """Whether ``field`` is a ratio or a size, shown on a log scale by default."""
+    return field.endswith(("ratio", "size", "density", "target")) or field == "g"
+
+
+def colour_scale(field: str, values: np.ndarray, value_range: tuple[float, float] | None = None,
+                 log_scale: bool | None = None) -> tuple[list[float] | None, bool]:
+    """The colour bar limits [lo, hi] and whether it is logarithmic, for ``values``
+    (NaN ignored) of ``field``: ``value_range`` if given, else the data's min and max.
+    The scale is logarithmic when ``log_scale`` says so, or by default for positive
+    ratios and sizes (:func:`is_ratio`); a log scale needs lo > 0. Limits are None
+    when no value is finite."""
+    finite = values[np.isfinite(values)]
+    if value_range is not None:
+        lo, hi = (float(v) for v in value_range)
+        if not lo < hi:
+            raise InputError(f"--range {lo:g} {hi:g}: the low end must be below the high end")
+    elif not finite.size:
+        return None, False
+    else:
+        lo, hi = float(finite.min()), float(finite.max())
+        if lo == hi:  # one value: a small band around it
+            pad = max(abs(lo) * 1e-3, 1e-12)
+            lo, hi = lo - pad, hi + pad
+    if log_scale is None:
+        log_scale = is_ratio(field) and lo > 0
+    elif log_scale and lo <= 0:
+        raise InputError(f"a log scale needs values > 0 ({field} goes down to {lo:g}),"
+                         " give --range with a positive low end or --no-log-scale")
+    return [lo, hi], bool(log_scale)
+
+
+def _plotted_blocks(mesh: MeshFile, field: str | None, cell_type: str, blocks: list[int]
+                    ) -> tuple[str, list[int]]:
+    """The cell type and blocks to draw: the top-dimensional simplices, or, for a cell
+    field that is NaN on all of them (a surface tracked in a hold-all), the simplices of
+    the highest dimension where it has values (the tracked part)."""
+    if field is None or field not in mesh.cell_data:
+        return cell_type, blocks
+    arrays = mesh.cell_data[field]
+    finite = [i for i, (t, _) in enumerate(mesh.blocks)
+              if t in ("line", "triangle", "tetra") and len(arrays[i])
+              and np.isfinite(np.asarray(arrays[i], dtype=float)).any()]
+    if not finite or any(i in blocks for i in finite):
+        return cell_type, blocks
+    order = {"line": 1, "triangle": 2, "tetra": 3}
+    top = max((mesh.blocks[i][0] for i in finite), key=order.get)
+    return top, [i for i in finite if mesh.blocks[i][0] == top]
+
+
 def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = None,
-              show_edges: bool = True, size: tuple[int, int] | None = None) -> str | None:
+              show_edges: bool = True, size: tuple[int, int] | None = None,
+              value_range: tuple[float, float] | None = None,
+              log_scale: bool | None = None) -> str | None:
     """Render the top-dimensional simplices of ``mesh`` to an image file.
 
     ``field`` names a cell or point field to colour by (default ``density_ratio`` when
-    it is cell data, else a plain colour). Planar meshes are seen from above, surface
-    meshes from an isometric camera, tetrahedral meshes cut in half through their
-    centre (the cells behind the cut are kept whole). Returns the field used.
+    it is cell data, else a plain colour); for a surface tracked in a hold-all only the
+    tracked part (where the field has values) is drawn. The colour bar is titled with
+    the field and spans ``value_range`` or the data, on a log scale for ratios and sizes
+    unless ``log_scale`` says otherwise (:func:`colour_scale`). Planar meshes are seen
+    from above, surface meshes from an isometric camera, tetrahedral meshes cut in half
+    through their centre (the cells behind the cut are kept whole). Returns the field
+    used.
     """
     out = _check_output(out_path)
     window = _window_size(size)
@@ -117,7 +173,9 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         field = DEFAULT_FIELD
     values = where = None
     if field is not None:
+        cell_type, blocks = _plotted_blocks(mesh, field, cell_type, blocks)
         values, where = _field_values(mesh, field, blocks)
+        clim, log = colour_scale(field, values, value_range, log_scale)
 
     pv = _pyvista()
     vtk_type = {"line": pv.CellType.LINE, "triangle": pv.CellType.TRIANGLE,
@@ -144,18 +202,16 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         plotter.add_mesh(shown, color="#9db8d9" if cell_type != "line" else "#1f4e8c",
                          **kwargs)
     else:
-        finite = values[np.isfinite(values)]
-        clim = None
         cmap = "viridis"
-        if field == DEFAULT_FIELD and finite.size:
-            spread = max(float(np.max(np.abs(finite - 1.0))), 1e-6)
-            clim, cmap = [1.0 - spread, 1.0 + spread], "coolwarm"
+        if field.endswith("ratio") and clim is not None and clim[0] < 1 < clim[1]:
+            cmap = "coolwarm"  # a ratio around 1: diverging colours
         plotter.add_mesh(shown, scalars=field,
                          preference="cell" if where == "cell" else "point", cmap=cmap,
-                         clim=clim, nan_color="lightgrey",
-                         scalar_bar_args=dict(title="", color="black", vertical=True,
+                         clim=clim, log_scale=log, nan_color="lightgrey",
+                         scalar_bar_args=dict(title=field, color="black", vertical=True,
                                               position_x=0.86, position_y=0.1,
-                                              width=0.05, height=0.8, fmt="%.3g"),
+                                              width=0.05, height=0.8, fmt="%.3g",
+                                              n_labels=5),
                          **kwargs)
         plotter.add_text(field, position="upper_left", font_size=10, color="black")
     if flat:

@@ -420,3 +420,55 @@ def test_vtp_round_trip(tmp_path):
     assert_kept(before, after, point_fields=("Normals",))
     assert [t for t, _ in after.blocks] == ["vertex", "triangle"]
     assert np.isfinite(after.cell_data["density_ratio"][1]).all()
+
+
+# --- plots -------------------------------------------------------------------------
+
+def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypatch):
+    pv = pytest.importorskip("pyvista")
+    from preshape_cli.plotting import colour_scale, plot_mesh
+
+    points, triangles, _ = grid(9)
+    ratio = np.exp(np.linspace(np.log(0.5), np.log(2.0), len(triangles)))
+    given = tmp_path / "ratio.vtu"
+    meshio.write(given, meshio.Mesh(points, [("triangle", triangles)],
+                                    cell_data={"density_ratio": [ratio]}))
+    assert colour_scale("density_ratio", ratio) == ([pytest.approx(0.5), pytest.approx(2.0)],
+                                                    True)
+    assert colour_scale("temperature", ratio - 1) == ([pytest.approx(-0.5), pytest.approx(1.0)],
+                                                      False)
+    seen = {}
+    add_mesh = pv.Plotter.add_mesh
+
+    def spy(self, mesh, **kwargs):
+        seen.update(kwargs)
+        return add_mesh(self, mesh, **kwargs)
+
+    monkeypatch.setattr(pv.Plotter, "add_mesh", spy)
+    out = tmp_path / "ratio.png"
+    plot_mesh(read_mesh(given), out, size=(300, 200))
+    low, high = seen["clim"]
+    assert 0.5 <= low < high <= 2.0 and (low, high) == pytest.approx((0.5, 2.0))
+    assert seen["log_scale"] is True
+    assert seen["scalar_bar_args"]["title"] == "density_ratio"
+    image = np.asarray(pv.read(out).point_data.active_scalars)[:, :3].astype(int)
+    assert len(np.unique(image, axis=0)) > 50  # not one colour
+    assert (image[:, 2] - image[:, 0] > 60).any() and (image[:, 0] - image[:, 2] > 60).any()
+    result = invoke("plot", given, tmp_path / "range.png", "--range", "0.8", "1.25",
+                    "--linear-scale", "--size", "200", "150")
+    assert result.exit_code == 0, result.stderr
+    bad = invoke("plot", given, tmp_path / "bad.png", "--range", "2", "1")
+    assert bad.exit_code == 3 and "low end must be below" in bad.stderr
+
+
+def test_surface_in_a_hold_all_plots_the_tracked_part():
+    from preshape_cli.plotting import _plotted_blocks
+
+    mesh = read_mesh(DATA / "skfem_box.msh")
+    nan = {"density_ratio": [np.ones(len(b)) if t == "triangle" and i == 0
+                             else np.full(len(b), np.nan) for i, (t, b) in
+                             enumerate(mesh.blocks)]}
+    mesh.cell_data.update(nan)
+    tets = [i for i, (t, _) in enumerate(mesh.blocks) if t == "tetra"]
+    assert _plotted_blocks(mesh, "density_ratio", "tetra", tets) == ("triangle", [0])
+    assert _plotted_blocks(mesh, None, "tetra", tets) == ("tetra", tets)
