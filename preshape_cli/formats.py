@@ -269,9 +269,15 @@ def read_vtk(path: str | Path):
                          " check that the file is complete") from None
     if data is None or getattr(data, "n_points", 0) == 0:
         raise InputError(f"{path}: VTK found no points in it, check that the file is complete")
-    if isinstance(data, pyvista.MultiBlock):
-        data = data.combine()
-    return pyvista.to_meshio(data)
+    try:
+        if isinstance(data, pyvista.MultiBlock):
+            data = data.combine()
+        if data.n_cells == 0:
+            raise ValueError("no cells")
+        return pyvista.to_meshio(data)
+    except Exception as error:  # what VTK read is not a mesh pyvista can convert
+        raise InputError(f"{path}: VTK read no usable mesh ({error}),"
+                         " check that the file is complete") from None
 
 
 def read_gmsh_api(path: str | Path):
