@@ -50,6 +50,8 @@ def _elements(text: str, count: int, path: Path, what: str
     """The first ``count`` element rows of ``text`` ("type n0 n1 ... [index]") as cell
     blocks, one per run of equal types (so the file's cell order is kept)."""
     tokens, starts, lengths = _rows(text)
+    if count < 0:
+        raise MeshError(f"{path}: {what} gives a negative element count, the file is corrupt")
     if len(starts) < count:
         raise MeshError(f"{path}: {what} lists {len(starts)} of its {count} elements,"
                         " the file is truncated")
@@ -95,6 +97,8 @@ def read_su2(path: str | Path):
         body = {i: text[m.end():keys[i + 1].start() if i + 1 < len(keys) else len(text)]
                 for i, m in enumerate(keys)}
         n_points = int(values["NPOIN"].split()[0])
+        if n_points <= 0 or dim not in (2, 3):
+            raise ValueError("NPOIN or NDIME out of range")
         at = next(i for i, m in enumerate(keys) if m.group(1) == "NPOIN")
         tokens, starts, _ = _rows(body[at])
         if len(starts) < n_points:
