@@ -211,6 +211,56 @@ def folded_cells(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return folded if folded.any() or not bad.any() else bad > 0
 
 
+def orient_consistently(cells: np.ndarray) -> np.ndarray:
+    """``cells`` (M, k+1) with the node order of some cells reversed so that any two
+    cells sharing a facet induce opposite orientations on it (triangles traverse a
+    shared edge in opposite directions, segments of a curve follow one another).
+
+    Each connected piece keeps the orientation of its lowest-numbered cell. Returned
+    unchanged when the cells cannot be oriented consistently (a non-orientable or
+    non-manifold piece: the caller's checks say so). Only for codimension-one cells
+    (segments, triangles); the rows stay where they are, so per-cell values keep their
+    order. Solved as a two-colouring: connected components of the graph on "cell kept"
+    and "cell reversed" that links the states each shared facet allows.
+    """
+    import scipy.sparse
+    from scipy.sparse.csgraph import connected_components
+
+    m, k1 = cells.shape
+    if k1 not in (2, 3) or m < 2:
+        return cells
+    local = np.array([[j for j in range(k1) if j != i] for i in range(k1)])
+    rows = cells[:, local].reshape(-1, k1 - 1)  # facet i of each cell, in cell order
+    # The orientation a cell induces on its facet i: (-1)^i times the parity of the
+    # facet's node order (k1 - 1 = 1 or 2 nodes).
+    parity = np.ones(len(rows)) if k1 == 2 else np.where(rows[:, 0] < rows[:, 1], 1.0, -1.0)
+    sign = parity * np.tile((-1.0) ** np.arange(k1), m)
+    keys = np.sort(rows, axis=1)
+    order = np.lexsort(keys.T[::-1])
+    ordered = keys[order]
+    starts = np.flatnonzero(np.r_[True, (ordered[1:] != ordered[:-1]).any(axis=1)])
+    sizes = np.diff(np.r_[starts, len(rows)])
+    if (sizes > 2).any():
+        return cells
+    two = starts[sizes == 2]
+    a, b = order[two], order[two + 1]
+    same = sign[a] * sign[b] < 0  # already consistent: both kept or both reversed
+    ca, cb = a // k1, b // k1
+    # node c: cell c kept; node m + c: cell c reversed
+    src = np.concatenate([np.where(same, ca, ca), np.where(same, ca + m, ca + m)])
+    dst = np.concatenate([np.where(same, cb, cb + m), np.where(same, cb + m, cb)])
+    graph = scipy.sparse.coo_matrix((np.ones(len(src)), (src, dst)), shape=(2 * m, 2 * m))
+    _, label = connected_components(graph, directed=False)
+    if (label[:m] == label[m:]).any():
+        return cells  # non-orientable
+    reverse = label[:m] > label[m:]
+    if not reverse.any():
+        return cells
+    oriented = cells.copy()
+    oriented[reverse] = oriented[reverse][:, ::-1]
+    return oriented
+
+
 def boundary_point_mask(n_points: int, cells: np.ndarray) -> np.ndarray:
     """Boolean mask (N,): True for nodes on a boundary facet of the cell complex."""
     mask = np.zeros(n_points, dtype=bool)

@@ -20,6 +20,7 @@ import numpy as np
 
 from .errors import InputError, MeshError, OutputError
 from .files import atomic_output, check_output_file, folder_of
+from .geometry import orient_consistently
 
 #: Cell types preshape can track, by intrinsic dimension.
 SIMPLEX_TYPES = {"line": 1, "triangle": 2, "tetra": 3}
@@ -564,7 +565,9 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
     Without ``surface``: tetrahedra of a 3D mesh, triangles of a planar mesh, or, when
     the mesh is only a surface (triangles in 3D) or a planar curve (segments), that.
     With ``surface``: the triangles (3D) or segments (2D) of that physical group or
-    tag, inside the hold-all volume cells when the mesh has them.
+    tag, inside the hold-all volume cells when the mesh has them. Tracked surfaces and
+    curves are reoriented consistently (:func:`~preshape_cli.geometry.orient_consistently`);
+    ``mesh.blocks`` keep the file's node order.
     """
     counts = mesh.cell_counts()
     simplex = {t: n for t, n in counts.items() if t in SIMPLEX_TYPES and n > 0}
@@ -601,10 +604,25 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
         points, volume_type, surface_type = mesh.points, None, "triangle"
     points = np.ascontiguousarray(points, dtype=float)
     holdall = _gather(mesh, _blocks_of(mesh, volume_type)) if volume_type else None
+    # Surfaces and curves may be numbered in either orientation too: the tracked cells
+    # are reoriented consistently (the file's blocks, written to OUT, are not).
     if surface is not None:
         index = _surface_index(mesh, surface, surface_type)
-        return Selection(points, _gather(mesh, index), holdall, index)
+        return Selection(points, _oriented(points, _gather(mesh, index)), holdall, index)
     if volume_type is not None:
         return Selection(points, holdall, None, _blocks_of(mesh, volume_type))
     index = _blocks_of(mesh, surface_type)
-    return Selection(points, _gather(mesh, index), None, index)
+    return Selection(points, _oriented(points, _gather(mesh, index)), None, index)
+
+
+def _oriented(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Surface or curve ``cells`` (M, d) oriented consistently; when that reversed some
+    and the result is closed, outwards (positive enclosed measure). A consistently
+    numbered input is returned as it is."""
+    from .surface import enclosed_measure, is_closed
+
+    oriented = orient_consistently(cells)
+    if oriented is not cells and is_closed(oriented) and \
+            enclosed_measure(points, oriented) < 0:
+        oriented = oriented[:, ::-1].copy()
+    return oriented

@@ -472,3 +472,51 @@ def test_surface_in_a_hold_all_plots_the_tracked_part():
     tets = [i for i, (t, _) in enumerate(mesh.blocks) if t == "tetra"]
     assert _plotted_blocks(mesh, "density_ratio", "tetra", tets) == ("triangle", [0])
     assert _plotted_blocks(mesh, None, "tetra", tets) == ("tetra", tets)
+
+
+def test_orient_consistently_triangles_curves_and_a_moebius_strip():
+    from preshape_cli.geometry import orient_consistently
+
+    _, triangles, lines = grid(4)
+    mixed = triangles.copy()
+    mixed[1::3] = mixed[1::3, ::-1]
+    oriented = orient_consistently(mixed)
+    assert np.array_equal(oriented, triangles)  # cell 0 kept, the others follow it
+    curve = lines.copy()
+    curve[::2] = curve[::2, ::-1]
+    # cell 0 was reversed, so the whole closed curve runs backwards: each segment ends
+    # where the previous one starts
+    assert np.array_equal(orient_consistently(curve), lines[:, ::-1])
+    # a Moebius strip: 4 squares between rows t and b, the last glued with a half twist
+    # (t_4 = b_0, b_4 = t_0); manifold, but no consistent orientation: returned as given
+    n = 4
+    t, b = np.r_[np.arange(n), n], np.r_[np.arange(n, 2 * n), 0]
+    t[n] = n  # b_0
+    i = np.arange(n)
+    strip = np.concatenate([np.column_stack([t[i], b[i], b[i + 1]]),
+                            np.column_stack([t[i], b[i + 1], t[i + 1]])])
+    edges = np.sort(np.concatenate([strip[:, [0, 1]], strip[:, [1, 2]], strip[:, [2, 0]]]),
+                    axis=1)
+    assert np.unique(edges, axis=0, return_counts=True)[1].max() == 2
+    strip[1] = strip[1, ::-1]  # on an orientable strip this cell would be reversed back
+    assert orient_consistently(strip) is strip
+
+
+def test_surface_numbered_in_both_orientations_optimizes_like_the_consistent_one(tmp_path):
+    sphere = meshio.read(SAMPLES / "sphere_surface.stl")
+    triangles = sphere.cells_dict["triangle"]
+    mixed = triangles.copy()
+    mixed[::2] = mixed[::2, ::-1]
+    runs = {}
+    for name, cells in (("consistent", triangles), ("mixed", mixed)):
+        given = tmp_path / f"{name}.vtu"
+        meshio.write(given, meshio.Mesh(sphere.points, [("triangle", cells)]))
+        out = tmp_path / f"{name}-out.vtu"
+        result = invoke("optimize", given, out, "--max-iter", "5", "-q", "--json",
+                        "--target", "1+x*x")
+        assert result.exit_code in (0, 6), result.stderr
+        runs[name] = json.loads(result.stdout), meshio.read(out)
+    assert np.array_equal(runs["mixed"][1].cells_dict["triangle"], mixed)
+    assert np.allclose(runs["mixed"][1].points, runs["consistent"][1].points, atol=1e-12)
+    change = runs["consistent"][0]["volume_change"]
+    assert runs["mixed"][0]["volume_change"] == pytest.approx(change)
