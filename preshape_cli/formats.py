@@ -150,8 +150,9 @@ def _tags(blocks, cell_data, keys=("su2:tag", "gmsh:physical", "medit:ref")):
 
 
 def _planar(points: np.ndarray) -> bool:
-    return points.shape[1] == 2 or np.ptp(points[:, 2]) <= 1e-12 * max(
-        float(np.ptp(points[:, :2])), 1.0)
+    from .geometry import is_planar
+
+    return is_planar(points)
 
 
 def write_su2(path: str | Path, points: np.ndarray, blocks, cell_data: dict,

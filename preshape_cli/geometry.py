@@ -8,6 +8,7 @@ k = d-1: surface triangles or curve segments). Nothing here loops over cells.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,6 +19,20 @@ from .errors import MeshError
 #: element than ones that stay in cache (page faults of fresh allocations, cache
 #: misses); blocks of this size keep the time per cell flat from 1e4 to 1e6 cells.
 CHUNK = 16384
+
+
+#: A mesh is planar when its z coordinates spread by at most this fraction of its extent
+#: in x and y: noise from a writer or a CAD export (1e-9 of the size, say) is not a
+#: third dimension.
+PLANAR_TOLERANCE = 1e-6
+
+
+def is_planar(points: np.ndarray) -> bool:
+    """Whether points (N, 2) or (N, 3) lie in a plane z = const, to ``PLANAR_TOLERANCE``
+    of their extent in x and y."""
+    if points.shape[1] == 2 or len(points) == 0:
+        return True
+    return float(np.ptp(points[:, 2])) <= PLANAR_TOLERANCE * float(np.ptp(points[:, :2]))
 
 
 def row_blocks(n_rows: int) -> list[slice]:
@@ -166,6 +181,27 @@ def facets(cells: np.ndarray) -> np.ndarray:
     k1 = cells.shape[1]
     local = np.array([[j for j in range(k1) if j != i] for i in range(k1)])
     return np.sort(cells[:, local].reshape(-1, k1 - 1), axis=1)
+
+
+class RowPairs(NamedTuple):
+    """Rows of an integer table grouped by equal keys (:func:`paired_rows`)."""
+
+    inverse: np.ndarray  # (R,) index of each row's key among the unique keys
+    counts: np.ndarray  # (U,) rows per unique key
+    two: np.ndarray  # (P,) the unique keys held by exactly two rows
+    first: np.ndarray  # (P,) the first of the two rows of each such key
+    second: np.ndarray  # (P,) the second one
+
+
+def paired_rows(rows: np.ndarray) -> RowPairs:
+    """Group the rows (R, c) of ``rows`` by equal keys, and for the keys held by exactly
+    two rows (a facet shared by two cells, a ridge by two facets) name both rows."""
+    _, inverse, counts = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    two = np.flatnonzero(counts == 2)
+    return RowPairs(inverse, counts, two, order[offsets[two]], order[offsets[two] + 1])
 
 
 def boundary_facets(cells: np.ndarray) -> np.ndarray:

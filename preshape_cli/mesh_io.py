@@ -240,13 +240,24 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
                              " renumber the nodes (e.g. gmsh -renumber) first")
     notes: list[str] = []
     mesh, (file_format, binary) = _read_any(path, preferred, notes)
+    read = from_meshio(mesh, path)
+    read.notes = [n if n.startswith("note: ") else f"note: {path.name}: {n}"
+                  for n in dict.fromkeys(notes)]
+    read.file_format, read.binary = file_format, binary
+    return read
+
+
+def from_meshio(mesh, path: Path | None = None) -> MeshFile:
+    """A :class:`MeshFile` of a ``meshio.Mesh`` (read from ``path``, or built in Python:
+    ``path`` None), after checking its points and cell indices."""
+    where = f"{path}: " if path is not None else ""
     points = np.asarray(mesh.points, dtype=float)
     if points.ndim != 2 or points.shape[1] not in (2, 3) or len(points) == 0:
-        raise MeshError(f"{path}: mesh has no points with 2 or 3 coordinates")
+        raise MeshError(f"{where}mesh has no points with 2 or 3 coordinates")
     blocks = [(block.type, np.asarray(block.data, dtype=np.int64)) for block in mesh.cells]
     for cell_type, data in blocks:
         if len(data) and (data.min() < 0 or data.max() >= len(points)):
-            raise MeshError(f"{path}: {cell_type} cells refer to nodes outside"
+            raise MeshError(f"{where}{cell_type} cells refer to nodes outside"
                             f" 0..{len(points) - 1}, the file is corrupt")
     return MeshFile(
         path=path,
@@ -257,10 +268,6 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
         cell_sets={k: [np.asarray(a) if a is not None else np.zeros(0, int) for a in v]
                    for k, v in mesh.cell_sets.items()},
         field_data={k: np.asarray(v) for k, v in mesh.field_data.items()},
-        notes=[n if n.startswith("note: ") else f"note: {path.name}: {n}"
-               for n in dict.fromkeys(notes)],
-        file_format=file_format,
-        binary=binary,
     )
 
 
@@ -403,7 +410,7 @@ def write_mesh(
             elif file_format == "vtp":
                 formats.write_vtp(tmp, points, mesh.blocks, data, cells_data)
             elif file_format == "medit":
-                from .regions import read_medit_features
+                from .medit import read_medit_features
 
                 features = (read_medit_features(mesh.path) if mesh.file_format == "medit"
                             and mesh.path is not None else None)
@@ -498,14 +505,11 @@ class Selection:
 
 
 def _planar_points(mesh: MeshFile) -> np.ndarray | None:
-    """The (N, 2) points of a mesh lying in a plane z = const, else None."""
-    points = mesh.points
-    if points.shape[1] == 2:
-        return points
-    z = points[:, 2]
-    if np.ptp(z) <= 1e-12 * max(np.ptp(points[:, :2]), 1.0):
-        return points[:, :2]
-    return None
+    """The (N, 2) points of a mesh lying in a plane z = const (``geometry.is_planar``),
+    else None."""
+    from .geometry import is_planar
+
+    return mesh.points[:, :2] if is_planar(mesh.points) else None
 
 
 def _blocks_of(mesh: MeshFile, cell_type: str) -> list[np.ndarray | None]:

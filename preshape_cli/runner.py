@@ -48,6 +48,10 @@ class RunSummary:
     inverted_cells: int
     shape_deviation: float
     volume_change: float
+    region_change: float
+    regions: int
+    interface_facets: int
+    feature_nodes: int
     seconds: float
     exit_code: int
     series: str | None = None
@@ -87,7 +91,8 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         min_quality_before=result.history[0].min_quality,
         min_quality_after=float(fields["radius_ratio"].min()),
         inverted_cells=last.inverted_cells, shape_deviation=last.shape_deviation,
-        volume_change=last.volume_change, seconds=seconds,
+        volume_change=last.volume_change, region_change=last.region_change,
+        **result.problem.constraint_counts(), seconds=seconds,
         exit_code=result.stop_reason.exit_code, series=series, result=result)
 
 
@@ -102,6 +107,19 @@ def surface_note(mesh: MeshFile) -> str | None:
     return (f"note: tracking the {'tetrahedra' if kind == 'triangle' else 'triangles'};"
             f" tagged {'surfaces' if kind == 'triangle' else 'curves'} you can track with"
             f" --surface: {', '.join(groups)}")
+
+
+def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
+    """A note when a mesh with 3D coordinates is treated as planar although its z
+    values are not all equal (within ``geometry.PLANAR_TOLERANCE`` of its size)."""
+    points = mesh.points
+    if points.shape[1] != 3 or prepared.selection.points.shape[1] != 2:
+        return None
+    spread = float(np.ptp(points[:, 2]))
+    if spread == 0.0:
+        return None
+    return (f"note: z varies by {spread:.3g} ({spread / np.ptp(points[:, :2]):.1e} of the"
+            " size): the mesh is treated as planar and OUT keeps the input's z")
 
 
 def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
@@ -131,9 +149,11 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     for text in mesh.notes if notify is not None else ():  # the reader's, before any error
         notify(text)
     prepared = prepare(mesh, problem)
-    note = surface_note(mesh) if problem.surface is None else None
-    if note is not None and notify is not None:
-        notify(note)
+    notes = [surface_note(mesh) if problem.surface is None else None,
+             planar_note(mesh, prepared)]
+    for note in notes:
+        if note is not None and notify is not None:
+            notify(note)
     writers = []
     log_writer = LogWriter(log, LOG_FIELDS) if log is not None else None
     series_writer = SeriesWriter(series, mesh, every) if series is not None else None

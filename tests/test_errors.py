@@ -509,12 +509,10 @@ REFUSED = [
 
 @pytest.mark.parametrize("source, message, column", REFUSED,
                          ids=[f"refused{i}" for i in range(len(REFUSED))])
-def test_refused_target_with_caret(tmp_path, source, message, column):
+def test_refused_target_is_one_line_with_column(tmp_path, source, message, column):
     result = invoke(SQUARE, tmp_path / "out.vtu", "--target", source)
     assert result.exit_code == EXIT_EXPRESSION
-    lines = result.stderr.splitlines()
-    assert lines == [f"preshape: error: {message} at column {column + 1}: {source!r}",
-                     f"  {source}", "  " + " " * column + "^"]
+    assert result.stderr == f"preshape: error: {message} at column {column + 1}: {source!r}\n"
     assert not (tmp_path / "out.vtu").exists()
 
 
@@ -726,8 +724,7 @@ def test_odd_target_text(tmp_path, source, message, column):
     result = invoke(SQUARE, tmp_path / "out.vtu", "--target", source)
     assert result.exit_code == EXIT_EXPRESSION
     assert result.stderr.splitlines() == [
-        f"preshape: error: {message} at column {column + 1}: {source!r}",
-        f"  {source}", "  " + " " * column + "^"]
+        f"preshape: error: {message} at column {column + 1}: {source!r}"]
 
 
 @pytest.mark.parametrize("source", ["1e999", "2**1000000"])
@@ -846,10 +843,22 @@ TET_POINTS = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
 TET_SURFACE = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
 
 
-def _flipped_face():
-    cells = TET_SURFACE.copy()
-    cells[2] = cells[2, [0, 2, 1]]
-    return TET_POINTS, cells
+def _moebius():
+    # 4 squares glued with a half twist: no consistent orientation exists (a face
+    # numbered the other way round on an orientable surface is reoriented instead)
+    n = 4
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    half = angle / 2
+    centre = np.column_stack([np.cos(angle), np.sin(angle), np.zeros(n)])
+    width = 0.3 * np.column_stack([np.cos(half) * np.cos(angle), np.cos(half) * np.sin(angle),
+                                   np.sin(half)])
+    points = np.vstack([centre + width, centre - width])
+    t, b = np.r_[np.arange(n), n], np.r_[np.arange(n, 2 * n), 0]
+    i = np.arange(n)
+    cells = np.concatenate([np.column_stack([t[i], b[i], b[i + 1]]),
+                            np.column_stack([t[i], b[i + 1], t[i + 1]])])
+    cells[1] = cells[1, ::-1]
+    return points, cells
 
 
 def _fin():
@@ -858,8 +867,8 @@ def _fin():
 
 
 @pytest.mark.parametrize("surface,message", [
-    (_flipped_face, "surface is inconsistently oriented: 3 edges are traversed twice in the"
-                    " same direction, orient its triangles consistently"),
+    (_moebius, "surface is inconsistently oriented: 3 edges are traversed twice in the"
+               " same direction, orient its triangles consistently"),
     (_fin, "surface is non-manifold: 1 edge belongs to more than two triangles, split it into"
            " manifold pieces"),
 ])

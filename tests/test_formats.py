@@ -264,7 +264,7 @@ def test_su2_from_other_formats_and_multi_zone(tmp_path):
 
 
 def test_medit_round_trip_keeps_refs_and_features(tmp_path):
-    from preshape_cli.regions import read_medit_features
+    from preshape_cli.medit import read_medit_features
 
     given = tmp_path / "grid.mesh"
     given.write_text(medit_text(*grid()))
