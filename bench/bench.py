@@ -17,6 +17,15 @@ Cases:
   ``2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))``, default options.
 - ``sphere``: ``sample_meshes/sphere_in_cube.msh`` with ``surface="sphere"`` and target
   ``1 + 0.5*sin(10*2*pi*x)``, default options (``max_iter=20`` with ``--quick``).
+- ``naca-expression`` / ``naca-relative`` / ``naca-field``: the cost of a target that
+  locates points in a mesh, on SU2's graded airfoil mesh ``tests/data/naca0012_5deg_6814.su2``
+  (6814 triangles), ``max_iter=30``, ``gtol=ftol=0``: the expression
+  ``1+3*exp(-((x-1.3)**2+y**2)/0.05)``, the relative target ``g*(...)`` of the same bump
+  (g interpolated on the input mesh, located at every evaluation), ``--target-field``
+  of the nodal g*(...) (the same located interpolation) and ``naca-background``: that
+  field on a background mesh file (the same mesh written to a temporary VTU file,
+  ``--target-mesh``). The ratios of their seconds per iteration to the expression's are
+  printed (issue 14: at most 1.5).
 - ``tri-*`` / ``tet-*``: scaling series on the unit square / unit cube, ~1e4 and 1e5
   cells (and 1e6 with ``--large``). The meshes are built with numpy, not gmsh: a
   structured grid (2 triangles per square, 6 Kuhn tetrahedra per cube) whose interior
@@ -57,6 +66,9 @@ SAMPLES = ROOT / "sample_meshes"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
 SERIES_TARGET = "1+0.5*sin(2*pi*x)*cos(2*pi*y)"
+NACA = ROOT / "tests" / "data" / "naca0012_5deg_6814.su2"
+NACA_BUMP = "(1+3*exp(-((x-1.3)**2+y**2)/0.05))"
+NACA_ITER = 30
 JITTER = 0.1  # fraction of h
 SERIES_2D = {"1e4": 71, "1e5": 224, "1e6": 707}  # 2 n^2 triangles
 SERIES_3D = {"1e4": 12, "1e5": 26, "1e6": 55}  # 6 n^3 tetrahedra
@@ -152,7 +164,7 @@ def run_case(spec: dict) -> dict:
     import numpy as np
 
     from preshape_cli import api
-    from preshape_cli.mesh_io import MeshFile
+    from preshape_cli.mesh_io import MeshFile, read_mesh
 
     if spec["mesh"] == "square":
         points, cells = square_mesh(spec["n"])
@@ -160,13 +172,31 @@ def run_case(spec: dict) -> dict:
     elif spec["mesh"] == "cube":
         points, cells = cube_mesh(spec["n"])
         mesh = MeshFile(None, points, [("tetra", cells)])
+    elif spec["mesh"] == "naca":
+        mesh = naca_mesh(with_field=spec.get("target_field") is not None)
     else:
         mesh = str(SAMPLES / spec["mesh"])
 
+    cpu_marks: list[float] = []  # process CPU time at each iteration record
+
+    def mark(record) -> None:
+        cpu_marks.append(time.process_time())
+
     cpu0 = time.process_time()
     t0 = time.perf_counter()
-    result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
-                          **spec.get("options", {}))
+    with tempfile.TemporaryDirectory() as tmp:
+        target_mesh = None
+        if spec.get("target_mesh"):
+            from preshape_cli.mesh_io import write_mesh
+
+            background = naca_mesh(with_field=True)
+            target_mesh = Path(tmp) / "background.vtu"
+            write_mesh(target_mesh, background, background.points,
+                       {"q": background.point_data["q"]}, {})
+            mesh = read_mesh(NACA)
+        result = api.optimize(mesh, target=spec["target"], surface=spec.get("surface"),
+                              target_field=spec.get("target_field"), target_mesh=target_mesh,
+                              callback=mark, **spec.get("options", {}))
     total = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
     problem = result.prepared.problem
@@ -198,8 +228,23 @@ def run_case(spec: dict) -> dict:
         "one_solve_seconds": one_solve,
         "solves_per_iteration": per_iteration / one_solve,
         "cpu_seconds": cpu,
+        "cpu_per_iteration": (cpu_marks[-1] - cpu_marks[0]) / k if k else float("nan"),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
+
+
+def naca_mesh(with_field: bool):
+    """The NACA0012 mesh, with the point field ``q`` = g * bump when ``with_field``."""
+    from preshape_cli.density import initial_density
+    from preshape_cli.expression import Expression
+    from preshape_cli.mesh_io import read_mesh, select_cells
+
+    mesh = read_mesh(NACA)
+    if with_field:
+        selection = select_cells(mesh)
+        g = initial_density(selection.points, selection.cells)
+        mesh.point_data["q"] = g * Expression.parse(NACA_BUMP).value(selection.points)
+    return mesh
 
 
 def run_in_fresh_process(spec: dict) -> dict:
@@ -232,6 +277,17 @@ def cases(args) -> list[dict]:
         {"case": "square-graded", "mesh": "distorted_square.msh", "target": GRADED},
         {"case": "sphere", "mesh": "sphere_in_cube.msh", "target": SPHERE_TARGET,
          "surface": "sphere", "options": sphere_options},
+    ]
+    naca_options = {"max_iter": NACA_ITER, "gtol": 0.0, "ftol": 0.0}
+    specs += [
+        {"case": "naca-expression", "mesh": "naca", "target": "1+3*exp(-((x-1.3)**2+y**2)/0.05)",
+         "options": naca_options},
+        {"case": "naca-relative", "mesh": "naca", "target": f"g*{NACA_BUMP}",
+         "options": naca_options},
+        {"case": "naca-field", "mesh": "naca", "target": None, "target_field": "q",
+         "options": naca_options},
+        {"case": "naca-background", "mesh": "naca", "target": None, "target_mesh": True,
+         "options": naca_options},
     ]
     for size in sizes:
         specs.append({"case": f"tri-{size}", "series": "2D", "mesh": "square",
@@ -336,6 +392,85 @@ def shape_front() -> list[dict]:
     return rows
 
 
+#: Issue 14's strong target: a disk of radius 1 with a hole of radius 0.3 centred at
+#: (0.35, 0.05), gmsh h = 0.04, and a Gaussian refinement x9 off the hole.
+DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+DISK_H = 0.04
+#: Issue 14's bounds on it with defaults: exit 0, density ratio p1..p99 within
+#: [0.90, 1.12], smallest angle >= 18 degrees.
+DISK_BOUNDS = (0.90, 1.12, 18.0)
+#: Settings of the strong-target front: (label, keywords of api.optimize).
+DISK_SETTINGS = (
+    ("defaults", {}),
+    ("--min-angle 25", {"min_angle": 25.0}),
+    ("--min-angle 20", {"min_angle": 20.0}),
+    ("--shape-weight 0", {"shape_weight": 0.0}),
+    ("--radius-ratio-floor 0", {"radius_ratio_floor": 0.0}),
+    ("--min-angle 20 --radius-ratio-floor 0", {"min_angle": 20.0, "radius_ratio_floor": 0.0}),
+    ("--angle-floor 0 --radius-ratio-floor 0", {"angle_floor": 0.0, "radius_ratio_floor": 0.0}),
+    ("defaults, --max-iter 400", {"max_iter": 400}),
+)
+
+
+def disk_with_hole(path: Path, h: float = DISK_H) -> Path:
+    """Write the strong-target disk (``DISK_TARGET``'s mesh) with gmsh's OCC kernel."""
+    import gmsh
+
+    gmsh.initialize(["-v", "0"])
+    try:
+        gmsh.model.add("disk")
+        outer = gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
+        hole = gmsh.model.occ.addDisk(0.35, 0.05, 0, 0.3, 0.3)
+        gmsh.model.occ.cut([(2, outer)], [(2, hole)])
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.addPhysicalGroup(2, [tag for _, tag in gmsh.model.getEntities(2)],
+                                    name="disk")
+        gmsh.model.mesh.generate(2)
+        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    return path
+
+
+def strong_front() -> list[dict]:
+    """Density against shape on issue 14's strong target (``disk_with_hole``,
+    ``DISK_TARGET``): defaults, lower angle thresholds, no angle term, no quality floor
+    (``DISK_SETTINGS``). Per run: J0/J, density ratio p1/p99, smallest angle and its
+    1st percentile, iterations, stop reason, exit code, seconds, what held the density
+    back (the summary's ``held_back_by``) and ``ok``: ``DISK_BOUNDS`` and exit 0."""
+    import numpy as np
+
+    from preshape_cli.api import optimize
+    from preshape_cli.geometry import triangle_angles
+    from preshape_cli.runner import summarize
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh = disk_with_hole(Path(tmp) / "disk.msh")
+        for label, keywords in DISK_SETTINGS:
+            start = time.perf_counter()
+            r = optimize(mesh, target=DISK_TARGET, **keywords)
+            seconds = time.perf_counter() - start
+            summary = summarize(r, mesh, Path(tmp) / "out.vtu", seconds)
+            angles = triangle_angles(r.points, r.problem.tracked_cells).min(axis=1)
+            row = {"setting": label, "iterations": r.iterations,
+                   "stop_reason": str(r.stop_reason), "exit_code": r.stop_reason.exit_code,
+                   "seconds": seconds, "J_drop": r.J0 / r.J,
+                   "ratio_p01": summary.density_ratio_p01,
+                   "ratio_p99": summary.density_ratio_p99,
+                   "min_angle": float(angles.min()),
+                   "angle_p01": float(np.percentile(angles, 1)),
+                   "held_back_by": summary.held_back_by}
+            low, high, angle = DISK_BOUNDS
+            row["ok"] = bool(row["exit_code"] == 0 and low <= row["ratio_p01"]
+                             and row["ratio_p99"] <= high and row["min_angle"] >= angle)
+            rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="add the ~1e6-cell cases")
@@ -389,6 +524,20 @@ def main(argv=None) -> int:
         " means the machine was busy); peak MB = ru_maxrss of the case's process")
     say("stop reasons: " + ", ".join(f"{r['case']}={r['stop_reason']}" for r in results))
 
+    by_case = {r["case"]: r for r in results}
+    target_cost = {}
+    if "naca-expression" in by_case:
+        for measure, label in (("seconds_per_iteration", "wall"), ("cpu_per_iteration", "cpu")):
+            base = by_case["naca-expression"][measure]
+            parts = [f"expression {base:.4f}"]
+            for kind in ("relative", "field", "background"):
+                if f"naca-{kind}" in by_case:
+                    seconds = by_case[f"naca-{kind}"][measure]
+                    target_cost[f"{kind}_{label}"] = seconds / base
+                    parts.append(f"{kind} {seconds:.4f} (x{seconds / base:.2f})")
+            say(f"target cost on {NACA.name}, {label} s/iter over {NACA_ITER} iterations: "
+                + ", ".join(parts) + "; issue 14 asks for at most x1.5")
+
     exponents = {}
     for series in ("2D", "3D"):
         exponent = growth_exponent([r for r in results if r["series"] == series])
@@ -398,7 +547,8 @@ def main(argv=None) -> int:
 
     if args.only is not None:
         report = {"date": datetime.datetime.now().isoformat(timespec="seconds"),
-                  "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents}
+                  "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
+                  "target_cost": target_cost}
         out.write_text(json.dumps(report, indent=2) + "\n")
         out.with_suffix(".txt").write_text("\n".join(lines) + "\n")
         return 0
@@ -433,6 +583,19 @@ def main(argv=None) -> int:
                      header=("target", "boundary", "beta", "theta0", "iter", "ratio p1",
                              "ratio p99", "min angle", "angle p1", "meets issue 8")))
 
+    strong = strong_front()
+    say()
+    say(f"strong-target front: disk r=1 with a hole r=0.3 at (0.35, 0.05), gmsh h={DISK_H},"
+        f" target {DISK_TARGET}; bounds (issue 14): exit 0, density ratio p1..p99 within"
+        f" [{DISK_BOUNDS[0]:.2f}, {DISK_BOUNDS[1]:.2f}], smallest angle >= {DISK_BOUNDS[2]:g}")
+    say(format_table([(f["setting"], f["iterations"], f"{f['stop_reason']} ({f['exit_code']})",
+                       f"{f['J_drop']:.1f}", f"{f['ratio_p01']:.3f}", f"{f['ratio_p99']:.3f}",
+                       f"{f['min_angle']:.1f}", f"{f['angle_p01']:.1f}",
+                       ",".join(f["held_back_by"]) or "-", f"{f['seconds']:.1f}",
+                       "yes" if f["ok"] else "no") for f in strong],
+                     header=("setting", "iter", "stop (exit)", "J0/J", "ratio p1", "ratio p99",
+                             "min angle", "angle p1", "held back by", "s", "meets issue 14")))
+
     report = {
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "python": platform.python_version(),
@@ -442,7 +605,9 @@ def main(argv=None) -> int:
         "series_mesh": f"structured numpy grid, interior jitter {JITTER} h, seed 0",
         "cases": results,
         "shape_front": front,
+        "strong_front": strong,
         "growth_exponent": exponents,
+        "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
                 "optimize_seconds": optimize_seconds, "optimize_exit": optimize_code,
                 "sphere_seconds": sphere_seconds, "sphere_exit": sphere_code},

@@ -20,6 +20,7 @@ EXIT_EXPRESSION = 5
 EXIT_MAX_ITER = 6
 EXIT_CONVERGENCE = 7
 EXIT_OUTPUT = 8
+EXIT_STALLED = 9
 EXIT_INTERNAL = 70
 EXIT_INTERRUPTED = 130
 
@@ -33,16 +34,18 @@ EXIT_CODES = {
     EXIT_MAX_ITER: "optimize: iteration cap hit before a tolerance was reached",
     EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed)",
     EXIT_OUTPUT: "output error: cannot write the output file",
+    EXIT_STALLED: "optimize: stalled, a tolerance was met but J fell by less than 1%",
     EXIT_INTERNAL: "internal error: a bug in preshape (rerun with --debug and report it)",
     EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM): last accepted iterate written",
 }
 
 #: The exit code of a batch, from its meshes' codes: the first of these that occurs.
 #: An interruption first, then a bug, then the errors that left a mesh unoptimized
-#: (input, mesh, target, output), then the runs that stopped early (line search, then
-#: iteration cap), then success. Every mesh keeps its own code in its summary line.
+#: (input, mesh, target, output), then the runs that ended without reaching their goal
+#: (line search failed, iteration cap, stalled), then success. Every mesh keeps its own
+#: code in its summary line.
 BATCH_PRECEDENCE = (EXIT_INTERRUPTED, EXIT_INTERNAL, EXIT_INPUT, EXIT_MESH, EXIT_EXPRESSION,
-                    EXIT_OUTPUT, EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_OK)
+                    EXIT_OUTPUT, EXIT_CONVERGENCE, EXIT_MAX_ITER, EXIT_STALLED, EXIT_OK)
 
 
 def batch_exit_code(codes) -> int:

@@ -55,8 +55,25 @@ class DensityState:
         return self.scale * self.q_quad
 
     def residual(self, block: slice = slice(None)) -> np.ndarray:
-        """g rho - f at the quadrature points of the cells in ``block``, (m, P)."""
-        return self.g_quad[block] * self.rho[block, None] - self.scale * self.q_quad[block]
+        """g rho - f at the quadrature points of the cells in ``block``, (m, P)
+        (:func:`density_residual`)."""
+        return density_residual(self.g_quad[block] * self.rho[block, None],
+                                self.scale * self.q_quad[block])
+
+
+#: Residuals g rho - f within this fraction of g rho + f are rounding and count as 0: a
+#: target equal to the input's own density (``--target g``; measured: at most 8e-15 of
+#: it on the sample meshes and the NACA0012 mesh) then gives J = 0 and DJ = 0 exactly,
+#: so the descent stops at once (stationary) instead of chasing rounding errors.
+RESIDUAL_FLOOR = 1e-12
+
+
+def density_residual(g_rho: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``g rho - f`` (same shape as the inputs), 0 where it is within
+    ``RESIDUAL_FLOOR * (g rho + f)`` (rounding)."""
+    residual = g_rho - f
+    np.copyto(residual, 0.0, where=np.abs(residual) <= RESIDUAL_FLOOR * (g_rho + f))
+    return residual
 
 
 @dataclass
@@ -91,7 +108,9 @@ class DensityTracking:
         """Per-cell quantities at ``points``; the last one is kept for a frozen iterate,
         since the optimizer asks for J, DJ and the log's density errors at the same
         iterate (:class:`~preshape_cli.geometry.IterateCache`). Computed on blocks of
-        cells, as are J and DJ below (``geometry.CHUNK``)."""
+        cells, as are J and DJ below (``geometry.CHUNK``); each block's quadrature
+        points are given to the target with the block as ``key``, so that a target that
+        locates points in a mesh starts from the previous iterate's cells."""
         cached = self.cache.get(points)
         if cached is not None:
             return cached
@@ -101,7 +120,9 @@ class DensityTracking:
             cells = self.cells[block]
             volumes[block] = cell_volumes(points, cells)
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-            q_quad[block] = self.target.value(x_quad.reshape(-1, d)).reshape(-1, n_quad)
+            q_quad[block] = self.target.value(x_quad.reshape(-1, d),
+                                              key=("quadrature", block.start)
+                                              ).reshape(-1, n_quad)
         q_integral = float(volumes @ (q_quad @ self.weights))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
         # whatever the scale of the user's q (1e-200 and 1e200 alike).
@@ -138,9 +159,10 @@ class DensityTracking:
             volumes, q = st.volumes[block], st.q_quad[block]
             g_rho = self.g_quad[block] * st.rho[block, None]  # (m, P)
             f = s * q
-            residual = g_rho - f
+            residual = density_residual(g_rho, f)
             x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d))
+            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d),
+                                                   key=("quadrature", block.start))
             dq = dq.reshape(-1, n_quad, d) / st.q_integral  # gradient of q/Q
             # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w).
             # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2), and the
@@ -153,6 +175,13 @@ class DensityTracking:
             part += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
             local[block] = part
         return value, scatter_to_nodes(self.cells, local, len(points))
+
+    def target_scale(self, points: np.ndarray) -> float:
+        """J's natural scale at ``points``: ``1/2 int f^2``, the J of a mesh with no
+        nodes' density at all (g rho = 0); J / target_scale is the squared relative L2
+        error of the density."""
+        st = self.state(points)
+        return 0.5 * float(st.volumes @ ((st.f_quad * st.f_quad) @ self.weights))
 
     def cell_density_ratio(self, points: np.ndarray) -> np.ndarray:
         """Achieved over target density per cell, (M,): mean(g) rho / mean(f); 1 is perfect."""

@@ -35,14 +35,15 @@ DEFAULT_MIN_ANGLE = {2: 30.0}
 def option(default, help: str, *, choices: tuple[str, ...] | None = None,
            low: float | None = None, high: float | None = None, low_open: bool = False,
            high_open: bool = False, metavar: str | None = None, path: bool = False,
-           cli: bool = True, show_default: bool = True):
+           cli: bool = True, show_default: bool = True, objects: bool = False):
     """A dataclass field with the metadata that validates it and makes its CLI option.
 
     ``low``/``high`` bound numbers (open with ``low_open``/``high_open``); numbers must
-    also be finite. ``cli=False`` keeps a field out of the command line.
+    also be finite. ``cli=False`` keeps a field out of the command line; ``objects=True``
+    lets Python callers give other objects than the CLI's strings (checked where used).
     """
     meta = dict(help=help, choices=choices, low=low, high=high, low_open=low_open,
-                high_open=high_open, metavar=metavar, path=path, cli=cli,
+                high_open=high_open, metavar=metavar, path=path, cli=cli, objects=objects,
                 show_default=show_default and default is not None)
     return field(default=default, metadata=meta)
 
@@ -73,13 +74,18 @@ def check_value(name: str, value, expected: type, meta) -> None:
             raise OptionError(f"{label} must be one of {', '.join(meta['choices'])},"
                               f" not {value!r}")
         return
+    if meta.get("objects") and not isinstance(value, str) and (
+            callable(value) or hasattr(value, "__len__")):
+        return  # from Python: a callable, a (q, gradient) pair or nodal values
     if meta["path"]:
         if not isinstance(value, (str, os.PathLike)):
             raise OptionError(f"{label} must be a file path, not {value!r}")
         return
     if expected is str:
         if not isinstance(value, str):
-            raise OptionError(f"{label} must be a string, not {value!r}")
+            alternatives = (" (or, from Python, a callable or nodal values)"
+                            if meta.get("objects") else "")
+            raise OptionError(f"{label} must be a string{alternatives}, not {value!r}")
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or (
             expected is int and not float(value).is_integer()):
@@ -128,18 +134,32 @@ NON_NEGATIVE = dict(low=0.0)
 class Problem(Validated):
     """What to track: the target, the tracked part of the mesh and how the mesh moves.
 
-    ``target`` is an expression in x, y, z for q (default uniform), ``target_field`` a
-    point field of the mesh used as q instead. ``surface`` selects a tagged surface
-    (3D) or curve (2D) to track inside the hold-all mesh. ``projection`` defaults to
-    ``cad`` when a ``geometry`` file is given, else ``mesh``. ``boundary="fixed"`` is
-    the paper's method.
+    ``target`` is an expression for q (default uniform) in x, y, z and the input mesh's
+    node density ``g`` and cell size ``h`` (:class:`~preshape_cli.density.RelativeTarget`);
+    ``size`` an expression for a target cell size instead (q = size^-k); ``target_field``
+    a point or cell field of the mesh used as q, or with ``target_mesh`` the field of
+    that background mesh (its only scalar point field when not named). At most one of
+    ``target``, ``size`` and ``target_field``/``target_mesh`` is given. ``surface``
+    selects a tagged surface (3D) or curve (2D) to track inside the hold-all mesh.
+    ``projection`` defaults to ``cad`` when a ``geometry`` file is given, else ``mesh``.
+    ``boundary="fixed"`` is the paper's method.
     """
 
     target: str | None = option(
-        None, "Target node density q(x, y, z), normalised on the mesh [default: 1].",
+        None, "Target node density q, normalised on the mesh [default: 1]: an expression in"
+              " x, y, z and in IN's node density g and cell size h (relative targets, e.g."
+              " g*(1+3*exp(-(x**2+y**2)/0.05)) refines by 4 near the origin).",
+        metavar="EXPR", objects=True)
+    size: str | None = option(
+        None, "Target cell size instead of a density (q = size^-k, k the cell dimension): an"
+              " expression in x, y, z, h and g, e.g. h*(1+x) or minimum(h, 0.05).",
         metavar="EXPR")
-    target_field: str | None = option(None, "Use point field NAME of IN as q.",
-                                      metavar="NAME")
+    target_field: str | None = option(
+        None, "Use field NAME of IN (or of --target-mesh) as q: point data, or cell data"
+              " averaged to the nodes.", metavar="NAME")
+    target_mesh: str | os.PathLike | None = option(
+        None, "Background mesh whose field (--target-field NAME, or its only scalar point"
+              " field) is q, interpolated P1 in its cells.", metavar="FILE", path=True)
     surface: str | None = option(
         None, "Track this surface (3D) or curve (2D): a physical group name or number,"
               " or FIELD:VALUE of a cell-data tag; the rest of the mesh is the hold-all.",
@@ -177,8 +197,12 @@ class Problem(Validated):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.target is not None and self.target_field is not None:
-            raise OptionError("give either --target or --target-field, not both")
+        given = [flag_name(name) for name in ("target", "size", "target_field", "target_mesh")
+                 if getattr(self, name) is not None]
+        if "--target-mesh" in given and "--target-field" in given:
+            given.remove("--target-field")  # it names the background mesh's field
+        if len(given) > 1:
+            raise OptionError(f"give either {given[0]} or {given[1]}, not both")
         if self.projection == "cad" and self.geometry is None:
             raise OptionError("--projection cad needs --geometry FILE"
                               " (.geo, .step, .brep, .msh)")
@@ -233,6 +257,20 @@ class Options(Validated):
               " of tetrahedra [default: 30 for triangles; tetrahedra: no angle term"
               " unless given].", low=0.0, high=90.0, low_open=True, high_open=True,
         metavar="DEGREES")
+    angle_floor: float | None = option(
+        None, "Quality floor: no step takes the smallest angle (triangle corners,"
+              " dihedral angles of tetrahedra) below min(the input's smallest, DEGREES)"
+              " (0: off) [default: 15 for triangles, 10 for tetrahedra; off with"
+              " --shape-weight 0 --boundary fixed, the paper's problem].", low=0.0,
+        high=90.0, high_open=True, metavar="DEGREES")
+    radius_ratio_floor: float | None = option(
+        None, "Quality floor: no step takes the smallest radius ratio below FRACTION"
+              " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
+              " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
+    tolerance: float = option(
+        0.10, "The target counts as met when the density ratio's 1st..99th percentiles"
+              " lie in [1 - TOL, 1 + TOL] (summary key target_met).", low=0.0, high=1.0,
+        low_open=True, high_open=True)
     holdall_shape_weight: float = option(
         1e-3, "Surfaces in a hold-all: weight of a mean-ratio shape term on the hold-all"
               " cells, which keeps them from collapsing next to the surface.", **NON_NEGATIVE)

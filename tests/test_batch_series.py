@@ -65,11 +65,20 @@ def test_batch_json_lines(inputs, tmp_path):
 @pytest.mark.parametrize(("codes", "expected"), [
     ([0, 0], 0), ([0, 6], 6), ([6, 7, 0], 7), ([6, 3], 3), ([7, 4, 6], 4), ([8, 3], 3),
     ([5, 8, 6], 5), ([6, 8], 8), ([3, 70, 6], 70), ([3, 130, 70], 130), ([], 0),
+    ([9, 0], 9), ([9, 6], 6), ([9, 7], 7), ([9, 4], 4),
 ])
 def test_batch_exit_code_precedence(codes, expected):
-    from preshape_cli.errors import batch_exit_code
+    from preshape_cli.errors import (
+        BATCH_PRECEDENCE,
+        EXIT_CODES,
+        EXIT_QUALITY_FAILED,
+        EXIT_USAGE,
+        batch_exit_code,
+    )
 
     assert batch_exit_code(codes) == expected
+    # every code a mesh of a batch can end with has its place
+    assert set(EXIT_CODES) - {EXIT_QUALITY_FAILED, EXIT_USAGE} == set(BATCH_PRECEDENCE)
 
 
 def test_jobs_2_gives_the_same_files_as_jobs_1(inputs, tmp_path):
