@@ -9,12 +9,16 @@
   on every cell kind and vertex, and Corners, RequiredVertices, Ridges and
   RequiredEdges back.
 - VTK files meshio cannot read (binary legacy ``.vtk``, ``.vtp``): :func:`read_vtk`
-  through pyvista.
+  through pyvista; ``.vtp`` written by :func:`write_vtp`.
 - Gmsh files meshio cannot read (partitioned meshes): :func:`read_gmsh_api` through
-  the gmsh module.
+  the gmsh module (in a separate process). meshio writes ``.msh`` meshes, but its ASCII
+  data sections print numpy reprs and its MSH 4.1 entities get a physical group 0:
+  :func:`append_gmsh_data` writes the fields as views, :func:`drop_zero_physicals`
+  removes the group 0.
 
 Readers return a ``meshio.Mesh``; writers write to the path they are given (the caller
-makes the write atomic). Arrays are handled whole or per block, never per cell.
+makes the write atomic) and raise MeshError, without a path, when the format cannot
+hold the cells. Arrays are handled whole or per block, never per cell.
 """
 
 from __future__ import annotations
@@ -163,7 +167,11 @@ def write_su2(path: str | Path, points: np.ndarray, blocks, cell_data: dict,
     ``medit:ref``), named from ``field_data`` ({name: [tag, dim]}) or by the tag."""
     top = max((_cell_dimension(t) for t, b in blocks if len(b)), default=0)
     if top < 1:
-        raise MeshError(f"{path}: no cells to write as SU2")
+        raise MeshError("no cells to write as SU2")
+    other = sorted({t for t, b in blocks if len(b) and t not in SU2_IDS
+                    and _cell_dimension(t) >= top - 1})
+    if other:
+        raise MeshError(f"SU2 has no {', '.join(other)} cells, write another format")
     dim = 2 if top <= 2 and _planar(points) else 3
     tags = _tags(blocks, cell_data)
     names = {int(v[0]): name for name, v in field_data.items()
@@ -210,7 +218,7 @@ def write_medit(path: str | Path, points: np.ndarray, blocks, cell_data: dict,
     """
     other = sorted({t for t, b in blocks if t not in MEDIT_NAMES and len(b)})
     if other:
-        raise MeshError(f"{path}: Medit has no {', '.join(other)} cells, write another format")
+        raise MeshError(f"Medit has no {', '.join(other)} cells, write another format")
     dim = 2 if _planar(points) and not any(t in ("tetra", "wedge", "pyramid", "hexahedron")
                                            for t, _ in blocks) else 3
     tags = _tags(blocks, cell_data, ("medit:ref", "gmsh:physical"))
@@ -451,8 +459,7 @@ def write_vtp(path: str | Path, points: np.ndarray, blocks, point_data: dict,
 
     other = sorted({t for t, b in blocks if t not in POLYDATA and len(b)})
     if other:
-        raise MeshError(f"{path}: VTK PolyData has no {', '.join(other)} cells,"
-                        " write .vtu instead")
+        raise MeshError(f"VTK PolyData has no {', '.join(other)} cells, write .vtu instead")
     points = np.column_stack([points, np.zeros((len(points), 3 - points.shape[1]))])
     order = [i for kind in ("verts", "lines", "faces")
              for i, (t, b) in enumerate(blocks) if POLYDATA.get(t) == kind and len(b)]

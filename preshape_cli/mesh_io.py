@@ -447,6 +447,8 @@ def write_mesh(
                                      f" components, not written: {', '.join(skipped)}")
         except (OSError, OutputError):
             raise
+        except MeshError as error:  # formats.py: the format cannot hold these cells
+            raise OutputError(f"{path}: {error}") from None
         except Exception as error:
             raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
                               " try another output format such as .vtu") from None

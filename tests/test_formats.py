@@ -411,6 +411,12 @@ def test_convert_notes_what_optimize_would_refuse(tmp_path):
     assert "note: cantilever.su2: optimize would refuse it (" in result.stderr
     written = meshio.read(tmp_path / "cantilever.vtu")
     assert written.cells_dict["quad"].shape == (1000, 4)
+    for out, kind in (("shark.su2", "SU2"), ("shark.mesh", "Medit")):  # no polygons there
+        result = invoke("convert", DATA / "shark.ply", tmp_path / out, "-q")
+        assert result.exit_code == 8
+        assert result.stderr == (f"preshape: error: {tmp_path / out}: {kind} has no polygon"
+                                 " cells, write another format\n")
+        assert not list(tmp_path.glob("*shark*"))  # nothing half-written
     same = invoke("convert", DATA / "cantilever.su2", DATA / "cantilever.su2")
     assert same.exit_code == 3 and "OUT is the same file as IN" in same.stderr
 
