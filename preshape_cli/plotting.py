@@ -217,12 +217,34 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         plotter.add_text(field, position="upper_left", font_size=10, color="black")
     if flat:
         plotter.view_xy()
+        _fit_planar(plotter, points, window, 0.8 if values is not None else 1.0)
     else:
         plotter.view_isometric()
-    plotter.reset_camera()
-    plotter.camera.zoom(1.3 if values is None else 1.1)
+        plotter.reset_camera()
+        plotter.camera.zoom(1.3 if values is None else 1.1)
     _screenshot(plotter, out)
     return field
+
+
+def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float) -> None:
+    """Show the whole xy extent of ``points`` (N, 3) seen from above, with a 5% margin,
+    centred in the left ``usable`` fraction of the image (the colour bar takes the
+    rest): a parallel projection scaled to the tighter of width and height, so that tall
+    or wide domains are not cropped."""
+    low, high = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
+    half = np.maximum((high - low) / 2, 1e-12 * max(float(np.max(high - low)), 1.0))
+    aspect = window[0] / window[1]
+    scale = 1.05 * max(half[1], half[0] / (aspect * usable))  # half the visible height
+    centre = (low + high) / 2
+    shift = (1 - usable) * aspect * scale  # the view's centre right of the mesh's
+    camera = plotter.camera
+    camera.parallel_projection = True
+    z = float(points[:, 2].mean())
+    camera.focal_point = (centre[0] + shift, centre[1], z)
+    camera.position = (centre[0] + shift, centre[1], z + 10 * max(scale, 1e-12))
+    camera.up = (0.0, 1.0, 0.0)
+    camera.parallel_scale = scale
+    plotter.renderer.ResetCameraClippingRange()
 
 
 def _log_series(records: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:

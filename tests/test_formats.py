@@ -526,3 +526,25 @@ def test_surface_numbered_in_both_orientations_optimizes_like_the_consistent_one
     assert np.allclose(runs["mixed"][1].points, runs["consistent"][1].points, atol=1e-12)
     change = runs["consistent"][0]["volume_change"]
     assert runs["mixed"][0]["volume_change"] == pytest.approx(change)
+
+
+@pytest.mark.parametrize("stretch", [(1, 10), (10, 1)])
+def test_tall_and_wide_domains_are_shown_whole(tmp_path, stretch):
+    pv = pytest.importorskip("pyvista")
+    from preshape_cli.plotting import plot_mesh
+
+    points, triangles, _ = grid(6)
+    given = tmp_path / "stretched.vtu"
+    meshio.write(given, meshio.Mesh(np.column_stack([points * stretch, np.zeros(len(points))]),
+                                    [("triangle", triangles)]))
+    out = tmp_path / "stretched.png"
+    plot_mesh(read_mesh(given), out, size=(300, 200))
+    image = np.asarray(pv.read(out).point_data.active_scalars)[:, :3].reshape(200, 300, 3)
+    drawn = (image < 235).any(axis=2)  # not the white background
+    rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+    # nothing cut at the border, and the long side fills about 90% of its direction
+    assert rows.min() > 0 and rows.max() < 199 and cols.min() > 0 and cols.max() < 299
+    if stretch[1] > stretch[0]:
+        assert rows.max() - rows.min() > 0.85 * 200
+    else:
+        assert cols.max() - cols.min() > 0.85 * 300
