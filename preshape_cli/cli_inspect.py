@@ -149,7 +149,8 @@ def convert(inputs, output, quiet, debug):
 @click.option("--log", "log_path", type=click.Path(path_type=Path), metavar="LOG",
               help="Plot J and ||U|| per iteration of an optimize --log file instead.")
 @click.option("--field", metavar="NAME",
-              help="Cell or point field to colour by [default: density_ratio if present].")
+              help="Cell or point field to colour by, or region (the tag field)"
+                   " [default: density_ratio if present].")
 @click.option("--edges/--no-edges", default=True, show_default=True, help="Draw cell edges.")
 @click.option("--size", nargs=2, type=click.IntRange(16, 8192), default=(1024, 768),
               show_default=True, metavar="W H", help="Image size in pixels.")
@@ -158,8 +159,10 @@ def convert(inputs, output, quiet, debug):
 @click.option("--log-scale/--linear-scale", default=None,
               help="Colour scale [default: log for positive ratios and sizes, e.g."
                    " density_ratio, else linear].")
+@click.option("--zoom", nargs=4, type=float, default=None, metavar="X0 X1 Y0 Y1",
+              help="Show this window of a planar mesh [default: the whole mesh].")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def plot(paths, log_path, field, edges, size, value_range, log_scale, debug):
+def plot(paths, log_path, field, edges, size, value_range, log_scale, zoom, debug):
     """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
 
     Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
@@ -170,9 +173,9 @@ def plot(paths, log_path, field, edges, size, value_range, log_scale, debug):
         if len(paths) != 1:
             raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
                                    ctx=ctx)
-        if field is not None or value_range is not None or log_scale is not None:
-            raise click.UsageError("--field, --range and --log-scale do not apply to --log"
-                                   " plots", ctx=ctx)
+        if field is not None or value_range is not None or log_scale is not None or zoom:
+            raise click.UsageError("--field, --range, --log-scale and --zoom do not apply to"
+                                   " --log plots", ctx=ctx)
     elif len(paths) != 2:
         raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
     from .plotting import plot_log, plot_mesh
@@ -187,7 +190,7 @@ def plot(paths, log_path, field, edges, size, value_range, log_scale, debug):
             mesh = read_mesh(paths[0])
             print_notes(mesh)
             plot_mesh(mesh, out, field=field, show_edges=edges, size=size,
-                      value_range=value_range, log_scale=log_scale)
+                      value_range=value_range, log_scale=log_scale, zoom=zoom)
     except PreshapeError as error:
         fail(error, debug)
     click.echo(f"wrote {out}", err=True)

@@ -80,8 +80,19 @@ def field_names(mesh: MeshFile) -> list[str]:
     return list(dict.fromkeys([*mesh.cell_data, *mesh.point_data]))
 
 
+#: Cell fields ``--field region`` stands for, the first the mesh has.
+REGION_FIELDS = ("medit:ref", "gmsh:physical", "su2:tag", "gmsh:geometrical")
+
+
 def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndarray, str]:
-    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'."""
+    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'.
+    ``region`` (unless the mesh has a field of that name) is the first tag field of
+    :data:`REGION_FIELDS` the mesh has."""
+    if name == "region" and name not in mesh.cell_data and name not in mesh.point_data:
+        name = next((f for f in REGION_FIELDS if f in mesh.cell_data), None)
+        if name is None:
+            raise InputError(f"--field region needs a tag field ({', '.join(REGION_FIELDS)}),"
+                             " the mesh has none")
     if name in mesh.cell_data:
         arrays = mesh.cell_data[name]
         values, where = np.concatenate([np.asarray(arrays[i]) for i in blocks]), "cell"
@@ -149,7 +160,8 @@ def _plotted_blocks(mesh: MeshFile, field: str | None, cell_type: str, blocks: l
 def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = None,
               show_edges: bool = True, size: tuple[int, int] | None = None,
               value_range: tuple[float, float] | None = None,
-              log_scale: bool | None = None) -> str | None:
+              log_scale: bool | None = None,
+              zoom: tuple[float, float, float, float] | None = None) -> str | None:
     """Render the top-dimensional simplices of ``mesh`` to an image file.
 
     ``field`` names a cell or point field to colour by (default ``density_ratio`` when
@@ -158,8 +170,9 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
     the field and spans ``value_range`` or the data, on a log scale for ratios and sizes
     unless ``log_scale`` says otherwise (:func:`colour_scale`). Planar meshes are seen
     from above, surface meshes from an isometric camera, tetrahedral meshes cut in half
-    through their centre (the cells behind the cut are kept whole). Returns the field
-    used.
+    through their centre (the cells behind the cut are kept whole). ``zoom`` (x0, x1,
+    y0, y1) shows that window of a planar mesh. ``field="region"`` colours by the tag
+    field (:data:`REGION_FIELDS`). Returns the field used.
     """
     out = _check_output(out_path)
     window = _window_size(size)
@@ -206,6 +219,8 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         cmap = "viridis"
         if field.endswith("ratio") and clim is not None and clim[0] < 1 < clim[1]:
             cmap = "coolwarm"  # a ratio around 1: diverging colours
+        elif field == "region":
+            cmap = "tab10"
         plotter.add_mesh(shown, scalars=field,
                          preference="cell" if where == "cell" else "point", cmap=cmap,
                          clim=clim, log_scale=log, nan_color="lightgrey",
@@ -215,9 +230,21 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
                                               n_labels=5),
                          **kwargs)
         plotter.add_text(field, position="upper_left", font_size=10, color="black")
+    if zoom is not None and not flat:
+        plotter.close()
+        raise InputError("--zoom is for planar meshes (seen from above)")
     if flat:
         plotter.view_xy()
-        _fit_planar(plotter, points, window, 0.8 if values is not None else 1.0)
+        shown_points = points
+        if zoom is not None:
+            x0, x1, y0, y1 = (float(v) for v in zoom)
+            if not (x0 < x1 and y0 < y1):
+                plotter.close()
+                raise InputError(f"--zoom {x0:g} {x1:g} {y0:g} {y1:g}: give x0 < x1 and"
+                                 " y0 < y1")
+            shown_points = np.array([[x0, y0, points[0, 2]], [x1, y1, points[0, 2]]])
+        _fit_planar(plotter, shown_points, window, 0.8 if values is not None else 1.0,
+                    margin=1.0 if zoom is not None else 1.05)
     else:
         plotter.view_isometric()
         plotter.reset_camera()
@@ -226,7 +253,8 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
     return field
 
 
-def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float) -> None:
+def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float,
+                margin: float = 1.05) -> None:
     """Show the whole xy extent of ``points`` (N, 3) seen from above, with a 5% margin,
     centred in the left ``usable`` fraction of the image (the colour bar takes the
     rest): a parallel projection scaled to the tighter of width and height, so that tall
@@ -234,7 +262,7 @@ def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float) -
     low, high = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
     half = np.maximum((high - low) / 2, 1e-12 * max(float(np.max(high - low)), 1.0))
     aspect = window[0] / window[1]
-    scale = 1.05 * max(half[1], half[0] / (aspect * usable))  # half the visible height
+    scale = margin * max(half[1], half[0] / (aspect * usable))  # half the visible height
     centre = (low + high) / 2
     shift = (1 - usable) * aspect * scale  # the view's centre right of the mesh's
     camera = plotter.camera

@@ -548,3 +548,23 @@ def test_tall_and_wide_domains_are_shown_whole(tmp_path, stretch):
         assert rows.max() - rows.min() > 0.85 * 200
     else:
         assert cols.max() - cols.min() > 0.85 * 300
+
+
+def test_plot_regions_and_zoom(tmp_path):
+    pv = pytest.importorskip("pyvista")
+
+    out = tmp_path / "regions.png"
+    result = invoke("plot", DATA / "mmg_multimat2d.mesh", out, "--field", "region",
+                    "--zoom", "-0.3", "0.3", "0.4", "1.0", "--size", "300", "200")
+    assert result.exit_code == 0, result.stderr
+    image = np.asarray(pv.read(out).point_data.active_scalars)[:, :3]
+    assert len(np.unique(image, axis=0)) > 20
+    result = invoke("plot", DATA / "tetraMesh.vtk", tmp_path / "x.png", "--zoom", "0", "1",
+                    "0", "1")
+    assert result.exit_code == 3 and "--zoom is for planar meshes" in result.stderr
+    result = invoke("plot", DATA / "skfem_interface.msh", tmp_path / "x.png", "--zoom", "1",
+                    "0", "0", "1")
+    assert result.exit_code == 3 and "give x0 < x1" in result.stderr
+    result = invoke("plot", DATA / "Bunny.vtp", tmp_path / "x.png", "--field", "region")
+    assert result.exit_code == 3 and "--field region needs a tag field" in result.stderr
+    assert not list(tmp_path.glob("x.png"))
