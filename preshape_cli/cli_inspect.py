@@ -14,6 +14,12 @@ from .cli_display import print_quality, print_rows
 from .errors import EXIT_OK, InputError, PreshapeError
 
 
+def print_notes(mesh) -> None:
+    """The reader's notes of ``mesh`` on stderr, one line each."""
+    for note in mesh.notes:
+        click.echo(note, err=True)
+
+
 @main.command()
 @click.argument("mesh_path", metavar="MESH", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
@@ -24,7 +30,9 @@ def info(mesh_path, as_json, debug):
     from .mesh_quality import info_rows, mesh_info
 
     try:
-        summary = mesh_info(read_mesh(mesh_path))
+        mesh = read_mesh(mesh_path)
+        print_notes(mesh)
+        summary = mesh_info(mesh)
     except PreshapeError as error:
         fail(error, debug)
     if as_json:
@@ -76,6 +84,7 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
                                ctx=click.get_current_context())
     try:
         mesh = read_mesh(mesh_path)
+        print_notes(mesh)
         selected = quality_cells(mesh)
         if selected is None:
             found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
@@ -103,16 +112,66 @@ def quality(mesh_path, min_angle, min_radius_ratio, max_density_error, target, a
 
 
 @main.command()
+@click.argument("inputs", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("output", metavar="OUT", type=click.Path(path_type=Path))
+@click.option("-q", "--quiet", is_flag=True, help="No notes on stderr.")
+@click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
+def convert(inputs, output, quiet, debug):
+    """Read IN, check it and write it to OUT in OUT's format, without optimizing.
+
+    Everything is kept that OUT's format can hold: points, cells in their order and
+    node order, physical groups, markers and refs, point and cell fields (notes name
+    what the format drops). A mesh that optimize would refuse is still converted, with
+    a note that says why.
+    """
+    import numpy as np
+
+    from .files import same_file
+    from .mesh_io import check_output_path, read_mesh, select_cells, write_mesh
+    from .problem import check_input_cells
+
+    try:
+        if same_file(inputs, output):
+            raise InputError(f"{output}: OUT is the same file as IN, give another OUT")
+        check_output_path(output)
+        mesh = read_mesh(inputs)
+        notes = list(mesh.notes)
+        if not np.isfinite(mesh.points).all():
+            raise InputError(f"{inputs}: mesh has NaN or infinite coordinates, fix them")
+        try:
+            selection = select_cells(mesh)
+            check_input_cells(selection.points, selection.cells)
+        except PreshapeError as error:
+            notes.append(f"note: {inputs.name}: optimize would refuse it ({error})")
+        notes += write_mesh(output, mesh, mesh.points, {}, {})
+    except PreshapeError as error:
+        fail(error, debug)
+    if not quiet:
+        for note in notes:
+            click.echo(note, err=True)
+        click.echo(f"wrote {output}", err=True)
+    sys.exit(EXIT_OK)
+
+
+@main.command()
 @click.argument("paths", nargs=-1, metavar="[MESH] OUT", type=click.Path(path_type=Path))
 @click.option("--log", "log_path", type=click.Path(path_type=Path), metavar="LOG",
               help="Plot J and ||U|| per iteration of an optimize --log file instead.")
 @click.option("--field", metavar="NAME",
-              help="Cell or point field to colour by [default: density_ratio if present].")
+              help="Cell or point field to colour by, or region (the tag field)"
+                   " [default: density_ratio if present].")
 @click.option("--edges/--no-edges", default=True, show_default=True, help="Draw cell edges.")
 @click.option("--size", nargs=2, type=click.IntRange(16, 8192), default=(1024, 768),
               show_default=True, metavar="W H", help="Image size in pixels.")
+@click.option("--range", "value_range", nargs=2, type=float, default=None, metavar="LO HI",
+              help="Colour bar limits [default: the field's min and max].")
+@click.option("--log-scale/--linear-scale", default=None,
+              help="Colour scale [default: log for positive ratios and sizes, e.g."
+                   " density_ratio, else linear].")
+@click.option("--zoom", nargs=4, type=float, default=None, metavar="X0 X1 Y0 Y1",
+              help="Show this window of a planar mesh [default: the whole mesh].")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def plot(paths, log_path, field, edges, size, debug):
+def plot(paths, log_path, field, edges, size, value_range, log_scale, zoom, debug):
     """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
 
     Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
@@ -123,8 +182,9 @@ def plot(paths, log_path, field, edges, size, debug):
         if len(paths) != 1:
             raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
                                    ctx=ctx)
-        if field is not None:
-            raise click.UsageError("--field does not apply to --log plots", ctx=ctx)
+        if field is not None or value_range is not None or log_scale is not None or zoom:
+            raise click.UsageError("--field, --range, --log-scale and --zoom do not apply to"
+                                   " --log plots", ctx=ctx)
     elif len(paths) != 2:
         raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
     from .plotting import plot_log, plot_mesh
@@ -136,7 +196,10 @@ def plot(paths, log_path, field, edges, size, debug):
         else:
             from .mesh_io import read_mesh
 
-            plot_mesh(read_mesh(paths[0]), out, field=field, show_edges=edges, size=size)
+            mesh = read_mesh(paths[0])
+            print_notes(mesh)
+            plot_mesh(mesh, out, field=field, show_edges=edges, size=size,
+                      value_range=value_range, log_scale=log_scale, zoom=zoom)
     except PreshapeError as error:
         fail(error, debug)
     click.echo(f"wrote {out}", err=True)

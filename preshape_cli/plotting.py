@@ -80,8 +80,19 @@ def field_names(mesh: MeshFile) -> list[str]:
     return list(dict.fromkeys([*mesh.cell_data, *mesh.point_data]))
 
 
+#: Cell fields ``--field region`` stands for, the first the mesh has.
+REGION_FIELDS = ("medit:ref", "gmsh:physical", "su2:tag", "gmsh:geometrical")
+
+
 def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndarray, str]:
-    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'."""
+    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'.
+    ``region`` (unless the mesh has a field of that name) is the first tag field of
+    :data:`REGION_FIELDS` the mesh has."""
+    if name == "region" and name not in mesh.cell_data and name not in mesh.point_data:
+        name = next((f for f in REGION_FIELDS if f in mesh.cell_data), None)
+        if name is None:
+            raise InputError(f"--field region needs a tag field ({', '.join(REGION_FIELDS)}),"
+                             " the mesh has none")
     if name in mesh.cell_data:
         arrays = mesh.cell_data[name]
         values, where = np.concatenate([np.asarray(arrays[i]) for i in blocks]), "cell"
@@ -96,14 +107,72 @@ def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndar
     return values, where
 
 
+def is_ratio(field: str) -> bool:
+    """Whether ``field`` is a ratio or a size, shown on a log scale by default."""
+    return field.endswith(("ratio", "size", "density", "target")) or field == "g"
+
+
+def colour_scale(field: str, values: np.ndarray, value_range: tuple[float, float] | None = None,
+                 log_scale: bool | None = None) -> tuple[list[float] | None, bool]:
+    """The colour bar limits [lo, hi] and whether it is logarithmic, for ``values``
+    (NaN ignored) of ``field``: ``value_range`` if given, else the data's min and max.
+    The scale is logarithmic when ``log_scale`` says so, or by default for positive
+    ratios and sizes (:func:`is_ratio`); a log scale needs lo > 0. Limits are None
+    when no value is finite."""
+    finite = values[np.isfinite(values)]
+    if value_range is not None:
+        lo, hi = (float(v) for v in value_range)
+        if not lo < hi:
+            raise InputError(f"--range {lo:g} {hi:g}: the low end must be below the high end")
+    elif not finite.size:
+        return None, False
+    else:
+        lo, hi = float(finite.min()), float(finite.max())
+        if lo == hi:  # one value: a small band around it
+            pad = max(abs(lo) * 1e-3, 1e-12)
+            lo, hi = lo - pad, hi + pad
+    if log_scale is None:
+        log_scale = is_ratio(field) and lo > 0
+    elif log_scale and lo <= 0:
+        raise InputError(f"a log scale needs values > 0 ({field} goes down to {lo:g}),"
+                         " give --range with a positive low end or --no-log-scale")
+    return [lo, hi], bool(log_scale)
+
+
+def _plotted_blocks(mesh: MeshFile, field: str | None, cell_type: str, blocks: list[int]
+                    ) -> tuple[str, list[int]]:
+    """The cell type and blocks to draw: the top-dimensional simplices, or, for a cell
+    field that is NaN on all of them (a surface tracked in a hold-all), the simplices of
+    the highest dimension where it has values (the tracked part)."""
+    if field is None or field not in mesh.cell_data:
+        return cell_type, blocks
+    arrays = mesh.cell_data[field]
+    finite = [i for i, (t, _) in enumerate(mesh.blocks)
+              if t in ("line", "triangle", "tetra") and len(arrays[i])
+              and np.isfinite(np.asarray(arrays[i], dtype=float)).any()]
+    if not finite or any(i in blocks for i in finite):
+        return cell_type, blocks
+    order = {"line": 1, "triangle": 2, "tetra": 3}
+    top = max((mesh.blocks[i][0] for i in finite), key=order.get)
+    return top, [i for i in finite if mesh.blocks[i][0] == top]
+
+
 def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = None,
-              show_edges: bool = True, size: tuple[int, int] | None = None) -> str | None:
+              show_edges: bool = True, size: tuple[int, int] | None = None,
+              value_range: tuple[float, float] | None = None,
+              log_scale: bool | None = None,
+              zoom: tuple[float, float, float, float] | None = None) -> str | None:
     """Render the top-dimensional simplices of ``mesh`` to an image file.
 
     ``field`` names a cell or point field to colour by (default ``density_ratio`` when
-    it is cell data, else a plain colour). Planar meshes are seen from above, surface
-    meshes from an isometric camera, tetrahedral meshes cut in half through their
-    centre (the cells behind the cut are kept whole). Returns the field used.
+    it is cell data, else a plain colour); for a surface tracked in a hold-all only the
+    tracked part (where the field has values) is drawn. The colour bar is titled with
+    the field and spans ``value_range`` or the data, on a log scale for ratios and sizes
+    unless ``log_scale`` says otherwise (:func:`colour_scale`). Planar meshes are seen
+    from above, surface meshes from an isometric camera, tetrahedral meshes cut in half
+    through their centre (the cells behind the cut are kept whole). ``zoom`` (x0, x1,
+    y0, y1) shows that window of a planar mesh. ``field="region"`` colours by the tag
+    field (:data:`REGION_FIELDS`). Returns the field used.
     """
     out = _check_output(out_path)
     window = _window_size(size)
@@ -118,7 +187,9 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         field = DEFAULT_FIELD
     values = where = None
     if field is not None:
+        cell_type, blocks = _plotted_blocks(mesh, field, cell_type, blocks)
         values, where = _field_values(mesh, field, blocks)
+        clim, log = colour_scale(field, values, value_range, log_scale)
 
     pv = _pyvista()
     vtk_type = {"line": pv.CellType.LINE, "triangle": pv.CellType.TRIANGLE,
@@ -145,28 +216,63 @@ def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = N
         plotter.add_mesh(shown, color="#9db8d9" if cell_type != "line" else "#1f4e8c",
                          **kwargs)
     else:
-        finite = values[np.isfinite(values)]
-        clim = None
         cmap = "viridis"
-        if field == DEFAULT_FIELD and finite.size:
-            spread = max(float(np.max(np.abs(finite - 1.0))), 1e-6)
-            clim, cmap = [1.0 - spread, 1.0 + spread], "coolwarm"
+        if field.endswith("ratio") and clim is not None and clim[0] < 1 < clim[1]:
+            cmap = "coolwarm"  # a ratio around 1: diverging colours
+        elif field == "region":
+            cmap = "tab10"
         plotter.add_mesh(shown, scalars=field,
                          preference="cell" if where == "cell" else "point", cmap=cmap,
-                         clim=clim, nan_color="lightgrey",
-                         scalar_bar_args=dict(title="", color="black", vertical=True,
+                         clim=clim, log_scale=log, nan_color="lightgrey",
+                         scalar_bar_args=dict(title=field, color="black", vertical=True,
                                               position_x=0.86, position_y=0.1,
-                                              width=0.05, height=0.8, fmt="%.3g"),
+                                              width=0.05, height=0.8, fmt="%.3g",
+                                              n_labels=5),
                          **kwargs)
         plotter.add_text(field, position="upper_left", font_size=10, color="black")
+    if zoom is not None and not flat:
+        plotter.close()
+        raise InputError("--zoom is for planar meshes (seen from above)")
     if flat:
         plotter.view_xy()
+        shown_points = points
+        if zoom is not None:
+            x0, x1, y0, y1 = (float(v) for v in zoom)
+            if not (x0 < x1 and y0 < y1):
+                plotter.close()
+                raise InputError(f"--zoom {x0:g} {x1:g} {y0:g} {y1:g}: give x0 < x1 and"
+                                 " y0 < y1")
+            shown_points = np.array([[x0, y0, points[0, 2]], [x1, y1, points[0, 2]]])
+        _fit_planar(plotter, shown_points, window, 0.8 if values is not None else 1.0,
+                    margin=1.0 if zoom is not None else 1.05)
     else:
         plotter.view_isometric()
-    plotter.reset_camera()
-    plotter.camera.zoom(1.3 if values is None else 1.1)
+        plotter.reset_camera()
+        plotter.camera.zoom(1.3 if values is None else 1.1)
     _screenshot(plotter, out)
     return field
+
+
+def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float,
+                margin: float = 1.05) -> None:
+    """Show the whole xy extent of ``points`` (N, 3) seen from above, with a 5% margin,
+    centred in the left ``usable`` fraction of the image (the colour bar takes the
+    rest): a parallel projection scaled to the tighter of width and height, so that tall
+    or wide domains are not cropped."""
+    low, high = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
+    half = np.maximum((high - low) / 2, 1e-12 * max(float(np.max(high - low)), 1.0))
+    aspect = window[0] / window[1]
+    scale = margin * max(half[1], half[0] / (aspect * usable))  # half the visible height
+    centre = (low + high) / 2
+    shift = (1 - usable) * aspect * scale  # the view's centre right of the mesh's
+    camera = plotter.camera
+    camera.parallel_projection = True
+    z = float(points[:, 2].mean())
+    camera.focal_point = (centre[0] + shift, centre[1], z)
+    camera.position = (centre[0] + shift, centre[1], z + 10 * max(scale, 1e-12))
+    camera.up = (0.0, 1.0, 0.0)
+    camera.parallel_scale = scale
+    plotter.renderer.ResetCameraClippingRange()
 
 
 def _log_series(records: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:

@@ -225,6 +225,8 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
                          " or pass --in-place")
     check_output_path(output)
     mesh = read_mesh(inputs)
+    for text in mesh.notes if notify is not None else ():  # the reader's, before any error
+        notify(text)
     prepared = prepare(mesh, problem)
     notes = [surface_note(mesh) if problem.surface is None else None,
              planar_note(mesh, prepared)]
@@ -241,7 +243,8 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     finally:
         for writer in writers:
             writer.close()
-    write_result(output, result)
+    for text in write_result(output, result) if notify is not None else ():
+        notify(text)
     return summarize(result, inputs, output, time.perf_counter() - start,
                      str(series_writer.index_path) if series_writer is not None else None)
 

@@ -336,11 +336,20 @@ def test_segments_off_a_plane(tmp_path):
 
 
 def test_inverted_cell(tmp_path):
-    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    """The centre node moved across the edge 0-1: cell 0 folds over its neighbours."""
+    points = FAN_POINTS.copy()
+    points[4] = [0.5, -0.2, 0.0]
+    path = fan(tmp_path, points=points)
     result = invoke(path, tmp_path / "out.vtu")
     assert result.exit_code == EXIT_MESH
-    assert error_line(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 2),"
+    assert error_line(result) == ("preshape: error: mesh has 1 inverted cell (first: cell 0),"
                                   " repair the mesh first")
+
+
+def test_cell_numbered_the_other_way_is_accepted(tmp_path):
+    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == 0, result.stderr
 
 
 def test_zero_area_cell(tmp_path):
@@ -354,11 +363,13 @@ def test_zero_area_cell(tmp_path):
 
 def test_error_after_progress_header_is_the_last_line(tmp_path):
     """Without -q the progress header may precede the error; the error is still one line."""
-    path = fan(tmp_path, cells=[[0, 1, 4], [1, 3, 4], [2, 3, 4], [2, 0, 4]])
+    points = FAN_POINTS.copy()
+    points[4] = [0.5, -0.2, 0.0]
+    path = fan(tmp_path, points=points)
     result = invoke(path, tmp_path / "out.vtu", quiet=False)
     assert result.exit_code == EXIT_MESH
     errors = [line for line in result.stderr.splitlines() if line.startswith("preshape:")]
-    assert errors == ["preshape: error: mesh has 1 inverted cell (first: cell 2),"
+    assert errors == ["preshape: error: mesh has 1 inverted cell (first: cell 0),"
                       " repair the mesh first"]
     assert result.stderr.splitlines()[-1] == errors[0]
 
@@ -395,14 +406,18 @@ def test_unreferenced_nodes_kept_and_numbering_preserved(tmp_path):
     assert np.allclose(mesh.point_data["displacement"][[2, 3]], 0)
 
 
-def test_mixed_cells_track_triangles_keep_the_rest(tmp_path):
+def test_triangles_with_a_quad_are_refused(tmp_path):
+    """A quad among the triangles: refused, never optimized around (issue 15)."""
     points = np.vstack([FAN_POINTS, [[2, 0, 0], [2, 1, 0]]])
     path = write(tmp_path / "m.vtu", points,
                  [("triangle", FAN_CELLS), ("quad", np.array([[1, 5, 6, 3]]))])
-    mesh = optimized(path, tmp_path / "out.vtu", 20)
-    assert [c.type for c in mesh.cells] == ["triangle", "quad"]
-    assert np.isnan(mesh.cell_data["density_ratio"][1]).all()
-    assert np.allclose(mesh.points[5:], points[5:])  # quad-only nodes stay put
+    result = invoke(path, tmp_path / "out.vtu")
+    assert result.exit_code == EXIT_MESH
+    assert error_line(result) == (
+        f"preshape: error: {path}: the mesh's 2D cells include quad (1), which are not"
+        " linear simplices; preshape tracks only triangles and tetrahedra (split them"
+        " into triangles/tetrahedra first)")
+    assert not (tmp_path / "out.vtu").exists()
 
 
 def test_duplicate_referenced_nodes(tmp_path):
@@ -826,10 +841,22 @@ TET_POINTS = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
 TET_SURFACE = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
 
 
-def _flipped_face():
-    cells = TET_SURFACE.copy()
-    cells[2] = cells[2, [0, 2, 1]]
-    return TET_POINTS, cells
+def _moebius():
+    # 4 squares glued with a half twist: no consistent orientation exists (a face
+    # numbered the other way round on an orientable surface is reoriented instead)
+    n = 4
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    half = angle / 2
+    centre = np.column_stack([np.cos(angle), np.sin(angle), np.zeros(n)])
+    width = 0.3 * np.column_stack([np.cos(half) * np.cos(angle), np.cos(half) * np.sin(angle),
+                                   np.sin(half)])
+    points = np.vstack([centre + width, centre - width])
+    t, b = np.r_[np.arange(n), n], np.r_[np.arange(n, 2 * n), 0]
+    i = np.arange(n)
+    cells = np.concatenate([np.column_stack([t[i], b[i], b[i + 1]]),
+                            np.column_stack([t[i], b[i + 1], t[i + 1]])])
+    cells[1] = cells[1, ::-1]
+    return points, cells
 
 
 def _fin():
@@ -838,8 +865,8 @@ def _fin():
 
 
 @pytest.mark.parametrize("surface,message", [
-    (_flipped_face, "surface is inconsistently oriented: 3 edges are traversed twice in the"
-                    " same direction, orient its triangles consistently"),
+    (_moebius, "surface is inconsistently oriented: 3 edges are traversed twice in the"
+               " same direction, orient its triangles consistently"),
     (_fin, "surface is non-manifold: 1 edge belongs to more than two triangles, split it into"
            " manifold pieces"),
 ])
