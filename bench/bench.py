@@ -187,7 +187,7 @@ def run_case(spec: dict) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         target_mesh = None
         if spec.get("target_mesh"):
-            from preshape_cli.mesh_io import write_mesh
+            from preshape_cli.mesh_write import write_mesh
 
             background = naca_mesh(with_field=True)
             target_mesh = Path(tmp) / "background.vtu"
@@ -237,7 +237,8 @@ def naca_mesh(with_field: bool):
     """The NACA0012 mesh, with the point field ``q`` = g * bump when ``with_field``."""
     from preshape_cli.density import initial_density
     from preshape_cli.expression import Expression
-    from preshape_cli.mesh_io import read_mesh, select_cells
+    from preshape_cli.mesh_io import read_mesh
+    from preshape_cli.selection import select_cells
 
     mesh = read_mesh(NACA)
     if with_field:

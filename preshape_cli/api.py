@@ -26,10 +26,12 @@ from .density import (
 )
 from .descent import OptimizeResult, cell_fields, point_fields, run
 from .errors import ConvergenceError, InputError, MeshError, OptionError
-from .mesh_io import MeshFile, Selection, from_meshio, read_mesh, select_cells, write_mesh
+from .mesh_io import MeshFile, from_meshio, read_mesh
+from .mesh_write import write_mesh
 from .options import Options, Problem, split_keywords
 from .problem import TrackingProblem
 from .regions import find_regions
+from .selection import Selection, select_cells
 
 
 @dataclass

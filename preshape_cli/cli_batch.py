@@ -90,7 +90,7 @@ def check_batch(ctx, paths, out_dir: Path, suffix: str, log_path, series_dir) ->
 def make_batch_folders(paths, out_dir: Path, suffix: str, log_path, series_dir) -> None:
     """Create DIR and the folders of the logs and series; check that DIR takes OUTs."""
     from .files import make_folder
-    from .mesh_io import check_output_path
+    from .mesh_write import check_output_path
 
     make_folder(out_dir)
     check_output_path(out_dir / f"x{suffix}")

@@ -127,8 +127,10 @@ def convert(inputs, output, quiet, debug):
     import numpy as np
 
     from .files import same_file
-    from .mesh_io import check_output_path, read_mesh, select_cells, write_mesh
+    from .mesh_io import read_mesh
+    from .mesh_write import check_output_path, write_mesh
     from .problem import check_input_cells
+    from .selection import select_cells
 
     try:
         if same_file(inputs, output):
@@ -261,7 +263,8 @@ def derivative(inputs, output, debug, **values):
     import numpy as np
 
     from .api import derivative as api_derivative
-    from .mesh_io import read_mesh, write_mesh
+    from .mesh_io import read_mesh
+    from .mesh_write import write_mesh
 
     try:
         prepared, fields = api_derivative(read_mesh(inputs), solver="direct", **values)

@@ -23,7 +23,8 @@ from .geometry import (
     radius_ratio,
     signed_cell_volumes,
 )
-from .mesh_io import SIMPLEX_TYPES, MeshFile, select_cells
+from .mesh_io import SIMPLEX_TYPES, MeshFile
+from .selection import select_cells
 
 #: Bins of the histograms in a quality report: (number of bins, range).
 RADIUS_RATIO_BINS = (10, (0.0, 1.0))
@@ -319,8 +320,8 @@ def region_info(mesh: MeshFile) -> dict | None:
     their count, the tag fields they come from, interface and embedded facets and
     Medit's required nodes; None for surfaces and meshes preshape cannot track."""
     from .errors import PreshapeError
-    from .mesh_io import select_cells
     from .regions import find_regions
+    from .selection import select_cells
 
     try:
         selection = select_cells(mesh)

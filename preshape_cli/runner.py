@@ -23,8 +23,10 @@ from .descent import LOG_FIELDS, IterationRecord, OptimizeResult, StopReason
 from .errors import InputError
 from .files import same_file
 from .floor import smallest_angle
-from .mesh_io import MeshFile, check_output_path, read_mesh, surface_groups
+from .mesh_io import MeshFile, read_mesh
+from .mesh_write import check_output_path
 from .options import Options, Problem
+from .selection import surface_groups
 
 
 @dataclass

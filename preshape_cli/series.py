@@ -19,7 +19,8 @@ import numpy as np
 
 from .errors import OptionError
 from .files import atomic_output, make_folder
-from .mesh_io import MeshFile, write_mesh
+from .mesh_io import MeshFile
+from .mesh_write import write_mesh
 
 #: The index file of a series, inside its directory.
 INDEX_NAME = "series.pvd"

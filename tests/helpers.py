@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from preshape_cli.mesh_io import read_mesh, select_cells
+from preshape_cli.mesh_io import read_mesh
+from preshape_cli.selection import select_cells
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLES = ROOT / "sample_meshes"

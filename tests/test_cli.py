@@ -17,7 +17,8 @@ from helpers import SAMPLES, invoke
 import preshape_cli
 from preshape_cli.cli import main
 from preshape_cli.descent import LOG_FIELDS
-from preshape_cli.mesh_io import read_mesh, select_cells, supported_extensions
+from preshape_cli.mesh_io import read_mesh, supported_extensions
+from preshape_cli.selection import select_cells
 
 SQUARE = SAMPLES / "distorted_square.msh"
 SUMMARY_KEYS = {"input", "output", "nodes", "cells", "iterations", "stop_reason", "J0", "J",

@@ -13,9 +13,10 @@ from helpers import SAMPLES, invoke
 
 from preshape_cli.errors import MeshError
 from preshape_cli.geometry import folded_cells, signed_cell_volumes
-from preshape_cli.mesh_io import read_mesh, select_cells
+from preshape_cli.mesh_io import read_mesh
 from preshape_cli.mesh_quality import mesh_info
 from preshape_cli.problem import check_input_cells
+from preshape_cli.selection import select_cells
 
 DATA = Path(__file__).resolve().parent / "data"
 

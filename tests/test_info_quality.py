@@ -12,7 +12,7 @@ from helpers import SAMPLES
 from helpers import invoke as run
 
 from preshape_cli.errors import EXIT_INPUT, EXIT_MESH, EXIT_QUALITY_FAILED, EXIT_USAGE
-from preshape_cli.mesh_io import MeshFile, read_mesh, write_mesh
+from preshape_cli.mesh_io import MeshFile, read_mesh
 from preshape_cli.mesh_quality import (
     check_thresholds,
     density_error,
@@ -23,6 +23,7 @@ from preshape_cli.mesh_quality import (
     scaled_jacobian,
     text_histogram,
 )
+from preshape_cli.mesh_write import write_mesh
 
 SQUARE = str(SAMPLES / "square.msh")
 DISTORTED = str(SAMPLES / "distorted_square.msh")

@@ -16,8 +16,9 @@ from preshape_cli.boundary import BoundarySlider
 from preshape_cli.errors import InputError, MeshError
 from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
 from preshape_cli.medit import read_medit_features
-from preshape_cli.mesh_io import MeshFile, select_cells
+from preshape_cli.mesh_io import MeshFile
 from preshape_cli.regions import find_regions, orient_consistently, region_measure_change
+from preshape_cli.selection import select_cells
 from preshape_cli.surface import SurfaceProjector
 
 DATA = Path(__file__).resolve().parent / "data"

@@ -28,9 +28,10 @@ from preshape_cli.descent import run
 from preshape_cli.errors import ExpressionError, MeshError, OptionError
 from preshape_cli.expression import Expression
 from preshape_cli.geometry import cell_volumes, quadrature_rule, signed_cell_volumes
-from preshape_cli.mesh_io import read_mesh, select_cells
+from preshape_cli.mesh_io import read_mesh
 from preshape_cli.options import Options, Problem
 from preshape_cli.problem import TrackingProblem
+from preshape_cli.selection import select_cells
 
 SQUARE = "distorted_square.msh"
 CUBE = "cube.msh"

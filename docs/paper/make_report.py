@@ -33,10 +33,11 @@ from preshape_cli.api import derivative, optimize, output_fields
 from preshape_cli.descent import LOG_FIELDS
 from preshape_cli.examples import ALPHA, Z, example1_parts
 from preshape_cli.geometry import boundary_point_mask, cell_angles, signed_cell_volumes
-from preshape_cli.mesh_io import MeshFile, read_mesh, select_cells
+from preshape_cli.mesh_io import MeshFile, read_mesh
 from preshape_cli.mesh_quality import quality_report
 from preshape_cli.options import DEFAULT_MIN_ANGLE, Options
 from preshape_cli.records import LogWriter
+from preshape_cli.selection import select_cells
 from preshape_cli.surface import node_normals
 
 HERE = Path(__file__).resolve().parent

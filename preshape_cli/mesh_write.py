@@ -1,0 +1,147 @@
+"""Writing meshes: OUT in the input's format with its cells, tags, groups and fields.
+
+Every output goes through :func:`~preshape_cli.files.atomic_output`, so it appears
+complete or not at all; the formats meshio cannot write as preshape needs are in
+:mod:`preshape_cli.formats`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MeshError, OutputError
+from .files import atomic_output, check_output_file, folder_of
+from .mesh_io import MeshFile, _captured, _mesh_format, supported_extensions
+
+
+def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
+    """The output format and folder of ``path``; OutputError if it cannot be written.
+
+    Called before a long run, so that a typo in OUT fails at once.
+    """
+    path = Path(path)
+    file_format = _mesh_format(path)
+    if file_format is None:
+        raise OutputError(f"{path}: unknown output format {path.suffix or '(no extension)'!r},"
+                          f" supported: {' '.join(supported_extensions())}")
+    check_output_file(path)
+    return file_format, folder_of(path)
+
+
+#: Cell data and point data names a format stores itself (not as fields).
+_TAGS = ("gmsh:physical", "gmsh:geometrical", "gmsh:dim_tags", "medit:ref", "su2:tag")
+
+
+def write_mesh(
+    path: str | os.PathLike,
+    mesh: MeshFile,
+    points: np.ndarray,
+    point_data: dict[str, np.ndarray],
+    cell_data: dict[str, list[np.ndarray]],
+) -> list[str]:
+    """Write ``mesh`` with new ``points`` (N, D) and extra fields to ``path``, atomically.
+
+    ``cell_data`` maps a name to one array per block of ``mesh.blocks``. Input fields
+    are kept unless overridden; cells, their node order, tags and groups are written as
+    read. ``.msh`` is written in the input's MSH version (4.1 only when the input was a
+    4.1 file, else 2.2, with gmsh:physical from medit:ref or su2:tag when the input had
+    none), ``.su2`` and ``.mesh`` by :mod:`preshape_cli.formats`, legacy ``.vtk`` binary or
+    ASCII as the input was, ``.msh`` in ASCII (its fields as gmsh views). The file
+    appears complete or not at all. Returns notes (one line each) naming the data the
+    format cannot store.
+    """
+
+    from . import formats
+
+    path = Path(path)
+    file_format, _ = check_output_path(path)
+    data = {**mesh.point_data, **point_data}
+    cells_data = {**{k: v for k, v in mesh.cell_data.items() if k not in cell_data}, **cell_data}
+    fields = [k for k in (*data, *cells_data) if k not in _TAGS]
+    notes = []
+    if file_format in ("su2", "medit") and fields:
+        notes.append(f"note: {path.name}: {file_format} stores no fields, not written:"
+                     f" {', '.join(fields)} (write .vtu to keep them)")
+    with atomic_output(path, "".join(path.suffixes[-2:])) as tmp:
+        try:
+            if file_format == "su2":
+                formats.write_su2(tmp, points, mesh.blocks, cells_data, mesh.field_data)
+            elif file_format == "vtp":
+                formats.write_vtp(tmp, points, mesh.blocks, data, cells_data)
+            elif file_format == "medit":
+                from .medit import read_medit_features
+
+                features = (read_medit_features(mesh.path) if mesh.file_format == "medit"
+                            and mesh.path is not None else None)
+                formats.write_medit(tmp, points, mesh.blocks, cells_data,
+                                    data.get("medit:ref"), features)
+            else:
+                _write_meshio(tmp, path, file_format, mesh, points, data, cells_data, notes)
+        except (OSError, OutputError):
+            raise
+        except MeshError as error:  # formats.py: the format cannot hold these cells
+            raise OutputError(f"{path}: {error}") from None
+        except Exception as error:
+            raise OutputError(f"{path}: the {file_format} writer failed ({error}),"
+                              " try another output format such as .vtu") from None
+    return notes
+
+
+def _gmsh_version(mesh: MeshFile, point_data: dict) -> str:
+    """MSH 4.1 ("gmsh") for a 4.1 input with its entities (gmsh:dim_tags), else 2.2."""
+    if mesh.file_format == "gmsh" and "gmsh:dim_tags" in point_data:
+        return "gmsh"
+    return "gmsh22"
+
+
+def _gmsh_tags(mesh: MeshFile, cells_data: dict) -> None:
+    """Give every block gmsh:physical and gmsh:geometrical (in place): the input's, or
+    its medit:ref / su2:tag, or 0 (physical) and 1 (geometrical)."""
+    source = next((k for k in ("gmsh:physical", "medit:ref", "su2:tag") if k in cells_data),
+                  None)
+    tags = ([np.asarray(a).reshape(len(b), -1)[:, 0].astype(np.int64)
+             for a, (_, b) in zip(cells_data[source], mesh.blocks)] if source
+            else [np.zeros(len(b), dtype=np.int64) for _, b in mesh.blocks])
+    cells_data.setdefault("gmsh:physical", tags)
+    cells_data.setdefault("gmsh:geometrical", [np.where(t > 0, t, 1) for t in tags])
+
+def _write_meshio(tmp: Path, path: Path, file_format: str, mesh: MeshFile,
+                  points: np.ndarray, data: dict, cells_data: dict, notes: list[str]) -> None:
+    """Write through meshio (the formats preshape does not write itself): xdmf as XML,
+    legacy vtk binary or ASCII as the input was, .msh in the input's MSH version with
+    the fields appended as ASCII gmsh views by :mod:`preshape_cli.formats`."""
+    import meshio
+
+    from . import formats
+
+    kwargs = {}
+    if file_format == "xdmf":
+        kwargs = {"data_format": "XML"}
+    elif file_format == "vtk":
+        kwargs = {"binary": mesh.binary or mesh.file_format != "vtk"}
+    gmsh = file_format.startswith("gmsh")
+    if gmsh:  # meshio writes the mesh, formats.py the fields (ASCII)
+        kwargs = {"binary": False}
+        file_format = _gmsh_version(mesh, data)
+        _gmsh_tags(mesh, cells_data)
+        if file_format == "gmsh22":
+            data.pop("gmsh:dim_tags", None)
+        fields_out = ({k: v for k, v in data.items() if not k.startswith("gmsh:")},
+                      {k: v for k, v in cells_data.items()
+                       if not k.startswith("gmsh:")})
+        data = {k: v for k, v in data.items() if k.startswith("gmsh:")}
+        cells_data = {k: v for k, v in cells_data.items() if k.startswith("gmsh:")}
+    out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
+                      field_data=mesh.field_data)
+    with _captured(notes):
+        meshio.write(tmp, out, file_format=file_format, **kwargs)
+    if gmsh:
+        if file_format == "gmsh":
+            formats.drop_zero_physicals(tmp)
+        skipped = formats.append_gmsh_data(tmp, *fields_out)
+        if skipped:
+            notes.append(f"note: {path.name}: gmsh views have 1, 3 or 9"
+                         f" components, not written: {', '.join(skipped)}")
