@@ -52,6 +52,7 @@ from .geometry import (
     boundary_facets,
     cell_normals,
     facets,
+    orient_consistently,
     paired_rows,
     signed_cell_volumes,
 )
@@ -221,43 +222,6 @@ def interface_facets(points: np.ndarray, cells: np.ndarray, cell_region: np.ndar
     oriented = orient_away(points, rows[between], opposite)
     pairs = np.sort(np.stack([region_a[between], region_b[between]], axis=1), axis=1)
     return oriented, pairs.astype(np.int64)
-
-
-def orient_consistently(sheet: np.ndarray) -> np.ndarray:
-    """Facets (F, k) (segments or triangles) reordered so that neighbours across every
-    ridge shared by exactly two of them induce opposite orientations on it (one
-    orientation per connected, orientable sheet).
-
-    Ridge ``i`` of a facet (the facet without its vertex i) gets the sign (-1)^i times the
-    parity of its remaining vertices' order; two facets agree across a ridge when the
-    signs differ. The flips s_f in {0, 1} with s_a xor s_b = [signs equal] for every
-    pair are read off the connected components of the double cover (2F nodes: f kept,
-    f flipped): a facet is flipped when its flipped copy has the smaller component label.
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n, k = sheet.shape
-    if n == 0:
-        return sheet.copy()
-    local = np.array([[j for j in range(k) if j != i] for i in range(k)])
-    ridges = sheet[:, local]  # (F, k, k-1), ridge i of each facet
-    parity = np.ones((n, k), dtype=np.int64)
-    if k == 3:
-        parity = np.where(ridges[:, :, 0] < ridges[:, :, 1], 1, -1)
-    sign = (parity * (-1) ** np.arange(k)).ravel()
-    pairs = paired_rows(np.sort(ridges.reshape(n * k, k - 1), axis=1))
-    row_a, row_b = pairs.first, pairs.second
-    fa, fb = row_a // k, row_b // k
-    disagree = (sign[row_a] == sign[row_b]).astype(np.int64)
-    source = np.concatenate([fa, fa + n])
-    target = np.concatenate([fb + n * disagree, fb + n * (1 - disagree)])
-    graph = coo_matrix((np.ones(len(source)), (source, target)), shape=(2 * n, 2 * n))
-    labels = connected_components(graph, directed=False)[1]
-    flip = labels[n:] < labels[:n]
-    out = sheet.copy()
-    out[flip, -2:] = out[flip][:, [-1, -2]]
-    return out
 
 
 @dataclass

@@ -14,10 +14,10 @@ from preshape_cli import optimize, read_mesh, write_result
 from preshape_cli.api import prepare
 from preshape_cli.boundary import BoundarySlider
 from preshape_cli.errors import InputError, MeshError
-from preshape_cli.geometry import boundary_point_mask, signed_cell_volumes
+from preshape_cli.geometry import boundary_point_mask, orient_consistently, signed_cell_volumes
 from preshape_cli.medit import read_medit_features
 from preshape_cli.mesh_io import MeshFile
-from preshape_cli.regions import find_regions, orient_consistently, region_measure_change
+from preshape_cli.regions import find_regions, region_measure_change
 from preshape_cli.selection import select_cells
 from preshape_cli.surface import SurfaceProjector
 
