@@ -304,7 +304,9 @@ def _read_any(path: Path, preferred: str, notes: list[str]):
     if suffix in VTK_EXTENSIONS:
         fallback, name, how = formats.read_vtk, "vtk", "VTK (pyvista)"
     elif preferred == "gmsh":
-        fallback, name, how = formats.read_gmsh_api, "gmsh22", "gmsh"
+        from .gmsh_read import read_gmsh_api
+
+        fallback, name, how = read_gmsh_api, "gmsh22", "gmsh"
     if fallback is not None:
         try:
             mesh = fallback(path)
