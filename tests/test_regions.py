@@ -69,37 +69,32 @@ def draw(path: Path, dim: int, parts, size: float) -> Path:
 def draw_embedded_segment(path: Path) -> Path:
     """A unit square of triangles with the segment (0.2, 0.5)-(0.8, 0.5) embedded in it
     as physical curve 7 (the surface is physical 1)."""
-    from preshape_cli.gmsh_tools import gmsh_session
-
-    with gmsh_session() as gmsh:
-        occ = gmsh.model.occ
-        square = occ.addRectangle(0, 0, 0, 1, 1)
-        segment = occ.addLine(occ.addPoint(0.2, 0.5, 0), occ.addPoint(0.8, 0.5, 0))
-        _, children = occ.fragment([(2, square)], [(1, segment)])
-        occ.synchronize()
-        gmsh.model.addPhysicalGroup(2, [t for _, t in children[0]], 1)
-        gmsh.model.addPhysicalGroup(1, [t for _, t in children[1]], 7)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.05)
-        gmsh.model.mesh.generate(2)
-        gmsh.write(str(path))
-    return path
+    return draw_embedded(path, 2, 0.05, lambda occ: (
+        occ.addRectangle(0, 0, 0, 1, 1),
+        occ.addLine(occ.addPoint(0.2, 0.5, 0), occ.addPoint(0.8, 0.5, 0))))
 
 
 def draw_embedded_square(path: Path) -> Path:
     """A unit box of tetrahedra with the square [0.25, 0.75]^2 x {0.5} embedded in it as
     physical surface 7 (the volume is physical 1)."""
+    return draw_embedded(path, 3, 0.12, lambda occ: (
+        occ.addBox(0, 0, 0, 1, 1, 1), occ.addRectangle(0.25, 0.25, 0.5, 0.5, 0.5)))
+
+
+def draw_embedded(path: Path, dim: int, size: float, shapes) -> Path:
+    """A ``dim``-dimensional domain (physical 1) with a (dim-1)-dimensional entity
+    embedded in it (physical 7), from ``shapes(occ) -> (domain tag, embedded tag)``."""
     from preshape_cli.gmsh_tools import gmsh_session
 
     with gmsh_session() as gmsh:
         occ = gmsh.model.occ
-        box = occ.addBox(0, 0, 0, 1, 1, 1)
-        square = occ.addRectangle(0.25, 0.25, 0.5, 0.5, 0.5)
-        _, children = occ.fragment([(3, box)], [(2, square)])
+        domain, embedded = shapes(occ)
+        _, children = occ.fragment([(dim, domain)], [(dim - 1, embedded)])
         occ.synchronize()
-        gmsh.model.addPhysicalGroup(3, [t for _, t in children[0]], 1)
-        gmsh.model.addPhysicalGroup(2, [t for _, t in children[1]], 7)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.12)
-        gmsh.model.mesh.generate(3)
+        gmsh.model.addPhysicalGroup(dim, [t for _, t in children[0]], 1)
+        gmsh.model.addPhysicalGroup(dim - 1, [t for _, t in children[1]], 7)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        gmsh.model.mesh.generate(dim)
         gmsh.write(str(path))
     return path
 
