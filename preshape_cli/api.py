@@ -228,11 +228,18 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
     q = make_target(mesh, selection, problem.target, problem.target_field, problem.size,
                     problem.target_mesh)
     if not selection.is_surface:
+        projection = volume_projection(problem)
+        cad = None
+        if projection == "cad":
+            from .cad import CadProjector
+
+            cad = CadProjector(problem.geometry, selection.points.shape[1])
         tracking = TrackingProblem.volume(
             selection.points, selection.cells, q, mu=problem.mu, boundary=problem.boundary,
             feature_angle=problem.feature_angle,
             regions=find_regions(mesh, selection, problem.regions),
-            interfaces=problem.interfaces, projection=volume_projection(problem))
+            interfaces=problem.interfaces, projection=projection,
+            geometry_tolerance=problem.geometry_tolerance, cad=cad)
         return Prepared(mesh, selection, tracking)
     projector = None
     if problem.resolved_projection == "cad":
@@ -248,13 +255,12 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
 
 def volume_projection(problem: Problem) -> str:
     """Where the sliding boundary and interface nodes of a volume mesh are put back:
-    ``smooth`` or ``polygon``; CAD geometry and ``none`` apply to tracked surfaces."""
+    ``smooth``, ``polygon`` or ``cad`` (the --geometry); ``none`` applies to tracked
+    surfaces only."""
     projection = problem.resolved_projection
-    if projection in ("cad", "none"):
-        raise OptionError(f"--projection {projection}"
-                          f"{' (given by --geometry)' if problem.projection is None else ''}"
-                          " applies to tracked surfaces (--surface); the boundaries of a"
-                          " volume mesh take smooth or polygon")
+    if projection == "none":
+        raise OptionError("--projection none applies to tracked surfaces (--surface); the"
+                          " boundaries of a volume mesh take smooth, polygon or cad")
     return projection
 
 
@@ -300,7 +306,7 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
     **keywords : fields of :class:`~preshape_cli.options.Problem` (``target``,
         ``size``, ``target_field``, ``target_mesh``, ``surface``, ``component``,
         ``projection``, ``geometry``, ``mu``, ``mu_max``, ``mu_min``, ``boundary``,
-        ``feature_angle``, ``regions``, ``interfaces``) and of
+        ``feature_angle``, ``geometry_tolerance``, ``regions``, ``interfaces``) and of
         :class:`~preshape_cli.options.Options` (``method``, ``shape_weight``, ...), each
         validated: a bad value raises an ``OptionError`` that names it.
     """

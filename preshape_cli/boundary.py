@@ -26,7 +26,11 @@ around node i, all in its patch), the tangential projection of a nodal vector fi
 and :meth:`BoundarySlider.project` maps each sliding node to its closest point on its
 own patch, so a node never crosses a feature edge or corner: on the smooth
 reconstruction through the patch's input nodes (``projection = "smooth"``, default:
-curved boundaries keep their shape) or on its INPUT facets (``"polygon"``).
+curved boundaries keep their shape), on its INPUT facets (``"polygon"``) or on the
+CAD curves/surfaces the patch lies on (``"cad"``, a
+:class:`~preshape_cli.cad.CadProjector`). With ``smooth``, the nodes of curved facets
+whose reconstruction leaves them by more than ``geometry_tolerance`` of the mesh's
+extent stay fixed: there the input is too coarse to know its curve.
 
 *Interfaces* (:mod:`preshape_cli.regions`) are internal boundaries: facets shared by
 two cells of different regions, and tagged lower-dimensional cells inside the domain,
@@ -57,6 +61,11 @@ from .geometry import cell_normals, facets, paired_rows
 from .options import Problem, check_value
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
+
+
+#: With a CAD geometry, the input nodes of a curved patch must lie on it to this fraction
+#: of the mesh's extent (gmsh puts them there to about 1e-12).
+CAD_TOLERANCE = 1e-6
 
 
 def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -116,7 +125,9 @@ class BoundarySlider:
                  interface_groups: np.ndarray | None = None,
                  fixed_nodes: np.ndarray | None = None,
                  boundary: str = "slide", interfaces: str = "slide",
-                 projection: str = "smooth"):
+                 projection: str = "smooth",
+                 geometry_tolerance: float = Problem.default("geometry_tolerance"),
+                 cad=None):
         points0 = np.asarray(points0, dtype=float)
         cells = np.asarray(cells)
         d = points0.shape[1]
@@ -125,10 +136,12 @@ class BoundarySlider:
                              f" got {cells.shape[1]}")
         for name, mode in (("boundary", boundary), ("interfaces", interfaces)):
             check_value(name, mode, str, Problem.metadata(name))
-        if projection not in ("smooth", "polygon"):
+        if projection not in ("smooth", "polygon", "cad") or (projection == "cad") != (
+                cad is not None):
             raise OptionError(f"boundary nodes slide on the smooth reconstruction or the"
-                              f" polygon of the input boundary, not {projection!r}")
-        self.projection = projection
+                              f" polygon of the input boundary, or on a CAD geometry given"
+                              f" with it, not {projection!r}")
+        self.projection, self.cad = projection, cad
         self.points0 = points0
         self.facets = oriented_boundary_facets(points0, cells)
         self.n_outer_facets = len(self.facets)
@@ -145,11 +158,17 @@ class BoundarySlider:
         self.boundary_nodes = np.unique(self.facets)
 
         normals = cell_normals(points0, self.facets)
-        feature_nodes = self._find_patches(normals, feature_angle, groups)
-        self._classify_nodes(feature_nodes | self._required_mask(fixed_nodes, boundary,
-                                                                 interfaces))
+        fixed = self._find_patches(normals, feature_angle, groups)
+        fixed |= self._required_mask(fixed_nodes, boundary, interfaces)
         self._projectors: dict[int, SurfaceProjector] = {}
-        self._flat_planes(normals)
+        unit, anchor = self._flat_patches(normals)
+        self.coarse_mask = (self._coarse_nodes(geometry_tolerance)
+                            if projection == "smooth" else np.zeros(len(points0), dtype=bool))
+        if projection == "cad":  # check now that the input lies on the geometry
+            for patch in np.flatnonzero(~self.flat_patch):
+                self.projector(int(patch))
+        self._classify_nodes(fixed | self.coarse_mask)
+        self._flat_planes(unit, anchor)
 
     def _find_patches(self, normals: np.ndarray, feature_angle: float,
                       groups: np.ndarray | None) -> np.ndarray:
@@ -236,10 +255,10 @@ class BoundarySlider:
             required[self.interface_nodes] = True
         return required
 
-    def _flat_planes(self, normals: np.ndarray) -> None:
-        """Find the flat patches; per sliding node of one, its plane's point and unit
-        normal (``plane_point``, ``plane_normal``, (N, d), NaN elsewhere)."""
-        n, d = self.points0.shape
+    def _flat_patches(self, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Find the flat patches (``flat_patch``, (n_patches,) bool); return each patch's
+        unit mean normal and a point of its first facet, (n_patches, d) each."""
+        d = self.points0.shape[1]
         counts = np.bincount(self.patch, minlength=self.n_patches)
         summed = np.stack([np.bincount(self.patch, weights=normals[:, c],
                                        minlength=self.n_patches) for c in range(d)], axis=1)
@@ -255,6 +274,27 @@ class BoundarySlider:
         bad = np.zeros(self.n_patches, dtype=bool)
         np.logical_or.at(bad, self.patch, (height > 1e-12 * extent) | (turn > 1e-12))
         self.flat_patch = ~bad & (counts > 0)
+        return unit, anchor
+
+    def _coarse_nodes(self, tolerance: float) -> np.ndarray:
+        """(N,) bool: the nodes of the facets of curved patches whose smooth
+        reconstruction leaves the flat facet by more than ``tolerance`` times the
+        bounding-box diagonal of the mesh (``flat_offset``: the sagitta of a circle's
+        chord). There the input is too coarse to know its curve: a node sliding on the
+        reconstruction would leave the input polygon by that much, one sliding on the
+        polygon would cut its corners; both change the domain, so these nodes stay."""
+        coarse = np.zeros(len(self.points0), dtype=bool)
+        limit = tolerance * float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+        for patch in np.flatnonzero(~self.flat_patch):
+            rows = np.flatnonzero(self.patch == patch)
+            offset = self.projector(int(patch)).flat_offset()
+            coarse[self.facets[rows[offset > limit]].ravel()] = True
+        return coarse
+
+    def _flat_planes(self, unit: np.ndarray, anchor: np.ndarray) -> None:
+        """Per sliding node of a flat patch, its plane's point and unit normal
+        (``plane_point``, ``plane_normal``, (N, d), NaN elsewhere)."""
+        n, d = self.points0.shape
         flat_nodes = self.sliding_mask.copy()
         flat_nodes[self.sliding_mask] = self.flat_patch[self.node_patch[self.sliding_mask]]
         self.flat_nodes = np.flatnonzero(flat_nodes)
@@ -285,10 +325,15 @@ class BoundarySlider:
     def projector(self, patch: int):
         """Closest-point projector onto one patch (built lazily): the smooth
         reconstruction through the input nodes of the patch's own facets (tangents and
-        normals never mix across a feature), or the input facets themselves."""
+        normals never mix across a feature), the input facets themselves, or the CAD
+        entities the patch's input nodes lie on (to ``CAD_TOLERANCE`` of the extent)."""
         if patch not in self._projectors:
             facets_of = self.facets[self.patch == patch]
-            if self.projection == "smooth":
+            if self.projection == "cad":
+                extent = float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+                self._projectors[patch] = self.cad.patch(
+                    self.points0[np.unique(facets_of)], CAD_TOLERANCE * extent)
+            elif self.projection == "smooth":
                 self._projectors[patch] = reconstruction(self.points0, facets_of)
             else:
                 self._projectors[patch] = SurfaceProjector(self.points0, facets_of)

@@ -118,36 +118,75 @@ class CadProjector:
         except Exception as error:
             self.close()
             raise InputError(f"{path}: gmsh cannot open the geometry ({error})") from None
-        self.dim = dim
+        self.dim, self.path = dim, path
         self.entities = [tag for _, tag in gmsh.model.getEntities(dim - 1)]
         if not self.entities:
             self.close()
             raise InputError(f"{path}: geometry has no {'surfaces' if dim == 3 else 'curves'}"
                              " to project onto")
 
-    def project(self, x):
-        """Closest points (n, d) on the geometry and their distances (n,)."""
+    def project(self, x, entities=None):
+        """Closest points (n, d) on the geometry (on ``entities``, tags of dimension
+        ``dim - 1``, if given) and their distances (n,)."""
         import numpy as np
 
         n = len(x)
         coords = np.zeros((n, 3))
         coords[:, : self.dim] = x
-        best = None
+        best = np.zeros((n, 3))
         best_distance = np.full(n, np.inf)
-        for tag in self.entities:
+        for tag in self.entities if entities is None else entities:
             closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
             closest = np.asarray(closest).reshape(n, 3)
             distance = np.linalg.norm(closest - coords, axis=1)
             better = distance < best_distance
-            best = closest if best is None else np.where(better[:, None], closest, best)
-            best_distance = np.minimum(distance, best_distance)
+            best[better] = closest[better]
+            best_distance[better] = distance[better]
         return best[:, : self.dim], best_distance
 
     def distance(self, x):
         """Distances (n,) of x from the geometry."""
         return self.project(x)[1]
 
+    def patch(self, points, tolerance: float) -> CadPatch:
+        """The projector onto the entities that the input nodes ``points`` (n, d) of one
+        boundary patch lie on (within ``tolerance``); an InputError when some of them
+        are farther than that from the whole geometry (not the mesh's geometry)."""
+        import numpy as np
+
+        coords = np.zeros((len(points), 3))
+        coords[:, : self.dim] = points
+        on, nearest = [], np.full(len(points), np.inf)
+        for tag in self.entities:
+            closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
+            distance = np.linalg.norm(np.reshape(closest, (-1, 3)) - coords, axis=1)
+            nearest = np.minimum(nearest, distance)
+            if (distance <= tolerance).any():
+                on.append(tag)
+        if not (nearest <= tolerance).all():
+            raise InputError(f"{self.path}: {int((nearest > tolerance).sum())} boundary or"
+                             " interface nodes"
+                             f" are up to {nearest.max():.3g} away from the --geometry"
+                             f" (tolerance {tolerance:.3g}): is it the geometry the mesh was"
+                             " made from?")
+        return CadPatch(self, on)
+
     def close(self) -> None:
         if self._gmsh is not None and self._gmsh.isInitialized():
             self._gmsh.finalize()
         self._gmsh = None
+
+
+class CadPatch:
+    """Closest points on some entities of a :class:`CadProjector` (one boundary patch:
+    the CAD curves or surfaces its input nodes lie on), with the projector interface
+    ``project(x) -> (closest (n, d), distance (n,))`` and ``distance(x)``."""
+
+    def __init__(self, cad: CadProjector, entities: list[int]):
+        self.cad, self.entities = cad, entities
+
+    def project(self, x):
+        return self.cad.project(x, self.entities)
+
+    def distance(self, x):
+        return self.project(x)[1]

@@ -46,6 +46,9 @@ PROGRESS = 0.01
 #: ... or J0 was already at its floor: J0 <= FLOOR * (1/2 int f^2), a relative L2 error
 #: of the density of 1e-3 (``DensityTracking.target_scale``).
 FLOOR = 1e-6
+#: A run is converged only if its sliding and tracked nodes, put back onto their
+#: geometry after every step, lie within this fraction of the mesh's extent of it.
+OFF_GEOMETRY = 1e-7
 
 
 class StopReason(str, Enum):
@@ -60,6 +63,9 @@ class StopReason(str, Enum):
                "stalled: a tolerance was met but J fell by less than 1%")
     LINE_SEARCH = ("line_search_failed", EXIT_CONVERGENCE,
                    "stopped: no admissible descent step found")
+    OFF_GEOMETRY = ("off_geometry", EXIT_CONVERGENCE,
+                    "stopped: a tolerance was met but sliding or tracked nodes left their"
+                    " input geometry (shape_deviation)")
     INTERRUPTED = ("interrupted", EXIT_INTERRUPTED,
                    "interrupted: stopped after the current iteration")
 
@@ -249,7 +255,17 @@ class Descent:
 
     def stop_reason(self, history: list[IterationRecord],
                     stop_requested: bool) -> StopReason | None:
-        """Why to stop after the last record, or None to go on."""
+        """Why to stop after the last record, or None to go on; a converged reason only
+        if the nodes kept on a geometry are on it (``OFF_GEOMETRY``)."""
+        reason = self._tolerance_reason(history, stop_requested)
+        if (reason is not None and reason.converged and self.problem.kept_on_geometry
+                and history[-1].shape_deviation > OFF_GEOMETRY * self.problem.extent):
+            return StopReason.OFF_GEOMETRY
+        return reason
+
+    def _tolerance_reason(self, history: list[IterationRecord],
+                          stop_requested: bool) -> StopReason | None:
+        """:meth:`stop_reason` before the geometry check."""
         grad_norm, o = history[-1].grad_norm, self.options
         if self.norm0 is None:
             self.norm0 = self.reference_norm(grad_norm)

@@ -32,7 +32,8 @@ EXIT_CODES = {
     EXIT_MESH: "mesh error: no simplices, inverted cells, bad coordinates, unknown tag",
     EXIT_EXPRESSION: "target error: bad expression, or target not finite and positive",
     EXIT_MAX_ITER: "optimize: iteration cap hit before a tolerance was reached",
-    EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed)",
+    EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed), or"
+                      " nodes kept on a geometry left it",
     EXIT_OUTPUT: "output error: cannot write the output file",
     EXIT_STALLED: "optimize: stalled, a tolerance was met but J fell by less than 1%",
     EXIT_INTERNAL: "internal error: a bug in preshape (rerun with --debug and report it)",

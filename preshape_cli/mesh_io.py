@@ -245,6 +245,11 @@ def read_mesh(path: str | os.PathLike) -> MeshFile:
     return read
 
 
+#: Nodes per cell of the linear cell types preshape reads.
+NODES_PER_CELL = {"vertex": 1, "line": 2, "triangle": 3, "quad": 4, "tetra": 4,
+                  "pyramid": 5, "wedge": 6, "hexahedron": 8}
+
+
 def from_meshio(mesh, path: Path | None = None) -> MeshFile:
     """A :class:`MeshFile` of a ``meshio.Mesh`` (read from ``path``, or built in Python:
     ``path`` None), after checking its points and cell indices."""
@@ -254,6 +259,10 @@ def from_meshio(mesh, path: Path | None = None) -> MeshFile:
         raise MeshError(f"{where}mesh has no points with 2 or 3 coordinates")
     blocks = [(block.type, np.asarray(block.data, dtype=np.int64)) for block in mesh.cells]
     for cell_type, data in blocks:
+        width = NODES_PER_CELL.get(cell_type)
+        if width is not None and len(data) and (data.ndim != 2 or data.shape[1] != width):
+            raise MeshError(f"{where}{cell_type} cells have {data.shape[1:]} nodes each"
+                            f" instead of {width}, the file is corrupt")
         if len(data) and (data.min() < 0 or data.max() >= len(points)):
             raise MeshError(f"{where}{cell_type} cells refer to nodes outside"
                             f" 0..{len(points) - 1}, the file is corrupt")

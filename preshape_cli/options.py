@@ -172,11 +172,13 @@ class Problem(Validated):
     projection: str | None = option(
         None, "Put tracked (and sliding boundary and interface) nodes back onto the smooth"
               " reconstruction through the input nodes (smooth), the input triangulation"
-              " (polygon; mesh is an alias), the --geometry (cad, tracked surfaces), or"
-              " nowhere (none, tracked surfaces) [default: cad with --geometry, else"
-              " smooth].", choices=PROJECTIONS)
+              " (polygon; mesh is an alias), the --geometry (cad), or nowhere (none,"
+              " tracked surfaces) [default: cad with --geometry, else smooth].",
+        choices=PROJECTIONS)
     geometry: str | os.PathLike | None = option(
-        None, "CAD geometry of the surface (.geo, .step, .brep, .msh with its model).",
+        None, "CAD geometry (.geo, .step, .brep, .msh with its model) of the tracked"
+              " surface, or of a volume mesh's boundaries and interfaces: sliding nodes are"
+              " put back onto it.",
         metavar="FILE", path=True)
     mu: float = option(1.0, "Lamé parameter of the metric (volume meshes).", **POSITIVE)
     mu_max: float = option(30.0, "Hold-all: Lamé parameter on the tracked surface.",
@@ -189,6 +191,11 @@ class Problem(Validated):
     feature_angle: float = option(
         30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
               " feature that stays fixed.", low=0.0, high=180.0)
+    geometry_tolerance: float = option(
+        5e-4, "With --projection smooth: curved boundary and interface facets whose smooth"
+              " reconstruction leaves the facet by more than FRACTION of the mesh's"
+              " bounding-box diagonal are too coarse to slide on; their nodes stay fixed.",
+        low=0.0, metavar="FRACTION")
     regions: str = option(
         "auto", "Volume meshes: the integer cell tags that split the mesh into regions"
                 " (materials) whose interfaces are kept: auto (gmsh physical and"

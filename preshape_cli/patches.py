@@ -342,6 +342,19 @@ class SmoothSurface:
         point[at] = self.corners[cell[at], corner[at]]
         return point
 
+    def flat_offset(self) -> np.ndarray:
+        """(M,) largest distance of each patch from its flat triangle's plane, sampled
+        at the centroid, the edge midpoints and the three points like (2/3, 1/6, 1/6)."""
+        samples = np.array([[2, 2], [3, 0], [0, 3], [3, 3], [4, 1], [1, 4], [1, 1]]) / 6.0
+        m = len(self.corners)
+        cell = np.tile(np.arange(m), len(samples))
+        u, v = np.repeat(samples[:, 0], m), np.repeat(samples[:, 1], m)
+        a, b, c = (self.corners[cell, i] for i in range(3))
+        normal = np.cross(b - a, c - a)
+        normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+        height = np.abs(np.einsum("nd,nd->n", self.evaluate(cell, u, v) - a, normal))
+        return height.reshape(len(samples), m).max(axis=0)
+
     def closest_on(self, x: np.ndarray, cell: np.ndarray, u: np.ndarray, v: np.ndarray
                    ) -> np.ndarray:
         """Newton on grad (1/2)|X(u, v) - x|^2 = (X_u . r, X_v . r), r = X - x, with the

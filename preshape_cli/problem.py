@@ -103,7 +103,9 @@ class TrackingProblem:
     def volume(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
                mu: float = Problem.default("mu"), boundary: str = Problem.default("boundary"),
                feature_angle: float = Problem.default("feature_angle"), regions=None,
-               interfaces: str = Problem.default("interfaces"), projection: str = "smooth"):
+               interfaces: str = Problem.default("interfaces"), projection: str = "smooth",
+               geometry_tolerance: float = Problem.default("geometry_tolerance"),
+               cad=None):
         """A volume mesh (triangles in 2D, tetrahedra in 3D).
 
         ``boundary="fixed"`` keeps every boundary node in place (the paper);
@@ -114,7 +116,11 @@ class TrackingProblem:
         internal boundaries: their nodes slide on them (``interfaces="slide"``, also with
         ``boundary="fixed"``) or stay (``"fixed"``). Sliding nodes are put back onto the
         ``smooth`` reconstruction through the input nodes of their patch, or onto its
-        ``polygon`` (the input facets).
+        ``polygon`` (the input facets); with ``smooth``, nodes of curved facets whose
+        reconstruction leaves them by more than ``geometry_tolerance`` of the mesh size
+        stay (:meth:`BoundarySlider._coarse_nodes`); ``cad`` (a
+        :class:`~preshape_cli.cad.CadProjector`, with ``projection="cad"``) puts them onto
+        the exact geometry instead (and is the problem's ``projector``, to be closed).
         """
         for name, value in (("boundary", boundary), ("interfaces", interfaces)):
             check_value(name, value, str, Problem.metadata(name))
@@ -126,17 +132,19 @@ class TrackingProblem:
         if regions is not None and regions.needs_slider(boundary, interfaces):
             slider = BoundarySlider(points0, cells, feature_angle, boundary=boundary,
                                     interfaces=interfaces, projection=projection,
+                                    geometry_tolerance=geometry_tolerance, cad=cad,
                                     **regions.slider_arguments())
             fixed = slider.fixed_mask | unused
         elif boundary == "slide":
-            slider = BoundarySlider(points0, cells, feature_angle, projection=projection)
+            slider = BoundarySlider(points0, cells, feature_angle, projection=projection,
+                                    geometry_tolerance=geometry_tolerance, cad=cad)
             fixed = slider.fixed_mask | unused
         else:
             fixed = boundary_point_mask(len(points0), cells) | unused
         if regions is not None and slider is None:  # nodes held without a slider
             fixed[regions.held_nodes(interfaces)] = True
         return cls(points0, cells, cells, fixed, np.full(len(cells), float(mu)), target,
-                   slider=slider, regions=regions)
+                   slider=slider, regions=regions, projector=cad)
 
     @classmethod
     def surface(cls, points0: np.ndarray, cells: np.ndarray, target: Target,
@@ -224,6 +232,36 @@ class TrackingProblem:
         enclosed = enclosed_measure(points, self.tracked_cells)
         return distance, (enclosed - self.enclosed0) / abs(self.enclosed0)
 
+    @property
+    def kept_on_geometry(self) -> bool:
+        """Whether sliding or tracked nodes are put back onto a geometry after each step
+        (their ``shape_deviation`` must then stay ~0), rather than free to leave it
+        (``projection="none"``, or the full/normal component on a surface)."""
+        if self.slider is not None:
+            return len(self.slider.sliding_nodes) > 0
+        return self.projector is not None and (not self.is_surface
+                                               or self.component == "tangential")
+
+    @property
+    def extent(self) -> float:
+        """The bounding-box diagonal of the input nodes: the mesh size figures are
+        relative to."""
+        return float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+
+    def polygon_deviation(self, points: np.ndarray) -> float:
+        """Largest distance of a sliding boundary or interface node (surfaces: of a
+        tracked node) from the input polygon or triangulation it slides on: what the
+        smooth reconstruction or the CAD geometry adds on top of the input facets."""
+        if self.slider is not None:
+            nodes = self.slider.sliding_nodes
+            if not len(nodes):
+                return 0.0
+            return float(SurfaceProjector(self.points0, self.slider.facets)
+                         .distance(points[nodes]).max())
+        if not self.is_surface:
+            return 0.0
+        return float(self.input_surface.distance(points[self.surface_nodes]).max())
+
     def domain_change(self, points: np.ndarray) -> float:
         """Relative change of the measure of a volume mesh's domain, signed."""
         volumes = signed_cell_volumes(points, self.tracked_cells) * np.sign(self.references[0])
@@ -243,7 +281,8 @@ class TrackingProblem:
 
     def constraint_counts(self) -> dict[str, int]:
         """Regions, interface facets (between regions, and embedded tagged curves or
-        surfaces) and feature nodes (fixed boundary or interface nodes) of the problem."""
+        surfaces), feature nodes (fixed boundary or interface nodes) and, among them, the
+        nodes of curved facets too coarse to slide on of the problem."""
         regions = self.regions
         return {
             "regions": regions.n_regions if regions is not None else 1,
@@ -251,6 +290,8 @@ class TrackingProblem:
                                  if regions is not None else 0),
             "feature_nodes": int(len(self.slider.fixed_nodes)) if self.slider is not None
             else 0,
+            "coarse_boundary_nodes": int(self.slider.coarse_mask.sum())
+            if self.slider is not None else 0,
         }
 
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:

@@ -147,6 +147,17 @@ class SmoothCurve:
         ddc = (12 * t - 6) * (x0 - x1) + (6 * t - 4) * m0 + (6 * t - 2) * m1
         return c, dc, ddc
 
+    def flat_offset(self) -> np.ndarray:
+        """(M,) largest distance of each segment's curve from its chord's line, sampled
+        at t = 1/8 .. 7/8 (a circular arc's sagitta L^2 / (8 R) at t = 1/2)."""
+        m = len(self.ends)
+        t = np.repeat(np.arange(1, 8) / 8.0, m)
+        cell = np.tile(np.arange(m), 7)
+        offset = self.evaluate(cell, t)[0] - self.ends[cell, 0]
+        chord = unit(self.ends[cell, 1] - self.ends[cell, 0])
+        offset -= np.einsum("nd,nd->n", offset, chord)[:, None] * chord
+        return np.linalg.norm(offset, axis=1).reshape(7, m).max(axis=0)
+
     def closest_on(self, x: np.ndarray, cell: np.ndarray, t: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
         """Newton on f(t) = c'(t) . (c(t) - x) from t (n,), clamped to [0, 1]; f' =

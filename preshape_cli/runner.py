@@ -58,11 +58,17 @@ class RunSummary:
     min_quality_after: float
     inverted_cells: int
     shape_deviation: float
+    #: The largest distance of a sliding (or tracked) node from the input polygon or
+    #: triangulation: how far the smooth reconstruction or the geometry took it.
+    polygon_deviation: float
     volume_change: float
     region_change: float
     regions: int
     interface_facets: int
     feature_nodes: int
+    #: Among the feature nodes: those held because their curved boundary or interface
+    #: is too coarse to slide on (``--geometry-tolerance``).
+    coarse_boundary_nodes: int
     seconds: float
     exit_code: int
     series: str | None = None
@@ -170,6 +176,7 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         min_quality_before=result.history[0].min_quality,
         min_quality_after=float(per_cell["radius_ratio"].min()),
         inverted_cells=last.inverted_cells, shape_deviation=last.shape_deviation,
+        polygon_deviation=result.problem.polygon_deviation(result.points),
         volume_change=last.volume_change, region_change=last.region_change,
         **result.problem.constraint_counts(), seconds=seconds,
         exit_code=result.stop_reason.exit_code, series=series, target_met=met,

@@ -887,3 +887,18 @@ def test_tetrahedra_with_a_tagged_surface_track_the_volume_and_say_which_surface
     assert result.stderr.splitlines()[0] == (
         "note: tracking the tetrahedra; tagged surfaces you can track with --surface:"
         " boundary, sphere")
+
+
+def test_cells_with_the_wrong_number_of_nodes(tmp_path):
+    """Regression (fuzzing, seed 41594205): a damaged VTK file whose line block had 3
+    nodes per cell reached region detection and raised a ValueError there."""
+
+    from preshape_cli.mesh_io import from_meshio
+
+    mesh = meshio.Mesh(FAN_POINTS[:3], [("triangle", np.array([[0, 1, 2]]))])
+    mesh.cells.append(meshio.CellBlock("line", np.array([[0, 1, 2]])))
+    from preshape_cli.errors import MeshError
+
+    with pytest.raises(MeshError, match="line cells have \\(3,\\) nodes each instead of 2,"
+                                        " the file is corrupt"):
+        from_meshio(mesh)

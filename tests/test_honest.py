@@ -224,3 +224,28 @@ def test_gmsh_t5_does_not_collapse():
     assert all(r.inverted_cells == 0 for r in run.history)
     if run.converged:
         assert run.J0 - run.J >= PROGRESS * run.J0
+
+
+def test_converged_needs_the_sliding_nodes_on_their_geometry(monkeypatch, tmp_path):
+    """A projection that leaves sliding nodes 1e-5 off their boundary (a bug like t13's
+    projector) must not end "converged": the geometry figure is checked first."""
+    from preshape_cli.boundary import BoundarySlider
+
+    original = BoundarySlider.project
+
+    def leaky(self, points):
+        out = original(self, points)
+        out[self.sliding_nodes] += 1e-5 * self.normals(out)[self.sliding_nodes]
+        return out
+
+    result, summary = run_json(SAMPLES / "square.msh", tmp_path / "ok.vtu", "--target",
+                               "1+x")
+    assert summary["stop_reason"] in ("gtol", "ftol") and summary["shape_deviation"] < 1e-12
+    assert summary["polygon_deviation"] < 1e-12  # the square's sides are straight
+    monkeypatch.setattr(BoundarySlider, "project", leaky)
+    result, summary = run_json(SAMPLES / "square.msh", tmp_path / "off.vtu", "--target",
+                               "1+x")
+    assert summary["stop_reason"] == StopReason.OFF_GEOMETRY.value
+    assert result.exit_code == StopReason.OFF_GEOMETRY.exit_code != 0
+    assert summary["shape_deviation"] >= 9e-6 and not summary["converged"]
+    assert "left their input geometry" in result.stderr.splitlines()[-1]

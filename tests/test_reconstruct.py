@@ -357,8 +357,8 @@ def test_curved_boundary_projection_onto_the_true_arcs():
     rng = np.random.default_rng(0)
     offs = {}
     for projection in ("smooth", "polygon"):
-        s = BoundarySlider(points, cells)
-        s.projection = projection
+        s = BoundarySlider(points, cells, projection=projection)
+        assert not s.coarse_mask.any()
         v = s.tangential(0.02 * rng.uniform(-1, 1, points.shape), points)
         moved = s.project(points + v)
         assert s.distance(moved).max() <= 1e-12
@@ -401,7 +401,9 @@ def test_curve_keeps_corners_and_ignores_segment_orientation():
 
 def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
     """A tetrahedral unit ball (gmsh, h = 0.15), 15 iterations: its boundary nodes slide
-    up to 0.19 and stay 3.4e-5 off the sphere (projection="polygon": 4.8e-3)."""
+    up to 0.19 and stay 3.4e-5 off the sphere (projection="polygon": 4.8e-3). The PN
+    patches leave the triangles by up to 5.5e-3 (1.6e-3 of the diagonal), so by default
+    (geometry_tolerance 5e-4) the boundary is too coarse to slide on and stays."""
     import gmsh
 
     from preshape_cli import optimize
@@ -419,12 +421,119 @@ def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
     finally:
         gmsh.finalize()
     target = "1+3*exp(-4*((x-0.5)**2+y**2+z**2))"
+    held = optimize(path, target=target, max_iter=3).prepared.problem.slider
+    assert held.coarse_mask[held.boundary_nodes].all()
     offs = {}
     for projection in ("smooth", "polygon"):
-        result = optimize(path, target=target, max_iter=15, projection=projection)
+        result = optimize(path, target=target, max_iter=15, projection=projection,
+                          geometry_tolerance=1.0)
         nodes = result.prepared.problem.slider.boundary_nodes
         moved = np.abs(result.points[nodes] - result.prepared.problem.points0[nodes]).max()
         assert moved >= 0.1
         offs[projection] = np.abs(np.linalg.norm(result.points[nodes], axis=1) - 1.0).max()
     assert offs["smooth"] <= 1e-4
     assert offs["polygon"] >= 1e-3
+
+
+@pytest.mark.parametrize("kind,h", [("circle", 0.2), ("sphere", 0.2)])
+def test_flat_offset_is_the_sagitta_of_the_patches(kind, h):
+    """A circle's Hermite segments leave their chords by the sagitta L^2 / (8 R); the
+    sphere's PN patches leave their triangles by about the same (bounded by the
+    control-point deviation)."""
+    points, cells, projector = build(kind, h)
+    offset = projector.flat_offset()
+    edge = np.linalg.norm(points[cells[:, 1]] - points[cells[:, 0]], axis=1)
+    assert offset.shape == (len(cells),)
+    if kind == "circle":
+        np.testing.assert_allclose(offset, 1.0 - np.sqrt(1.0 - edge ** 2 / 4), rtol=1e-3)
+    else:
+        assert (offset > 0).all() and (offset <= projector.deviation + 1e-15).all()
+        assert offset.max() <= 2 * (edge ** 2).max() / 8
+
+
+def test_coarse_curved_boundary_stays_on_its_polygon():
+    """scikit-fem's annulus.msh (60 nodes; 15 segments on the outer circle of radius
+    0.5): its reconstruction leaves the chords by 0.011, 7.8e-3 of the diagonal, so the
+    15 outer nodes stay fixed by default (the 7 of the inner circle turn by 51 degrees:
+    corners) and the polygon's area is kept; with geometry_tolerance=1 they slide on
+    the circle and the polygon's area changes (7e-4 after 20 iterations, 0.9% at the end)."""
+    from preshape_cli import optimize
+
+    target = "1+3*exp(-(x**2+y**2)/0.05)"
+    result = optimize(DATA / "skfem_annulus.msh", target=target, max_iter=20)
+    problem = result.prepared.problem
+    assert problem.constraint_counts()["coarse_boundary_nodes"] == 15
+    nodes = problem.slider.boundary_nodes
+    assert np.array_equal(result.points[nodes], problem.points0[nodes])
+    assert result.J < result.J0 / 3
+    sliding = optimize(DATA / "skfem_annulus.msh", target=target, max_iter=20,
+                       geometry_tolerance=1.0)
+    assert sliding.prepared.problem.constraint_counts()["coarse_boundary_nodes"] == 0
+    assert np.abs(sliding.points[nodes] - problem.points0[nodes]).max() >= 1e-2
+    assert abs(sliding.prepared.problem.domain_change(sliding.points)) >= 5e-4
+
+
+@pytest.fixture(scope="module")
+def cad_disk(tmp_path_factory):
+    """The disk with an off-centre hole and, fragmented into it, a circular inclusion
+    (OpenCASCADE): its .brep and a gmsh mesh (h = 0.08) with the inclusion as a region."""
+    import gmsh
+
+    folder = tmp_path_factory.mktemp("cad")
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        occ = gmsh.model.occ
+        disk, _ = occ.cut([(2, occ.addDisk(0, 0, 0, 1, 1))],
+                          [(2, occ.addDisk(0.35, 0.05, 0, 0.3, 0.3))])
+        occ.fragment(disk, [(2, occ.addDisk(-0.45, -0.2, 0, 0.25, 0.25))])
+        occ.synchronize()
+        gmsh.write(str(folder / "disk.brep"))
+        for _, tag in gmsh.model.getEntities(2):
+            gmsh.model.addPhysicalGroup(2, [tag], tag)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.08)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(folder / "disk.msh"))
+    finally:
+        gmsh.finalize()
+    return folder
+
+
+def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(cad_disk):
+    """--geometry for a volume mesh: sliding boundary and interface nodes go onto the
+    CAD curves they lie on (measured 1.1e-16 off the circles after 30 iterations; the
+    smooth reconstruction alone 1e-11)."""
+    from preshape_cli import optimize
+
+    result = optimize(cad_disk / "disk.msh", geometry=cad_disk / "disk.brep",
+                      target="1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", max_iter=30)
+    problem = result.prepared.problem
+    assert problem.slider.projection == "cad" and problem.regions.n_regions == 2
+    x0, x = problem.points0, result.points
+    circles = [((0.0, 0.0), 1.0), ((0.35, 0.05), 0.3), ((-0.45, -0.2), 0.25)]
+    for centre, radius in circles:
+        on = np.abs(np.linalg.norm(x0 - centre, axis=1) - radius) <= 1e-9
+        assert on.sum() >= 15
+        assert np.abs(np.linalg.norm(x[on] - centre, axis=1) - radius).max() <= 1e-10
+        assert np.linalg.norm(x[on] - x0[on], axis=1).max() >= 0.01  # they slid
+    assert result.history[-1].shape_deviation <= 1e-10
+    assert result.J0 / result.J >= 2  # 2.6 measured: the inclusion keeps its mass
+
+
+def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):
+    import gmsh
+
+    from helpers import invoke
+
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.model.occ.addRectangle(0, 0, 0, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.write(str(tmp_path / "square.brep"))
+    finally:
+        gmsh.finalize()
+    result = invoke("optimize", cad_disk / "disk.msh", tmp_path / "out.vtu", "--geometry",
+                    tmp_path / "square.brep")
+    assert result.exit_code == 3 and not (tmp_path / "out.vtu").exists()
+    (line,) = result.stderr.strip().splitlines()
+    assert "is it the geometry the mesh was made from?" in line

@@ -324,9 +324,14 @@ def test_square_inclusion(drawn):
 def test_circular_inclusion(drawn):
     """A curved interface: its nodes slide on the smooth reconstruction through the input
     nodes, so they stay on the true circle (centre (0.5, 0.5), radius 0.25) and the
-    inclusion keeps its area to the chord-arc segments its nodes redistribute."""
+    inclusion keeps its area to the chord-arc segments its nodes redistribute. At this
+    h = 0.05 (R / h = 5) the arcs leave their chords by 1.25e-3, 8.8e-4 of the diagonal:
+    too coarse for the default geometry_tolerance (5e-4), which holds them; 1 lets them
+    slide."""
     path = drawn["circle_in_square"]
-    result = run(str(path), gaussian((0.5, 0.5), width=200))
+    held = run(str(path), gaussian((0.5, 0.5), width=200), max_iter=2)
+    assert held.prepared.problem.constraint_counts()["coarse_boundary_nodes"] > 0
+    result = run(str(path), gaussian((0.5, 0.5), width=200), geometry_tolerance=1.0)
     moved, change, _ = check_result(result, path, straight=False)
     nodes = np.unique(find_regions(read_mesh(path),
                                    select_cells(read_mesh(path))).interface_facets)
