@@ -62,7 +62,6 @@ from .options import Problem, check_value
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
 
-
 #: With a CAD geometry, the input nodes of a curved patch must lie on it to this fraction
 #: of the mesh's extent (gmsh puts them there to about 1e-12).
 CAD_TOLERANCE = 1e-6

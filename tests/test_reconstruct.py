@@ -522,7 +522,6 @@ def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(cad_dis
 
 def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):
     import gmsh
-
     from helpers import invoke
 
     gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
