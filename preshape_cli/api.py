@@ -227,29 +227,30 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
     check_memory(selection)
     q = make_target(mesh, selection, problem.target, problem.target_field, problem.size,
                     problem.target_mesh)
-    if not selection.is_surface:
-        projection = volume_projection(problem)
-        cad = None
-        if projection == "cad":
-            from .cad import CadProjector
-
-            cad = CadProjector(problem.geometry, selection.points.shape[1])
-        tracking = TrackingProblem.volume(
-            selection.points, selection.cells, q, mu=problem.mu, boundary=problem.boundary,
-            feature_angle=problem.feature_angle,
-            regions=find_regions(mesh, selection, problem.regions),
-            interfaces=problem.interfaces, projection=projection,
-            geometry_tolerance=problem.geometry_tolerance, cad=cad)
-        return Prepared(mesh, selection, tracking)
-    projector = None
-    if problem.resolved_projection == "cad":
+    projection = (volume_projection(problem) if not selection.is_surface
+                  else problem.resolved_projection)
+    cad = None
+    if projection == "cad":
         from .cad import CadProjector
 
-        projector = CadProjector(problem.geometry, selection.points.shape[1])
-    tracking = TrackingProblem.surface(
-        selection.points, selection.cells, q, holdall=selection.holdall, mu=problem.mu,
-        mu_max=problem.mu_max, mu_min=problem.mu_min, component=problem.component,
-        projection=problem.resolved_projection, projector=projector)
+        cad = CadProjector(problem.geometry, selection.points.shape[1])
+    try:
+        if not selection.is_surface:
+            tracking = TrackingProblem.volume(
+                selection.points, selection.cells, q, mu=problem.mu,
+                boundary=problem.boundary, feature_angle=problem.feature_angle,
+                regions=find_regions(mesh, selection, problem.regions),
+                interfaces=problem.interfaces, projection=projection,
+                geometry_tolerance=problem.geometry_tolerance, cad=cad)
+        else:
+            tracking = TrackingProblem.surface(
+                selection.points, selection.cells, q, holdall=selection.holdall,
+                mu=problem.mu, mu_max=problem.mu_max, mu_min=problem.mu_min,
+                component=problem.component, projection=projection, projector=cad)
+    except BaseException:
+        if cad is not None:  # it holds the process-wide gmsh session
+            cad.close()
+        raise
     return Prepared(mesh, selection, tracking)
 
 

@@ -13,10 +13,11 @@ ridges (the smooth pieces of the boundary: the sides of a polygon, the faces of 
 cube).
 
 Fixed nodes (displacement 0): the nodes of feature ridges (2D: corners and group
-changes; 3D: every node on a feature edge, corners included; nodes on feature edges are
-fixed entirely rather than allowed to slide along the edge, to keep the constraint a
-per-node projection) and nodes whose boundary facets lie in more than one patch.
-Sliding nodes: all other boundary nodes; each belongs to exactly one patch.
+changes; 3D: the nodes of feature edges that are not line nodes, see below) and nodes
+whose boundary facets lie in more than one patch. Sliding nodes: all other boundary
+nodes; each belongs to exactly one patch. In 3D the feature edges form lines, and a
+node inside a line (two feature edges, a smooth turn) is a *line node* that slides
+along it (:mod:`preshape_cli.feature_lines`): corners where lines meet stay.
 
 With the nodal unit normal n_i (measure-weighted mean of the normals of the facets
 around node i, all in its patch), the tangential projection of a nodal vector field is
@@ -126,7 +127,7 @@ class BoundarySlider:
                  boundary: str = "slide", interfaces: str = "slide",
                  projection: str = "smooth",
                  geometry_tolerance: float = Problem.default("geometry_tolerance"),
-                 cad=None):
+                 cad=None, feature_edges: np.ndarray | None = None):
         points0 = np.asarray(points0, dtype=float)
         cells = np.asarray(cells)
         d = points0.shape[1]
@@ -158,7 +159,7 @@ class BoundarySlider:
 
         normals = cell_normals(points0, self.facets)
         fixed = self._find_patches(normals, feature_angle, groups)
-        fixed |= self._required_mask(fixed_nodes, boundary, interfaces)
+        held = self._required_mask(fixed_nodes, boundary, interfaces)
         self._projectors: dict[int, SurfaceProjector] = {}
         unit, anchor = self._flat_patches(normals)
         self.coarse_mask = (self._coarse_nodes(geometry_tolerance)
@@ -166,7 +167,11 @@ class BoundarySlider:
         if projection == "cad":  # check now that the input lies on the geometry
             for patch in np.flatnonzero(~self.flat_patch):
                 self.projector(int(patch))
-        self._classify_nodes(fixed | self.coarse_mask)
+        self._classify_nodes(fixed | held | self.coarse_mask)
+        self.lines, self.line_nodes = None, np.zeros(0, dtype=np.int64)
+        if d == 3:
+            self._slide_lines(feature_edges, held | self.coarse_mask, feature_angle,
+                              geometry_tolerance)
         self._flat_planes(unit, anchor)
 
     def _find_patches(self, normals: np.ndarray, feature_angle: float,
@@ -195,7 +200,8 @@ class BoundarySlider:
                            shape=(n_facets, n_facets))
         self.n_patches, self.patch = connected_components(graph, directed=False)
         feature_nodes = np.zeros(len(self.points0), dtype=bool)
-        feature_nodes[ridge_rows[feature[pairs.inverse]].ravel()] = True
+        self.feature_ridges = ridge_rows[feature[pairs.inverse]]
+        feature_nodes[self.feature_ridges.ravel()] = True
         return feature_nodes
 
     def _classify_nodes(self, fixed: np.ndarray) -> None:
@@ -216,6 +222,27 @@ class BoundarySlider:
         self.fixed_nodes = np.flatnonzero(fixed)
         self.sliding_nodes = np.flatnonzero(self.sliding_mask)
         self.node_patch = np.where(self.sliding_mask, lo, -1)
+
+    def _slide_lines(self, extra_edges: np.ndarray | None, held: np.ndarray,
+                     feature_angle: float, tolerance: float) -> None:
+        """3D: let the nodes of feature lines (the feature ridges, plus ``extra_edges``
+        (R, 2) such as Medit ridges) slide along them (:mod:`preshape_cli.feature_lines`),
+        except ``held`` (N,) nodes; updates the node classes (``line_nodes``)."""
+        from .feature_lines import FeatureLines
+
+        edges = self.feature_ridges if extra_edges is None else np.concatenate(
+            [self.feature_ridges, np.asarray(extra_edges, dtype=np.int64).reshape(-1, 2)])
+        if not len(edges):
+            return
+        self.lines = FeatureLines(self.points0, edges, held, feature_angle,
+                                  self.projection, self.cad, tolerance)
+        self.coarse_mask |= self.lines.coarse
+        self.line_nodes = self.lines.nodes
+        self.fixed_mask[self.line_nodes] = False
+        self.sliding_mask[self.line_nodes] = False
+        self.node_patch[self.line_nodes] = -1
+        self.fixed_nodes = np.flatnonzero(self.fixed_mask)
+        self.sliding_nodes = np.flatnonzero(self.sliding_mask)
 
     def _join_interfaces(self, groups: np.ndarray | None, interface_facets: np.ndarray,
                          interface_groups: np.ndarray | None
@@ -318,6 +345,8 @@ class BoundarySlider:
         s = self.sliding_nodes
         n_s = self.normals(points)[s]
         out[s] -= np.einsum("nd,nd->n", out[s], n_s)[:, None] * n_s
+        if self.lines is not None:
+            self.lines.tangential(out, points)
         out[self.fixed_nodes] = 0.0
         return out
 
@@ -356,12 +385,15 @@ class BoundarySlider:
             nodes = s[patches == patch]
             if len(nodes):
                 out[nodes] = self.projector(int(patch)).project(out[nodes])[0]
+        if self.lines is not None:
+            self.lines.project(out)
         out[self.fixed_nodes] = self.points0[self.fixed_nodes]
         return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
-        """Distance (S,) of each sliding node from its patch (:meth:`projector`; from its
-        plane for a flat patch: the same for nodes over the patch)."""
+        """Distance (S + L,) of each sliding node from its patch (:meth:`projector`; from
+        its plane for a flat patch: the same for nodes over the patch), then of each line
+        node from its line."""
         s = self.sliding_nodes
         out = np.zeros(len(s))
         patches = self.node_patch[s]
@@ -373,4 +405,6 @@ class BoundarySlider:
             pick = patches == patch
             if pick.any():
                 out[pick] = self.projector(int(patch)).project(points[s[pick]])[1]
+        if self.lines is not None:
+            out = np.concatenate([out, self.lines.distance(points)])
         return out

@@ -125,9 +125,9 @@ class CadProjector:
             raise InputError(f"{path}: geometry has no {'surfaces' if dim == 3 else 'curves'}"
                              " to project onto")
 
-    def project(self, x, entities=None):
+    def project(self, x, entities=None, entity_dim=None):
         """Closest points (n, d) on the geometry (on ``entities``, tags of dimension
-        ``dim - 1``, if given) and their distances (n,)."""
+        ``entity_dim`` (default ``dim - 1``), if given) and their distances (n,)."""
         import numpy as np
 
         n = len(x)
@@ -135,8 +135,9 @@ class CadProjector:
         coords[:, : self.dim] = x
         best = np.zeros((n, 3))
         best_distance = np.full(n, np.inf)
+        entity_dim = self.dim - 1 if entity_dim is None else entity_dim
         for tag in self.entities if entities is None else entities:
-            closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
+            closest, _ = self._gmsh.model.getClosestPoint(entity_dim, tag, coords.ravel())
             closest = np.asarray(closest).reshape(n, 3)
             distance = np.linalg.norm(closest - coords, axis=1)
             better = distance < best_distance
@@ -148,17 +149,19 @@ class CadProjector:
         """Distances (n,) of x from the geometry."""
         return self.project(x)[1]
 
-    def patch(self, points, tolerance: float) -> CadPatch:
+    def patch(self, points, tolerance: float, curves: bool = False) -> CadPatch:
         """The projector onto the entities that the input nodes ``points`` (n, d) of one
-        boundary patch lie on (within ``tolerance``); an InputError when some of them
-        are farther than that from the whole geometry (not the mesh's geometry)."""
+        boundary patch lie on (within ``tolerance``; ``curves``: onto the curves of a 3D
+        geometry, for a feature line); an InputError when some of them are farther than
+        that from the whole geometry (not the mesh's geometry)."""
         import numpy as np
 
+        entity_dim = self.dim - 2 if curves else self.dim - 1
         coords = np.zeros((len(points), 3))
         coords[:, : self.dim] = points
         on, nearest = [], np.full(len(points), np.inf)
-        for tag in self.entities:
-            closest, _ = self._gmsh.model.getClosestPoint(self.dim - 1, tag, coords.ravel())
+        for _, tag in self._gmsh.model.getEntities(entity_dim):
+            closest, _ = self._gmsh.model.getClosestPoint(entity_dim, tag, coords.ravel())
             distance = np.linalg.norm(np.reshape(closest, (-1, 3)) - coords, axis=1)
             nearest = np.minimum(nearest, distance)
             if (distance <= tolerance).any():
@@ -169,7 +172,7 @@ class CadProjector:
                              f" are up to {nearest.max():.3g} away from the --geometry"
                              f" (tolerance {tolerance:.3g}): is it the geometry the mesh was"
                              " made from?")
-        return CadPatch(self, on)
+        return CadPatch(self, on, entity_dim)
 
     def close(self) -> None:
         if self._gmsh is not None and self._gmsh.isInitialized():
@@ -182,11 +185,11 @@ class CadPatch:
     the CAD curves or surfaces its input nodes lie on), with the projector interface
     ``project(x) -> (closest (n, d), distance (n,))`` and ``distance(x)``."""
 
-    def __init__(self, cad: CadProjector, entities: list[int]):
-        self.cad, self.entities = cad, entities
+    def __init__(self, cad: CadProjector, entities: list[int], entity_dim: int):
+        self.cad, self.entities, self.entity_dim = cad, entities, entity_dim
 
     def project(self, x):
-        return self.cad.project(x, self.entities)
+        return self.cad.project(x, self.entities, self.entity_dim)
 
     def distance(self, x):
         return self.project(x)[1]

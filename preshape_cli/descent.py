@@ -189,6 +189,9 @@ class Descent:
         #: The last candidate admissible() checked and its cells below the quality floor
         #: (None when it was refused for inversion or the floor is off).
         self.checked: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        #: The descent works in coordinates X / length (``TrackingProblem.length``): the
+        #: metric is assembled there and gradients are d J / d(X / length).
+        self.length = problem.length
         self.metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver)
         self.memory = LbfgsMemory(options.memory)
         self.value, self.gradient = self.evaluate(self.points)
@@ -198,9 +201,10 @@ class Descent:
         self.norm0: float | None = None
 
     def evaluate(self, points: np.ndarray) -> tuple[float, np.ndarray]:
-        """J and the part of its derivative that drives the descent at ``points``."""
+        """J and the part of its derivative that drives the descent at ``points``, with
+        respect to the scaled coordinates ``points / length``."""
         value, gradient = self.objective.value_and_gradient(points)
-        return value, self.problem.split(gradient, points)
+        return value, self.length * self.problem.split(gradient, points)
 
     def represent(self, iteration: int) -> tuple[float, float]:
         """Solve the metric system for U at the iterate (re-assembling it on iteration
@@ -210,7 +214,8 @@ class Descent:
         o = self.options
         t0 = t1 = time.perf_counter()
         if iteration == 0 or (o.metric_update and iteration % o.metric_update == 0):
-            self.metric.assemble(self.points, self.problem.mu, o.alpha_le, o.alpha_l2)
+            self.metric.assemble(self.points / self.length, self.problem.mu, o.alpha_le,
+                                 o.alpha_l2)
             t1 = time.perf_counter()
         self.rhs = self.metric.restrict(self.gradient)
         self.u = self.guess = self.metric.solve(self.rhs, self.guess)
@@ -241,7 +246,7 @@ class Descent:
         part = self.objective.gtol_part
         if part is None:
             return grad_norm
-        rhs = self.metric.restrict(self.problem.split(
+        rhs = self.metric.restrict(self.length * self.problem.split(
             part.value_and_gradient(self.points)[1], self.points))
         return self.metric.norm(self.metric.solve(rhs))
 
@@ -251,7 +256,8 @@ class Descent:
         j0 = history[0].J
         if j0 - self.value >= PROGRESS * j0:
             return True
-        return j0 <= FLOOR * self.problem.density.target_scale(self.problem.points0)
+        return j0 <= FLOOR * self.objective.terms[0][0] * self.problem.density.target_scale(
+            self.problem.points0)
 
     def stop_reason(self, history: list[IterationRecord],
                     stop_requested: bool) -> StopReason | None:
@@ -291,8 +297,8 @@ class Descent:
         t0 = time.perf_counter()
         self.floor_refusals = (0, 0)
         direction = problem.constrain(self.metric.extend(search), self.points)
-        slope = float(np.sum(self.gradient * direction))
-        result = backtracking(self.points, direction, self.value, slope, initial,
+        slope = float(np.sum(self.gradient * direction))  # of the scaled quantities
+        result = backtracking(self.points, self.length * direction, self.value, slope, initial,
                               self.objective.value, self.admissible, retract=problem.project,
                               sigma=o.armijo, max_trials=o.max_trials,
                               repair=self.hold if self.floor is not None else None)
@@ -300,7 +306,7 @@ class Descent:
         self.floor_history.append(self.floor_refusals)
         if not result.accepted:
             return False
-        displacement = self.metric.restrict(result.points - self.points)
+        displacement = self.metric.restrict(result.points - self.points) / self.length
         self.points, self.step, self.trials = result.points, result.step, result.trials
         if o.step_rule == "adaptive":
             self.next_step = self.step * o.step_growth
@@ -323,7 +329,7 @@ class Descent:
             return None
         held = direction.copy()
         held[nodes] = 0.0
-        slope = float(np.sum(self.gradient * held))
+        slope = float(np.sum(self.gradient * held)) / self.length  # held: in units of X
         if slope <= 0.0:
             return None
         return held, slope
@@ -348,8 +354,8 @@ class Descent:
 
     def term_norm(self, term, weight: float) -> float:
         """||U||_L2 of one weighted term's derivative at the iterate (one solve)."""
-        gradient = weight * self.problem.split(term.value_and_gradient(self.points)[1],
-                                               self.points)
+        gradient = weight * self.length * self.problem.split(
+            term.value_and_gradient(self.points)[1], self.points)
         return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
 
     def diagnose(self) -> dict:
@@ -381,7 +387,7 @@ class Descent:
             return out
         weight, term = angle[0]
         out["angle_share_J"] = float(weight * term.value(self.points) / self.value)
-        density_norm = self.term_norm(self.problem.density, 1.0)
+        density_norm = self.term_norm(self.problem.density, self.objective.terms[0][0])
         angle_norm = self.term_norm(term, weight)
         if density_norm > 0:
             out["angle_share_gradient"] = float(angle_norm / density_norm)

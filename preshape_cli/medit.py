@@ -30,12 +30,10 @@ class MeditFeatures:
     ridges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
     required_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
 
-    def fixed_nodes(self, dim: int) -> np.ndarray:
-        """Sorted nodes (K,) that must stay: corners, required vertices, the nodes of
-        required edges and, in 3D (``dim`` = 3), the nodes of ridges."""
+    def fixed_nodes(self) -> np.ndarray:
+        """Sorted nodes (K,) that must stay: corners, required vertices and the nodes of
+        required edges (ridges are feature lines: their nodes slide along them in 3D)."""
         parts = [self.corners, self.required_vertices, self.required_edges.ravel()]
-        if dim == 3:
-            parts.append(self.ridges.ravel())
         return np.unique(np.concatenate(parts)).astype(np.int64)
 
 

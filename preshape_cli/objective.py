@@ -248,10 +248,20 @@ class Objective:
         return None if len(kept) == len(self.terms) else Objective(kept)
 
 
+def density_weight(problem) -> float:
+    """The weight L^k of the density term: with g and f of mass 1 the density term scales
+    as L^-k when the mesh is scaled by L (k the tracked cells' dimension), the shape
+    terms not at all; weighting it by L^k (``problem.length``) makes J, and so the
+    descent, independent of the mesh's units, and leaves meshes of unit size as the
+    paper has them (weight 1)."""
+    return float(problem.length ** (problem.tracked_cells.shape[1] - 1))
+
+
 def build_objective(problem, options) -> Objective:
     """J for ``problem`` (a :class:`~preshape_cli.problem.TrackingProblem`) with
-    ``options``: the density term, then each term of :data:`TERM_BUILDERS` that is on."""
-    terms: list[tuple[float, Term]] = [(1.0, problem.density)]
+    ``options``: the density term (weight :func:`density_weight`), then each term of
+    :data:`TERM_BUILDERS` that is on."""
+    terms: list[tuple[float, Term]] = [(density_weight(problem), problem.density)]
     for build in TERM_BUILDERS:
         term = build(problem, options)
         if term is not None:

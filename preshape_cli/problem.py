@@ -7,6 +7,8 @@ fixed nodes, mu, the target and, for surfaces, the projection back onto the shap
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -238,9 +240,17 @@ class TrackingProblem:
         (their ``shape_deviation`` must then stay ~0), rather than free to leave it
         (``projection="none"``, or the full/normal component on a surface)."""
         if self.slider is not None:
-            return len(self.slider.sliding_nodes) > 0
+            return len(self.slider.sliding_nodes) + len(self.slider.line_nodes) > 0
         return self.projector is not None and (not self.is_surface
                                                or self.component == "tangential")
+
+    @property
+    def length(self) -> float:
+        """The mesh's length scale: its bounding-box diagonal over sqrt(d), 1 for a unit
+        square or cube (hold-all included). The descent works in coordinates divided by
+        it, so that its defaults do not depend on the units of the mesh."""
+        d = self.points0.shape[1]
+        return float(np.linalg.norm(np.ptp(self.points0, axis=0))) / math.sqrt(d) or 1.0
 
     @property
     def extent(self) -> float:
@@ -253,7 +263,7 @@ class TrackingProblem:
         tracked node) from the input polygon or triangulation it slides on: what the
         smooth reconstruction or the CAD geometry adds on top of the input facets."""
         if self.slider is not None:
-            nodes = self.slider.sliding_nodes
+            nodes = np.concatenate([self.slider.sliding_nodes, self.slider.line_nodes])
             if not len(nodes):
                 return 0.0
             return float(SurfaceProjector(self.points0, self.slider.facets)
@@ -291,6 +301,8 @@ class TrackingProblem:
             "feature_nodes": int(len(self.slider.fixed_nodes)) if self.slider is not None
             else 0,
             "coarse_boundary_nodes": int(self.slider.coarse_mask.sum())
+            if self.slider is not None else 0,
+            "feature_line_nodes": int(len(self.slider.line_nodes))
             if self.slider is not None else 0,
         }
 

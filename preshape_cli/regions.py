@@ -24,7 +24,8 @@ triangles in 3D) come the *constraint facets* that join the outer boundary in
 Medit files also list ``Corners``, ``RequiredVertices``, ``Ridges`` and ``RequiredEdges``,
 which meshio skips; :func:`read_medit_features` reads them. Corners, required vertices and
 the nodes of required edges are fixed (mmg marks both ends of a required edge required);
-in 3D the nodes of ridges (edges mmg tags ``MG_GEO``, sharp feature lines) are fixed too.
+in 3D ridges (edges mmg tags ``MG_GEO``, sharp feature lines) are feature lines whose
+nodes slide along them (:mod:`preshape_cli.feature_lines`).
 mmg2d's reader takes ``Corners``, ``RequiredVertices``, ``Edges`` and ``RequiredEdges``
 but no ``Ridges``: in 2D an edge is a piece of a boundary or interface curve, which
 already is a constraint facet, and the curve's corners are listed in ``Corners``; so 2D
@@ -43,7 +44,7 @@ Everything is vectorised over cells and nodes; nothing here prints.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -237,7 +238,9 @@ class Regions:
         lower-dimensional tag).
     interface_pairs : (I, 2) (lower, higher) region of each interface facet; (-1, -1)
         for embedded facets.
-    fixed_nodes : (K,) nodes that must stay (Medit corners, required entities, 3D ridges).
+    fixed_nodes : (K,) nodes that must stay (Medit corners, required entities).
+    feature_edges : (R, 2) edges that are feature lines whatever the angles (3D: Medit
+        ``Ridges``).
     fields : the cell fields the regions come from.
     """
 
@@ -248,6 +251,7 @@ class Regions:
     interface_pairs: np.ndarray
     fixed_nodes: np.ndarray
     fields: list[str]
+    feature_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
 
     @property
     def n_regions(self) -> int:
@@ -266,7 +270,7 @@ class Regions:
     def is_empty(self) -> bool:
         """True when it constrains nothing beyond today's outer boundary."""
         return (self.boundary_groups is None and len(self.interface_facets) == 0
-                and len(self.fixed_nodes) == 0)
+                and len(self.fixed_nodes) == 0 and len(self.feature_edges) == 0)
 
     def needs_slider(self, boundary: str, interfaces: str) -> bool:
         """Whether any node slides on a patch these regions define or label: the outer
@@ -284,7 +288,8 @@ class Regions:
     def slider_arguments(self) -> dict:
         """Keyword arguments of :class:`~preshape_cli.boundary.BoundarySlider`."""
         return {"groups": self.boundary_groups, "interface_facets": self.interface_facets,
-                "interface_groups": self.interface_groups, "fixed_nodes": self.fixed_nodes}
+                "interface_groups": self.interface_groups, "fixed_nodes": self.fixed_nodes,
+                "feature_edges": self.feature_edges}
 
 
 def tagged_facets(mesh, names: list[str], d: int) -> tuple[np.ndarray, np.ndarray]:
@@ -367,13 +372,18 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
               if len(key) else np.zeros(0, dtype=np.int64))
     all_pairs = np.concatenate([pairs, np.full((len(embedded), 2), -1)]).astype(np.int64)
 
-    fixed = np.zeros(0, dtype=np.int64)
+    fixed, ridges = np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64)
     if mesh.path is not None:
-        fixed = read_medit_features(mesh.path).fixed_nodes(d)
-        if len(fixed) and (fixed.min() < 0 or fixed.max() >= n):
-            raise MeshError(f"{mesh.path}: Corners or required entities refer to nodes"
-                            f" outside 1..{n}, the file is corrupt")
-    return Regions(cell_region, boundary_groups, constraint, groups, all_pairs, fixed, names)
+        features = read_medit_features(mesh.path)
+        fixed = features.fixed_nodes()
+        if d == 3:
+            ridges = features.ridges.astype(np.int64)
+        marked = np.concatenate([fixed, ridges.ravel()])
+        if len(marked) and (marked.min() < 0 or marked.max() >= n):
+            raise MeshError(f"{mesh.path}: Corners, Ridges or required entities refer to"
+                            f" nodes outside 1..{n}, the file is corrupt")
+    return Regions(cell_region, boundary_groups, constraint, groups, all_pairs, fixed, names,
+                   ridges)
 
 
 # --- reporting: plain numbers for summaries and tests ------------------------------

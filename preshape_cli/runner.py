@@ -69,6 +69,8 @@ class RunSummary:
     #: Among the feature nodes: those held because their curved boundary or interface
     #: is too coarse to slide on (``--geometry-tolerance``).
     coarse_boundary_nodes: int
+    #: 3D: boundary and interface nodes that slide along feature lines.
+    feature_line_nodes: int
     seconds: float
     exit_code: int
     series: str | None = None

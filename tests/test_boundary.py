@@ -106,24 +106,30 @@ def test_square_tangential_step_and_projection_stay_on_the_boundary():
     np.testing.assert_allclose(moved_t, points + v, rtol=0, atol=1e-15)
 
 
-def test_cube_edges_fixed_and_faces_slide_in_their_plane():
+def test_cube_corners_fixed_and_faces_slide_in_their_plane():
+    """Face nodes slide in their plane, edge nodes along their edge (feature lines,
+    test_cube_edges_are_feature_lines_whose_nodes_slide_along_them), corners stay."""
     points, cells = mesh("cube.msh")
     s = slider("cube.msh")
     on_face = np.isclose(points, 0.0, atol=1e-12) | np.isclose(points, 1.0, atol=1e-12)
+    corners = np.flatnonzero(on_face.sum(axis=1) == 3)
     edge_nodes = np.flatnonzero(on_face.sum(axis=1) >= 2)
     face_nodes = np.flatnonzero(on_face.sum(axis=1) == 1)
-    np.testing.assert_array_equal(s.fixed_nodes, edge_nodes)
+    np.testing.assert_array_equal(s.fixed_nodes, corners)
     np.testing.assert_array_equal(s.sliding_nodes, face_nodes)
     assert len(edge_nodes) > 8 and s.n_patches == 6
 
     raw = random_field(points, 1, 0.3 * h_min(points, cells))
     v = s.tangential(raw, points)
-    np.testing.assert_array_equal(v[edge_nodes], 0.0)
+    np.testing.assert_array_equal(v[corners], 0.0)
+    np.testing.assert_array_equal(v[edge_nodes][on_face[edge_nodes]], 0.0)
     assert np.abs(v[face_nodes][on_face[face_nodes]]).max() <= 1e-15
     np.testing.assert_allclose(s.tangential(v, points), v, rtol=0, atol=1e-15)
     for field in (raw, v):
         moved = s.project(points + field)
-        np.testing.assert_array_equal(moved[edge_nodes], points[edge_nodes])
+        np.testing.assert_array_equal(moved[corners], points[corners])
+        walls = on_face[edge_nodes]
+        assert np.abs(moved[edge_nodes][walls] - points[edge_nodes][walls]).max() <= 1e-15
         plane = on_face[face_nodes]
         assert np.abs(moved[face_nodes][plane] - points[face_nodes][plane]).max() <= 1e-12
         inside = moved[face_nodes][~plane]
@@ -184,7 +190,8 @@ def test_curved_boundary_projection_onto_the_input_polyline():
 def projection_matrix(slider_: BoundarySlider, points: np.ndarray):
     """P as a sparse block-diagonal (N d, N d) CSR matrix, node-major dofs (i d + c).
 
-    Identity on interior nodes, ``I - n_i n_i^T`` on sliding nodes, 0 on fixed ones.
+    Identity on interior nodes, ``I - n_i n_i^T`` on sliding nodes, ``t_i t_i^T`` on
+    line nodes (t from the line neighbours), 0 on fixed ones.
     """
     import scipy.sparse as sp
 
@@ -193,6 +200,11 @@ def projection_matrix(slider_: BoundarySlider, points: np.ndarray):
     s = slider_.sliding_nodes
     n_s = slider_.normals(points)[s]
     blocks[s] -= np.einsum("ni,nj->nij", n_s, n_s)
+    if slider_.lines is not None:
+        lines = slider_.lines
+        t = points[lines.neighbours[:, 1]] - points[lines.neighbours[:, 0]]
+        t /= np.linalg.norm(t, axis=1)[:, None]
+        blocks[lines.nodes] = np.einsum("ni,nj->nij", t, t)
     blocks[slider_.fixed_nodes] = 0.0
     rows = np.repeat(np.arange(n * d).reshape(n, d), d, axis=1).ravel()
     cols = np.tile(np.arange(n * d).reshape(n, d), (1, d)).ravel()
@@ -289,3 +301,57 @@ def test_a_curved_patch_is_not_flat():
     bent[:, 1] += 0.05 * np.sin(3.0 * points[:, 0])  # every side but the vertical ones bends
     s = BoundarySlider(bent, cells)
     assert not s.flat_patch.all() and s.flat_patch.any()
+
+
+def test_cube_edges_are_feature_lines_whose_nodes_slide_along_them():
+    """The 12 edges of the cube are feature lines: their 180 inner nodes slide along the
+    edge (two coordinates kept), the 8 corners stay."""
+    points, cells = mesh("cube.msh")
+    s = BoundarySlider(points, cells)
+    walls = (np.isclose(points, 0) | np.isclose(points, 1)).sum(axis=1)
+    np.testing.assert_array_equal(s.line_nodes, np.flatnonzero(walls == 2))
+    np.testing.assert_array_equal(s.fixed_nodes, np.flatnonzero(walls == 3))
+    assert s.lines.n_lines == 12
+    v = s.tangential(random_field(points, 4, 0.3 * h_min(points, cells)), points)
+    moved = s.project(points + v)
+    x0, x = points[s.line_nodes], moved[s.line_nodes]
+    assert (np.isclose(x, x0, rtol=0, atol=1e-15).sum(axis=1) == 2).all()
+    assert np.abs(x - x0).max() > 0.1 * h_min(points, cells)
+    assert s.distance(moved).max() <= 1e-15
+    # with the boundary fixed, every edge node stays
+    assert len(BoundarySlider(points, cells, boundary="fixed").line_nodes) == 0
+
+
+def test_curved_feature_line_keeps_its_circle(tmp_path):
+    """A cylinder's two rims (the side meets the top and bottom at 90 degrees) are
+    closed feature lines: their nodes slide on the smooth curve through the input nodes
+    and stay on the true circles (measured 4e-9 off at h = 0.1 with r = 1)."""
+    import gmsh
+
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.model.occ.addCylinder(0, 0, 0, 0, 0, 1, 1.0)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.1)
+        gmsh.model.mesh.generate(3)
+        _, coords, _ = gmsh.model.mesh.getNodes()
+        _, nodes = gmsh.model.mesh.getElementsByType(4)
+    finally:
+        gmsh.finalize()
+    points = coords.reshape(-1, 3)
+    cells = nodes.reshape(-1, 4).astype(np.int64) - 1
+    used = np.unique(cells)
+    remap = np.zeros(len(points), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    points, cells = points[used], remap[cells]
+    s = BoundarySlider(points, cells, geometry_tolerance=1.0)
+    rim = np.isclose(np.hypot(points[:, 0], points[:, 1]), 1.0) & (
+        np.isclose(points[:, 2], 0) | np.isclose(points[:, 2], 1))
+    np.testing.assert_array_equal(s.line_nodes, np.flatnonzero(rim))
+    assert s.lines.n_lines == 2
+    v = s.tangential(random_field(points, 5, 0.3 * h_min(points, cells)), points)
+    moved = s.project(points + v)
+    x = moved[s.line_nodes]
+    assert np.abs(np.hypot(x[:, 0], x[:, 1]) - 1.0).max() <= 1e-7
+    np.testing.assert_array_equal(x[:, 2], points[s.line_nodes, 2])
+    assert np.abs(x - points[s.line_nodes]).max() > 0.01

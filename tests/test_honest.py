@@ -167,7 +167,7 @@ def cube_runs():
 
 def test_cube_keeps_the_floor_by_default(cube_runs):
     """Tetrahedra: without the floor the sample cube's smallest dihedral angle falls from
-    12.1 to 7.9 degrees; with it (default) it stays >= min(input, 10 degrees), the
+    12.1 to 8.2 degrees; with it (default) it stays >= min(input, 10 degrees), the
     radius ratio >= half the input's, no iterate inverts, and the run still converges."""
     run = cube_runs["default"]
     points0, cells = run.problem.points0, run.problem.tracked_cells

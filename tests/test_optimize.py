@@ -219,3 +219,23 @@ def test_callback_can_stop():
     assert result.stop_reason == StopReason.INTERRUPTED
     assert seen == [0, 1, 2]
     assert result.iterations == 2
+
+
+@pytest.mark.parametrize("scale", [1e-3, 100.0])
+def test_the_units_of_the_mesh_do_not_matter(scale):
+    """Regression: the same mesh in other units (x 100: cm for m) ended at a density
+    ratio of 0.41..3.79 instead of 0.90..1.13, and gmsh t13's 90-wide surface made the
+    angle term outweigh the density 1e6-fold ("converged" while the density got
+    worse). The descent works in coordinates divided by the mesh's length scale and
+    weights the density term by L^k, so J and every iterate are the same."""
+    import meshio
+
+    graded = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+    mesh = meshio.read(SAMPLES / "distorted_square.msh")
+    scaled = meshio.Mesh(mesh.points * scale, mesh.cells)
+    at = f"2+cos(5*2*pi*((x/{scale!r}-0.35)**2+2*(y/{scale!r}-0.4)**2))"
+    plain = optimize(SAMPLES / "distorted_square.msh", target=graded, max_iter=15)
+    other = optimize(scaled, target=at, max_iter=15)
+    np.testing.assert_allclose([r.J for r in other.history], [r.J for r in plain.history],
+                               rtol=1e-6)
+    np.testing.assert_allclose(other.points / scale, plain.points, atol=1e-7)

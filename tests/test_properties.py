@@ -179,8 +179,8 @@ def options(draw):
 def check_boundary(before: np.ndarray, after: np.ndarray, on_box: np.ndarray,
                    boundary: str) -> None:
     """Box nodes (grid nodes on the faces of the box) stay put with ``fixed``; with
-    ``slide`` each stays on its faces (within 1e-12) and nodes on two or more faces
-    (corners, and the edges of a cube) stay put."""
+    ``slide`` each stays on its faces (within 1e-12: the nodes of a cube's edges slide
+    along them, feature lines) and the corners (on d faces) stay put."""
     if boundary == "fixed":
         assert np.array_equal(after[on_box], before[on_box]), "a boundary node moved"
         return
@@ -188,8 +188,8 @@ def check_boundary(before: np.ndarray, after: np.ndarray, on_box: np.ndarray,
     face = (before == lo) | (before == hi)  # (N, d): which face coordinates a node has
     assert face[on_box].any(axis=1).all() and not face[~on_box].any()
     assert np.abs(after[face] - before[face]).max(initial=0.0) <= 1e-12, "left its face"
-    ridge = face.sum(axis=1) >= 2
-    assert np.array_equal(after[ridge], before[ridge]), "a corner or an edge node moved"
+    corner = face.sum(axis=1) == before.shape[1]
+    assert np.array_equal(after[corner], before[corner]), "a corner moved"
 
 
 def check_run(mesh: tuple[np.ndarray, np.ndarray, np.ndarray], expression: str,

@@ -536,3 +536,4 @@ def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):
     assert result.exit_code == 3 and not (tmp_path / "out.vtu").exists()
     (line,) = result.stderr.strip().splitlines()
     assert "is it the geometry the mesh was made from?" in line
+    assert not gmsh.isInitialized()  # the geometry's gmsh session was closed

@@ -214,8 +214,7 @@ def test_read_medit_features(tmp_path):
     np.testing.assert_array_equal(features.required_vertices, [2])
     np.testing.assert_array_equal(features.ridges, [[1, 2]])
     np.testing.assert_array_equal(features.required_edges, [[2, 3]])
-    np.testing.assert_array_equal(features.fixed_nodes(3), [0, 1, 2, 3])
-    np.testing.assert_array_equal(features.fixed_nodes(2), [0, 2, 3])  # 2D: ridges slide
+    np.testing.assert_array_equal(features.fixed_nodes(), [0, 2, 3])  # ridges: lines
     path.write_text(path.read_text().replace("Ridges\n1\n2", "Ridges\n1\n9"))
     with pytest.raises(MeshError, match="Ridges refers to edges outside 1..3"):
         read_medit_features(path)
@@ -352,6 +351,14 @@ def test_box_split_by_a_plane(drawn):
     assert result.J0 / result.J >= 4
     interface = find_regions(read_mesh(path), select_cells(read_mesh(path))).interface_facets
     assert np.all(result.points[np.unique(interface), 0] == 0.5)
+    # the lines where the interface meets the outer faces: their nodes slide along them
+    slider = result.problem.slider
+    x0, x = result.problem.points0[slider.line_nodes], result.points[slider.line_nodes]
+    on_walls = (np.isclose(x0, 0) | np.isclose(x0, 1) | np.isclose(x0, 0.5)).sum(axis=1)
+    assert len(x0) > 0 and (on_walls >= 2).all()
+    np.testing.assert_array_equal(np.isclose(x, x0, rtol=0, atol=1e-15).sum(axis=1) >= 2,
+                                  True)  # two coordinates kept: on its line
+    assert np.abs(x - x0).max() >= 0.01
 
 
 MULTIMAT_TARGET = gaussian((0.19, 0.1), width=200)
@@ -416,7 +423,8 @@ def test_embedded_segment(drawn):
 
 def test_embedded_square_in_a_box(drawn):
     """3D: a tagged square inside the box; its nodes slide in its plane and stay inside
-    it, its rim (edges of one facet) stays."""
+    it, its rim (edges of one facet: feature lines) keeps its nodes on it, the four
+    corners stay."""
     path = drawn["embedded_square"]
     mesh = read_mesh(path)
     found = find_regions(mesh, select_cells(mesh))
@@ -425,8 +433,13 @@ def test_embedded_square_in_a_box(drawn):
     points0, points = result.problem.points0, result.points
     nodes = np.unique(found.interface_facets)
     assert np.all(points[nodes, 2] == 0.5)
-    rim = nodes[np.isin(points0[nodes, :2], (0.25, 0.75)).any(axis=1)]
-    np.testing.assert_array_equal(points[rim], points0[rim])
+    on_rim = np.isin(points0[nodes, :2], (0.25, 0.75))
+    rim = nodes[on_rim.any(axis=1)]
+    corners = nodes[on_rim.all(axis=1)]
+    np.testing.assert_array_equal(points[corners], points0[corners])
+    kept = np.isin(points0[rim, :2], (0.25, 0.75))  # the coordinate that puts it on the rim
+    np.testing.assert_array_equal(points[rim, :2][kept], points0[rim, :2][kept])
+    assert np.abs(points[rim] - points0[rim]).max() > 0.005  # rim nodes slide along it
     inner = np.setdiff1d(nodes, rim)
     np.testing.assert_array_equal(np.intersect1d(inner, result.problem.slider.sliding_nodes),
                                   inner)
