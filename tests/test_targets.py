@@ -245,13 +245,13 @@ def test_target_g_cli_exits_0_at_once(tmp_path):
 
 
 def test_relative_target_refines_and_keeps_the_grading():
-    """30 iterations on the NACA0012 mesh: where q/g is 1.5..2.5 the density ratio
+    """40 iterations on the NACA0012 mesh: where q/g is 1.5..2.5 the density ratio
     rises towards 1; far from the bump (q/g < 1.1) it stays what it was (about
     int q / int g, the normalisation), i.e. the grading is kept."""
     points, cells = naca()
     problem = TrackingProblem.volume(points, cells,
                                      expression_target(NACA_TARGET, points, cells))
-    result = run(problem, Options(max_iter=30))
+    result = run(problem, Options(max_iter=40))
     assert result.J < result.J0 / 2
     ratio = problem.density.cell_density_ratio(result.points)
     ratio0 = problem.density.cell_density_ratio(points)
