@@ -172,21 +172,33 @@ def convert(inputs, output, quiet, debug):
                    " density_ratio, else linear].")
 @click.option("--zoom", nargs=4, type=float, default=None, metavar="X0 X1 Y0 Y1",
               help="Show this window of a planar mesh [default: the whole mesh].")
+@click.option("--clip", metavar="PLANE",
+              help="3D meshes: remove the cells entirely on one side of PLANE and look at"
+                   " the cut: x=0.5 (the x > 0.5 side; -x=0.5 the x < 0.5 side), x (through"
+                   " the centre), NX,NY,NZ[,OX,OY,OZ] (the side the normal points to; the"
+                   " plane through OX,OY,OZ or the centre), or none [default: tetrahedra"
+                   " cut through the centre, normal 1,1,1].")
+@click.option("--region", metavar="N",
+              help="Volume meshes: show only the cells of region N (the numbers preshape"
+                   " info lists).")
 @click.option("--debug", is_flag=True, help="Show tracebacks of errors.")
-def plot(paths, log_path, field, edges, size, value_range, log_scale, zoom, debug):
+def plot(paths, log_path, field, edges, size, value_range, log_scale, zoom, clip, region,
+         debug):
     """Render MESH to the image OUT (.png), or with --log LOG, its J and ||U|| curves.
 
     Planar meshes are seen from above, surfaces from an isometric camera, tetrahedral
-    meshes cut in half. Works without a display (off-screen rendering).
+    meshes cut in half (--clip chooses the cut). --field region colours a volume mesh by
+    its regions. Works without a display (off-screen rendering).
     """
     ctx = click.get_current_context()
     if log_path is not None:
         if len(paths) != 1:
             raise click.UsageError("with --log give only OUT: preshape plot --log LOG OUT",
                                    ctx=ctx)
-        if field is not None or value_range is not None or log_scale is not None or zoom:
-            raise click.UsageError("--field, --range, --log-scale and --zoom do not apply to"
-                                   " --log plots", ctx=ctx)
+        if (field is not None or value_range is not None or log_scale is not None or zoom
+                or clip is not None or region is not None):
+            raise click.UsageError("--field, --range, --log-scale, --zoom, --clip and --region"
+                                   " do not apply to --log plots", ctx=ctx)
     elif len(paths) != 2:
         raise click.UsageError("give MESH and OUT (or --log LOG OUT)", ctx=ctx)
     from .plotting import plot_log, plot_mesh
@@ -201,7 +213,8 @@ def plot(paths, log_path, field, edges, size, value_range, log_scale, zoom, debu
             mesh = read_mesh(paths[0])
             print_notes(mesh)
             plot_mesh(mesh, out, field=field, show_edges=edges, size=size,
-                      value_range=value_range, log_scale=log_scale, zoom=zoom)
+                      value_range=value_range, log_scale=log_scale, zoom=zoom,
+                      region=region, clip=clip)
     except PreshapeError as error:
         fail(error, debug)
     click.echo(f"wrote {out}", err=True)

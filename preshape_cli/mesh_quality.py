@@ -320,7 +320,7 @@ def region_info(mesh: MeshFile) -> dict | None:
     their count, the tag fields they come from, interface and embedded facets and
     Medit's required nodes; None for surfaces and meshes preshape cannot track."""
     from .errors import PreshapeError
-    from .regions import find_regions
+    from .regions import find_regions, region_table
     from .selection import select_cells
 
     try:
@@ -333,7 +333,27 @@ def region_info(mesh: MeshFile) -> dict | None:
     return {"count": regions.n_regions, "fields": regions.fields,
             "interface_facets": regions.n_interface_facets,
             "embedded_facets": regions.n_embedded_facets,
-            "required_nodes": int(len(regions.fixed_nodes))}
+            "required_nodes": int(len(regions.fixed_nodes)),
+            "list": region_table(mesh, selection, regions)}
+
+
+#: ``info`` lists at most this many regions one per row (``--json`` lists them all).
+REGION_ROWS = 20
+
+
+def region_rows(table: list[dict], cells: dict) -> list[tuple[str, str]]:
+    """(label, text) rows ``region N``: its tags and cell count, for a region table of
+    more than one region (:func:`~preshape_cli.regions.region_table`)."""
+    if len(table) < 2:
+        return []
+    kind = "tetra" if cells.get("tetra") else "triangle"
+    rows = [(f"region {entry['region']}",
+             ", ".join([*(f"{k} {v}" for k, v in entry["tags"].items()),
+                        f"{entry['cells']} {kind} cells"]))
+            for entry in table[:REGION_ROWS]]
+    if len(table) > REGION_ROWS:
+        rows.append(("...", f"{len(table) - REGION_ROWS} more regions (--json lists all)"))
+    return rows
 
 
 def _number(value) -> str:
@@ -368,6 +388,7 @@ def info_rows(info: dict) -> list[tuple[str, str]]:
         rows.append(("interfaces", f"{regions['interface_facets']} facets between regions,"
                                    f" {regions['embedded_facets']} embedded,"
                                    f" {regions['required_nodes']} required nodes"))
+        rows.extend(region_rows(regions.get("list", []), info["cells"]))
     report = info.get("quality")
     if report is None:
         rows.append(("quality", "no triangles or tetrahedra"))

@@ -13,19 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, MeshError, OutputError
+from .errors import InputError, OutputError
 from .files import atomic_output, check_output_file
-from .geometry import is_planar
 from .mesh_io import MeshFile
-from .mesh_quality import top_simplices
+from .plot_view import PlotCells, plot_cells
 
 #: Image formats pyvista's screenshot writes.
 IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 #: Default window size (width, height) in pixels.
 DEFAULT_SIZE = (1024, 768)
-
-DEFAULT_FIELD = "density_ratio"
 
 
 def _pyvista():
@@ -75,182 +72,116 @@ def _screenshot(plotter, out: Path) -> None:
         plotter.close()
 
 
-def field_names(mesh: MeshFile) -> list[str]:
-    """Names of the cell and point fields of ``mesh`` (cell fields first), unique."""
-    return list(dict.fromkeys([*mesh.cell_data, *mesh.point_data]))
-
-
-#: Cell fields ``--field region`` stands for, the first the mesh has.
-REGION_FIELDS = ("medit:ref", "gmsh:physical", "su2:tag", "gmsh:geometrical")
-
-
-def _field_values(mesh: MeshFile, name: str, blocks: list[int]) -> tuple[np.ndarray, str]:
-    """Values of field ``name`` on the plotted cells (or points) and 'cell' or 'point'.
-    ``region`` (unless the mesh has a field of that name) is the first tag field of
-    :data:`REGION_FIELDS` the mesh has."""
-    if name == "region" and name not in mesh.cell_data and name not in mesh.point_data:
-        name = next((f for f in REGION_FIELDS if f in mesh.cell_data), None)
-        if name is None:
-            raise InputError(f"--field region needs a tag field ({', '.join(REGION_FIELDS)}),"
-                             " the mesh has none")
-    if name in mesh.cell_data:
-        arrays = mesh.cell_data[name]
-        values, where = np.concatenate([np.asarray(arrays[i]) for i in blocks]), "cell"
-    elif name in mesh.point_data:
-        values, where = np.asarray(mesh.point_data[name]), "point"
-    else:
-        names = ", ".join(field_names(mesh)) or "none"
-        raise InputError(f"field {name!r} does not exist (fields: {names}), use one of them")
-    values = np.asarray(values, dtype=float)
-    if values.ndim > 1:  # vectors and tensors: their magnitude
-        values = np.linalg.norm(values.reshape(len(values), -1), axis=1)
-    return values, where
-
-
-def is_ratio(field: str) -> bool:
-    """Whether ``field`` is a ratio or a size, shown on a log scale by default."""
-    return field.endswith(("ratio", "size", "density", "target")) or field == "g"
-
-
-def colour_scale(field: str, values: np.ndarray, value_range: tuple[float, float] | None = None,
-                 log_scale: bool | None = None) -> tuple[list[float] | None, bool]:
-    """The colour bar limits [lo, hi] and whether it is logarithmic, for ``values``
-    (NaN ignored) of ``field``: ``value_range`` if given, else the data's min and max.
-    The scale is logarithmic when ``log_scale`` says so, or by default for positive
-    ratios and sizes (:func:`is_ratio`); a log scale needs lo > 0. Limits are None
-    when no value is finite."""
-    finite = values[np.isfinite(values)]
-    if value_range is not None:
-        lo, hi = (float(v) for v in value_range)
-        if not lo < hi:
-            raise InputError(f"--range {lo:g} {hi:g}: the low end must be below the high end")
-    elif not finite.size:
-        return None, False
-    else:
-        lo, hi = float(finite.min()), float(finite.max())
-        if lo == hi:  # one value: a small band around it
-            pad = max(abs(lo) * 1e-3, 1e-12)
-            lo, hi = lo - pad, hi + pad
-    if log_scale is None:
-        log_scale = is_ratio(field) and lo > 0
-    elif log_scale and lo <= 0:
-        raise InputError(f"a log scale needs values > 0 ({field} goes down to {lo:g}),"
-                         " give --range with a positive low end or --no-log-scale")
-    return [lo, hi], bool(log_scale)
-
-
-def _plotted_blocks(mesh: MeshFile, field: str | None, cell_type: str, blocks: list[int]
-                    ) -> tuple[str, list[int]]:
-    """The cell type and blocks to draw: the top-dimensional simplices, or, for a cell
-    field that is NaN on all of them (a surface tracked in a hold-all), the simplices of
-    the highest dimension where it has values (the tracked part)."""
-    if field is None or field not in mesh.cell_data:
-        return cell_type, blocks
-    arrays = mesh.cell_data[field]
-    finite = [i for i, (t, _) in enumerate(mesh.blocks)
-              if t in ("line", "triangle", "tetra") and len(arrays[i])
-              and np.isfinite(np.asarray(arrays[i], dtype=float)).any()]
-    if not finite or any(i in blocks for i in finite):
-        return cell_type, blocks
-    order = {"line": 1, "triangle": 2, "tetra": 3}
-    top = max((mesh.blocks[i][0] for i in finite), key=order.get)
-    return top, [i for i in finite if mesh.blocks[i][0] == top]
+def plot_dataset(mesh: MeshFile, **kwargs):
+    """The pyvista UnstructuredGrid :func:`plot_mesh` draws (the field as its cell or
+    point data) and the :class:`PlotCells` it is made of; ``kwargs`` as for
+    :func:`~preshape_cli.plot_view.plot_cells`."""
+    shown = plot_cells(mesh, **kwargs)
+    pv = _pyvista()
+    vtk_type = {"line": pv.CellType.LINE, "triangle": pv.CellType.TRIANGLE,
+                "tetra": pv.CellType.TETRA}[shown.cell_type]
+    grid = pv.UnstructuredGrid({vtk_type: shown.cells}, shown.points)
+    if shown.values is not None:
+        data = grid.cell_data if shown.where == "cell" else grid.point_data
+        data[shown.field] = shown.values
+    return grid, shown
 
 
 def plot_mesh(mesh: MeshFile, out_path: str | os.PathLike, field: str | None = None,
               show_edges: bool = True, size: tuple[int, int] | None = None,
               value_range: tuple[float, float] | None = None,
               log_scale: bool | None = None,
-              zoom: tuple[float, float, float, float] | None = None) -> str | None:
+              zoom: tuple[float, float, float, float] | None = None,
+              region=None, clip: str | None = None) -> str | None:
     """Render the top-dimensional simplices of ``mesh`` to an image file.
 
-    ``field`` names a cell or point field to colour by (default ``density_ratio`` when
-    it is cell data, else a plain colour); for a surface tracked in a hold-all only the
-    tracked part (where the field has values) is drawn. The colour bar is titled with
-    the field and spans ``value_range`` or the data, on a log scale for ratios and sizes
-    unless ``log_scale`` says otherwise (:func:`colour_scale`). Planar meshes are seen
-    from above, surface meshes from an isometric camera, tetrahedral meshes cut in half
-    through their centre (the cells behind the cut are kept whole). ``zoom`` (x0, x1,
-    y0, y1) shows that window of a planar mesh. ``field="region"`` colours by the tag
-    field (:data:`REGION_FIELDS`). Returns the field used.
+    What is drawn and how it is coloured is :func:`~preshape_cli.plot_view.plot_cells`'s:
+    ``field`` names a cell or point field to colour by (default ``density_ratio`` when it
+    is cell data, else a plain colour); for a surface tracked in a hold-all only the
+    tracked part is drawn; ``field="region"`` colours a volume mesh by its region number
+    (as ``info`` lists them), other meshes by their tag field; ``region`` N draws region
+    N only. The colour bar is titled with the field and spans ``value_range`` or the data
+    shown (before the clip), on a log scale for ratios and sizes unless ``log_scale``
+    says otherwise. Planar meshes are seen from above (``zoom`` (x0, x1, y0, y1): that
+    window), surface meshes from an isometric camera, tetrahedral meshes cut in half
+    through their centre (the cells cut are kept whole); ``clip`` chooses the cut, and
+    the camera looks at it. Returns the field used.
     """
     out = _check_output(out_path)
     window = _window_size(size)
-    top = top_simplices(mesh)
-    if top is None:
-        found = ", ".join(f"{n} {t}" for t, n in mesh.cell_counts().items()) or "no cells"
-        where = f"{mesh.path}: " if mesh.path else ""
-        raise MeshError(f"{where}mesh has no simplices to plot ({found}),"
-                        " give a mesh with lines, triangles or tetrahedra")
-    cell_type, blocks = top
-    if field is None and DEFAULT_FIELD in mesh.cell_data:
-        field = DEFAULT_FIELD
-    values = where = None
-    if field is not None:
-        cell_type, blocks = _plotted_blocks(mesh, field, cell_type, blocks)
-        values, where = _field_values(mesh, field, blocks)
-        clim, log = colour_scale(field, values, value_range, log_scale)
-
+    grid, shown = plot_dataset(mesh, field=field, value_range=value_range,
+                               log_scale=log_scale, region=region, clip=clip)
+    if zoom is not None:
+        x0, x1, y0, y1 = (float(v) for v in zoom)
+        if not shown.flat:
+            raise InputError("--zoom is for planar meshes (seen from above)")
+        if not (x0 < x1 and y0 < y1):
+            raise InputError(f"--zoom {x0:g} {x1:g} {y0:g} {y1:g}: give x0 < x1 and y0 < y1")
     pv = _pyvista()
-    vtk_type = {"line": pv.CellType.LINE, "triangle": pv.CellType.TRIANGLE,
-                "tetra": pv.CellType.TETRA}[cell_type]
-    points = np.zeros((len(mesh.points), 3))
-    points[:, : mesh.points.shape[1]] = mesh.points
-    cells = np.concatenate([mesh.blocks[i][1] for i in blocks])
-    grid = pv.UnstructuredGrid({vtk_type: cells}, points)
-    if values is not None:
-        (grid.cell_data if where == "cell" else grid.point_data)[field] = values
-    flat = is_planar(points)
-
-    shown = grid
-    if cell_type == "tetra":
-        clipped = grid.clip(normal=(1.0, 1.0, 1.0), origin=grid.center, crinkle=True)
-        shown = clipped if clipped.n_cells else grid
-
     plotter = pv.Plotter(off_screen=True, window_size=window)
     plotter.set_background("white")
-    kwargs = dict(show_edges=show_edges, edge_color="#303030", line_width=1.0)
-    if cell_type == "line":
-        kwargs = dict(line_width=2.0)
-    if values is None:
-        plotter.add_mesh(shown, color="#9db8d9" if cell_type != "line" else "#1f4e8c",
-                         **kwargs)
-    else:
-        cmap = "viridis"
-        if field.endswith("ratio") and clim is not None and clim[0] < 1 < clim[1]:
-            cmap = "coolwarm"  # a ratio around 1: diverging colours
-        elif field == "region":
-            cmap = "tab10"
-        plotter.add_mesh(shown, scalars=field,
-                         preference="cell" if where == "cell" else "point", cmap=cmap,
-                         clim=clim, log_scale=log, nan_color="lightgrey",
-                         scalar_bar_args=dict(title=field, color="black", vertical=True,
-                                              position_x=0.86, position_y=0.1,
-                                              width=0.05, height=0.8, fmt="%.3g",
-                                              n_labels=5),
-                         **kwargs)
-        plotter.add_text(field, position="upper_left", font_size=10, color="black")
-    if zoom is not None and not flat:
-        plotter.close()
-        raise InputError("--zoom is for planar meshes (seen from above)")
-    if flat:
+    _add_grid(plotter, grid, shown, show_edges)
+    if shown.flat:
         plotter.view_xy()
-        shown_points = points
+        framed = shown.points
         if zoom is not None:
-            x0, x1, y0, y1 = (float(v) for v in zoom)
-            if not (x0 < x1 and y0 < y1):
-                plotter.close()
-                raise InputError(f"--zoom {x0:g} {x1:g} {y0:g} {y1:g}: give x0 < x1 and"
-                                 " y0 < y1")
-            shown_points = np.array([[x0, y0, points[0, 2]], [x1, y1, points[0, 2]]])
-        _fit_planar(plotter, shown_points, window, 0.8 if values is not None else 1.0,
+            framed = np.array([[x0, y0, framed[0, 2]], [x1, y1, framed[0, 2]]])
+        _fit_planar(plotter, framed, window, 0.8 if shown.values is not None else 1.0,
                     margin=1.0 if zoom is not None else 1.05)
     else:
+        _view_3d(plotter, shown.normal)
+        plotter.camera.zoom(1.3 if shown.values is None and shown.normal is None else 1.1)
+    _screenshot(plotter, out)
+    return shown.field
+
+
+def _add_grid(plotter, grid, shown: PlotCells, show_edges: bool) -> None:
+    """Add ``grid`` to ``plotter``: a plain colour, or coloured by ``shown.field`` with
+    a colour bar titled with it (diverging colours for a ratio around 1, categorical
+    ones for regions)."""
+    kwargs = dict(show_edges=show_edges, edge_color="#303030", line_width=1.0)
+    if shown.cell_type == "line":
+        kwargs = dict(line_width=2.0)
+    if shown.values is None:
+        plotter.add_mesh(grid, color="#9db8d9" if shown.cell_type != "line" else "#1f4e8c",
+                         **kwargs)
+        return
+    field, clim = shown.field, shown.clim
+    cmap, bar = "viridis", dict(fmt="%.3g", n_labels=5)
+    if field.endswith("ratio") and clim is not None and clim[0] < 1 < clim[1]:
+        cmap = "coolwarm"  # a ratio around 1: diverging colours
+    elif field == "region":
+        cmap = "tab10" if (shown.categories or 0) <= 10 else "tab20"
+    if shown.categories is not None and clim == [-0.5, shown.categories - 0.5]:
+        kwargs["n_colors"] = shown.categories  # one band per region, labelled by number
+        if shown.categories <= 20:
+            kwargs["annotations"] = {float(r): str(r) for r in range(shown.categories)}
+            bar = dict(n_labels=0)
+    plotter.add_mesh(grid, scalars=field, preference=shown.where, cmap=cmap, clim=clim,
+                     log_scale=shown.log, nan_color="lightgrey",
+                     scalar_bar_args=dict(title=field, color="black", vertical=True,
+                                          position_x=0.86, position_y=0.1, width=0.05,
+                                          height=0.8, **bar),
+                     **kwargs)
+    plotter.add_text(field, position="upper_left", font_size=10, color="black")
+
+
+def _view_3d(plotter, normal: np.ndarray | None) -> None:
+    """An isometric camera, or, for a cut with ``normal``, one that looks at the cut
+    face from the side the normal points to (tilted towards the isometric direction)."""
+    if normal is None:
         plotter.view_isometric()
         plotter.reset_camera()
-        plotter.camera.zoom(1.3 if values is None else 1.1)
-    _screenshot(plotter, out)
-    return field
+        return
+    iso = np.ones(3) / np.sqrt(3.0)
+    tilt = iso - (iso @ normal) * normal
+    tilt = tilt / np.linalg.norm(tilt) if np.linalg.norm(tilt) > 1e-9 else np.zeros(3)
+    direction = normal + 0.5 * tilt
+    up = np.array([0.0, 0.0, 1.0])
+    if abs(direction @ up) > 0.8 * np.linalg.norm(direction):
+        up = np.array([0.0, 1.0, 0.0])
+    plotter.view_vector(direction, viewup=up)
+    plotter.reset_camera()
 
 
 def _fit_planar(plotter, points: np.ndarray, window: list[int], usable: float,

@@ -393,3 +393,23 @@ def region_measure_change(points0: np.ndarray, points: np.ndarray, cells: np.nda
                         minlength=len(before))
     used = before > 0
     return float(np.max(np.abs(after[used] - before[used]) / before[used], initial=0.0))
+
+
+def region_table(mesh, selection, regions: Regions) -> list[dict]:
+    """One entry per region of :func:`find_regions`, in its numbering: ``region`` (the
+    number ``--region`` and ``plot --field region`` use), ``cells`` (how many tracked
+    cells) and ``tags`` (the value of each tag field that is a column of the region
+    key, e.g. ``{"medit:ref": 3}``; a cell set's value is 1 for its cells, else 0)."""
+    names, columns = [], []
+    for name in regions.fields:
+        column = tag_columns(mesh, selection.block_index, [name])
+        if column.shape[1] == 1:
+            names.append(name)
+            columns.append(column[:, 0])
+    counts = np.bincount(regions.cell_region, minlength=regions.n_regions)
+    first = np.full(regions.n_regions, -1, dtype=np.int64)
+    order = np.arange(len(regions.cell_region))[::-1]
+    first[regions.cell_region[order]] = order  # the first cell of each region
+    return [{"region": r, "cells": int(counts[r]),
+             "tags": {name: int(column[first[r]]) for name, column in zip(names, columns)}}
+            for r in range(regions.n_regions)]

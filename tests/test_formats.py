@@ -433,7 +433,8 @@ def test_vtp_round_trip(tmp_path):
 
 def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypatch):
     pv = pytest.importorskip("pyvista")
-    from preshape_cli.plotting import colour_scale, plot_mesh
+    from preshape_cli.plot_view import colour_scale
+    from preshape_cli.plotting import plot_mesh
 
     points, triangles, _ = grid(9)
     ratio = np.exp(np.linspace(np.log(0.5), np.log(2.0), len(triangles)))
@@ -469,7 +470,7 @@ def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypa
 
 
 def test_surface_in_a_hold_all_plots_the_tracked_part():
-    from preshape_cli.plotting import _plotted_blocks
+    from preshape_cli.plot_view import _plotted_blocks
 
     mesh = read_mesh(DATA / "skfem_box.msh")
     nan = {"density_ratio": [np.ones(len(b)) if t == "triangle" and i == 0

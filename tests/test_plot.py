@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import struct
@@ -141,3 +142,92 @@ def test_readme_inspection_examples_run(tmp_path, monkeypatch):
         assert result.exit_code in expected, (command, result.output)
     assert png_size(tmp_path / "out" / "run.png") == (800, 600)
     assert (tmp_path / "out" / "run-log.png").is_file()
+
+
+# --- 3D views: the clip plane and --region ---------------------------------------
+
+T5 = ROOT / "tests" / "data" / "gmsh_t5.msh"
+MULTIMAT = ROOT / "tests" / "data" / "mmg_multimat2d.mesh"
+
+
+def test_parse_clip_forms():
+    from preshape_cli.errors import OptionError
+    from preshape_cli.plot_view import parse_clip
+
+    normal, origin = parse_clip("x=0.5")
+    assert normal.tolist() == [1, 0, 0] and origin.tolist() == [0.5, 0, 0]
+    normal, origin = parse_clip("-Z = 2")
+    assert normal.tolist() == [0, 0, -1] and origin.tolist() == [0, 0, 2]
+    assert parse_clip("y")[1] is None and parse_clip("none") is None
+    normal, origin = parse_clip("0,3,4,1,2,3")
+    assert normal == pytest.approx([0, 0.6, 0.8]) and origin.tolist() == [1, 2, 3]
+    for bad in ("x=", "x=nan", "w=1", "1,2", "0,0,0", "1,0,0,1", "x,y,z", "x=1,2"):
+        with pytest.raises(OptionError, match="--clip"):
+            parse_clip(bad)
+
+
+def test_clip_removes_the_cells_entirely_on_one_side():
+    """Checked on the dataset plot draws: the cells kept by --clip x=0.5 are exactly
+    those with a node at x <= 0.5, and -x=0.5 keeps those with a node at x >= 0.5."""
+    from preshape_cli.plotting import plot_dataset
+
+    mesh = read_mesh(T5)
+    tets = np.concatenate([b for t, b in mesh.blocks if t == "tetra"])
+    x = mesh.points[tets, 0]
+    for clip, expected in (("x=0.5", x.min(axis=1) <= 0.5), ("-x=0.5", x.max(axis=1) >= 0.5),
+                           ("1,0,0,0.5,0.2,0.9", x.min(axis=1) <= 0.5),
+                           ("none", np.ones(len(tets), dtype=bool))):
+        grid, shown = plot_dataset(mesh, clip=clip)
+        assert grid.n_cells == expected.sum() < len(tets) or clip == "none"
+        node_x = np.asarray(grid.points)[grid.cells_dict[10], 0]  # 10: VTK_TETRA
+        if clip.startswith("x") or clip.startswith("1"):
+            assert (node_x.min(axis=1) <= 0.5).all() and (node_x.max(axis=1) > 0.5).any()
+        elif clip.startswith("-"):
+            assert (node_x.max(axis=1) >= 0.5).all() and (node_x.min(axis=1) < 0.5).any()
+    grid, shown = plot_dataset(mesh)  # the default: cut through the centre, normal 1,1,1
+    centre = (mesh.points.min(axis=0) + mesh.points.max(axis=0)) / 2
+    side = (np.asarray(grid.points) - centre).sum(axis=1)[grid.cells_dict[10]]
+    assert 0 < grid.n_cells < len(tets) and (side.min(axis=1) <= 0).all()
+
+
+def test_region_shows_its_cells_only_as_info_numbers_them(tmp_path):
+    from preshape_cli.plotting import plot_dataset
+
+    for path in (MULTIMAT, T5):
+        listed = json.loads(run("info", path, "--json").stdout)["regions"]["list"]
+        assert len(listed) == (5 if path == MULTIMAT else 6)
+        for entry in listed:
+            grid, shown = plot_dataset(read_mesh(path), field="region",
+                                       region=entry["region"], clip="none")
+            assert grid.n_cells == entry["cells"]
+            assert set(shown.values) == {entry["region"]}
+            assert shown.clim == [-0.5, len(listed) - 0.5]  # the same colours in every view
+    assert listed[5]["tags"] == {"gmsh:physical": 10, "gmsh:geometrical": 186}
+    assert "region 3          medit:ref 12, 1653 triangle cells" in run("info", MULTIMAT).stdout
+
+
+@pytest.mark.parametrize("args", [("--field", "region", "--clip", "y=0.4"),
+                                  ("--region", "5", "--clip", "0,0,1"),
+                                  ("--region", "1", "--field", "region")])
+def test_clip_and_region_images_are_not_one_colour(tmp_path, args):
+    mesh = MULTIMAT if args[:2] == ("--region", "1") else T5
+    out = tmp_path / "view.png"
+    result = run("plot", mesh, out, "--size", 200, 150, *args)
+    assert result.exit_code == 0, result.stderr
+    assert_image(out)
+
+
+@pytest.mark.parametrize("mesh, args, message", [
+    (T5, ("--clip", "x=abc"), "--clip 'x=abc': give AXIS=VALUE"),
+    (T5, ("--clip", "-x=2"), "--clip -x=2: the plane removes every cell shown"),
+    (MULTIMAT, ("--clip", "x=0"), "--clip is for 3D meshes"),
+    (T5, ("--region", "6"), "--region 6: the mesh has regions 0..5"),
+    (T5, ("--region", "-1"), "--region '-1': give a region number"),
+    (SAMPLES / "sphere_surface.stl", ("--region", "0"), "--region needs a volume mesh"),
+])
+def test_bad_clip_and_region_are_one_line_usage_errors(tmp_path, mesh, args, message):
+    out = tmp_path / "x.png"
+    result = run("plot", mesh, out, *args)
+    assert result.exit_code == EXIT_USAGE
+    assert result.stderr.startswith(f"preshape: error: {message}")
+    assert result.stderr.count("\n") == 1 and not out.exists()
