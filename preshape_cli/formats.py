@@ -12,9 +12,9 @@
   through pyvista; ``.vtp`` written by :func:`write_vtp`.
 - Gmsh files meshio cannot read (partitioned meshes): :func:`read_gmsh_api` through
   the gmsh module (in a separate process). meshio writes ``.msh`` meshes, but its ASCII
-  data sections print numpy reprs and its MSH 4.1 entities get a physical group 0:
-  :func:`append_gmsh_data` writes the fields as views, :func:`drop_zero_physicals`
-  removes the group 0.
+  data sections print numpy reprs and its MSH 4.1 entities get one physical group (0
+  without): :func:`append_gmsh_data` writes the fields as views,
+  :func:`set_entity_physicals` gives each entity all its groups and removes the group 0.
 
 Readers return a ``meshio.Mesh``; writers write to the path they are given (the caller
 makes the write atomic) and raise MeshError, without a path, when the format cannot
@@ -353,10 +353,13 @@ def write_vtp(path: str | Path, points: np.ndarray, blocks, point_data: dict,
     poly.save(str(path))
 
 
-def drop_zero_physicals(path: str | Path) -> None:
-    """In the ASCII MSH 4.1 file ``path`` (as meshio writes it), remove the physical tag 0
-    that meshio gives every entity without a physical group: gmsh would read it as a
-    physical group 0 the input did not have. One pass over the entity lines."""
+def set_entity_physicals(path: str | Path, physicals: dict[tuple[int, int], list[int]]
+                         ) -> None:
+    """In the ASCII MSH 4.1 file ``path`` (as meshio writes it), give each entity (dim,
+    tag) in ``physicals`` those physical tags (an entity may be in several groups; meshio
+    writes one), and remove the physical tag 0 that meshio gives every entity without a
+    physical group (gmsh would read it as a group 0 the input did not have). One pass
+    over the entity lines."""
     path = Path(path)
     text = path.read_text()
     start, end = text.find("$Entities\n"), text.find("$EndEntities")
@@ -369,7 +372,9 @@ def drop_zero_physicals(path: str | Path) -> None:
     for kind, line in zip(kinds, lines[1:]):
         tokens = line.split()
         at = 4 if kind == 0 else 7
-        if tokens[at:at + 2] == ["1", "0"]:
-            tokens[at:at + 2] = ["0"]
+        n = int(tokens[at])
+        tags = physicals.get((int(kind), int(tokens[0])), tokens[at + 1:at + 1 + n])
+        tags = [str(t) for t in tags if int(t) != 0]
+        tokens[at:at + 1 + n] = [str(len(tags)), *tags]
         out.append(" ".join(tokens))
     path.write_text(text[:start] + "$Entities\n" + "\n".join(out) + "\n" + text[end:])

@@ -339,16 +339,62 @@ def _version(path: Path, file_format: str) -> tuple[str, bool]:
 def _complete(path: Path, mesh, file_format: str):
     """``mesh`` with the physical groups of an MSH 2.2 file as cell sets (meshio keeps
     only their names and tags): cells of dimension ``dim`` whose gmsh:physical is
-    ``tag``, for each ``field_data`` entry [tag, dim]."""
+    ``tag``, for each ``field_data`` entry [tag, dim]. MSH 2.2 lists an element once per
+    physical group of its entity (a surface in "wall" and "all_walls" has each triangle
+    twice): the copies become one cell (:func:`_merge_copies`), which keeps the first
+    copy's gmsh:physical and belongs to every copy's group."""
     if not file_format.startswith("gmsh") or "gmsh:physical" not in mesh.cell_data:
         return mesh
+    physical = np.concatenate([np.ravel(t) for t in mesh.cell_data["gmsh:physical"]])
+    dims = np.concatenate([np.full(len(b.data), cell_dimension(b.type)) for b in mesh.cells])
+    block_of, row_of = _merge_copies(mesh)
     for name, value in mesh.field_data.items():
         value = np.ravel(value)
         if name in mesh.cell_sets or len(value) < 2:
             continue
         tag, dim = int(value[0]), int(value[1])
-        mesh.cell_sets[name] = [
-            np.flatnonzero(np.ravel(tags) == tag) if cell_dimension(block.type) == dim
-            else np.zeros(0, np.int64)
-            for block, tags in zip(mesh.cells, mesh.cell_data["gmsh:physical"])]
+        member = (physical == tag) & (dims == dim)
+        mesh.cell_sets[name] = [np.unique(row_of[member & (block_of == b)])
+                                for b in range(len(mesh.cells))]
     return mesh
+
+
+def _merge_copies(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Merge the cells of ``mesh`` (in place) that have the same type, nodes and
+    gmsh:geometrical: the copies MSH 2.2 writes per physical group, in one block or
+    several. The first copy of each cell is kept, in file order, with its cell data;
+    blocks left empty are dropped. A cell type where a cell repeats with the same
+    gmsh:physical is left as it is (not such copies). Returns the (new) block and row of
+    the cell each cell as read became, over the blocks as read (n,) each."""
+    import meshio
+
+    sizes = np.array([len(b.data) for b in mesh.cells], dtype=np.int64)
+    block_of = np.repeat(np.arange(len(sizes)), sizes)
+    first_of = np.arange(len(block_of))  # the cell (as read) each cell is a copy of
+    tag = {k: np.concatenate([np.ravel(a) for a in mesh.cell_data[k]]) if k in
+           mesh.cell_data else np.zeros(len(block_of), np.int64)
+           for k in ("gmsh:physical", "gmsh:geometrical")}
+    for cell_type in dict.fromkeys(b.type for b in mesh.cells):
+        blocks = [b for b, c in enumerate(mesh.cells) if c.type == cell_type and sizes[b]]
+        if not blocks:
+            continue
+        picked = np.flatnonzero(np.isin(block_of, blocks))
+        data = np.concatenate([np.asarray(mesh.cells[b].data).reshape(sizes[b], -1)
+                               for b in blocks])
+        key = np.column_stack([tag["gmsh:geometrical"][picked], np.sort(data, axis=1)])
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        with_tag = np.column_stack([key, tag["gmsh:physical"][picked]])
+        if len(first) == len(picked) or len(np.unique(with_tag, axis=0)) < len(picked):
+            continue
+        first_of[picked] = picked[first][inverse.reshape(-1)]
+    keep = first_of == np.arange(len(block_of))
+    kept = np.bincount(block_of[keep], minlength=len(sizes))
+    new_block = np.cumsum(kept > 0) - 1
+    new_row = np.cumsum(keep) - 1 - np.concatenate([[0], np.cumsum(kept)[:-1]])[block_of]
+    if not keep.all():
+        rows = [keep[block_of == b] for b in range(len(sizes))]
+        mesh.cells = [meshio.CellBlock(c.type, np.asarray(c.data)[r])
+                      for c, r in zip(mesh.cells, rows) if r.any()]
+        for name, arrays in mesh.cell_data.items():
+            mesh.cell_data[name] = [np.asarray(a)[r] for a, r in zip(arrays, rows) if r.any()]
+    return new_block[block_of[first_of]], new_row[first_of]

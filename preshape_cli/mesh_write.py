@@ -108,6 +108,50 @@ def _gmsh_tags(mesh: MeshFile, cells_data: dict) -> None:
     cells_data.setdefault("gmsh:physical", tags)
     cells_data.setdefault("gmsh:geometrical", [np.where(t > 0, t, 1) for t in tags])
 
+def _group_copies(mesh: MeshFile, cells_data: dict) -> list[tuple[int, np.ndarray, int]]:
+    """The memberships gmsh:physical does not hold: (block, rows (K,), tag) for the
+    cells of each physical group [tag, dim] (``field_data`` with its cell set) whose
+    gmsh:physical is another tag; a cell in two groups is listed for the second."""
+    from .mesh_io import cell_dimension
+
+    copies = []
+    for name, value in mesh.field_data.items():
+        value = np.ravel(value)
+        if len(value) < 2 or name not in mesh.cell_sets:
+            continue
+        tag, dim = int(value[0]), int(value[1])
+        for b, rows in enumerate(mesh.cell_sets[name]):
+            if rows is None or not len(rows) or cell_dimension(mesh.blocks[b][0]) != dim:
+                continue
+            rows = np.asarray(rows, dtype=np.int64)
+            other = rows[np.ravel(cells_data["gmsh:physical"][b])[rows] != tag]
+            if len(other):
+                copies.append((b, other, tag))
+    return copies
+
+
+def _entity_physicals(mesh: MeshFile, cells_data: dict, copies) -> dict:
+    """{(dim, entity): sorted physical tags} of the cells of each gmsh entity
+    (gmsh:geometrical), from gmsh:physical and the group ``copies``."""
+    from .mesh_io import cell_dimension
+
+    pairs = []
+    for b, (cell_type, _) in enumerate(mesh.blocks):
+        entity = np.ravel(cells_data["gmsh:geometrical"][b]).astype(np.int64)
+        physical = np.ravel(cells_data["gmsh:physical"][b]).astype(np.int64)
+        dim = np.full(len(entity), cell_dimension(cell_type))
+        pairs.append(np.column_stack([dim, entity, physical]))
+    for b, rows, tag in copies:
+        entity = np.ravel(cells_data["gmsh:geometrical"][b])[rows].astype(np.int64)
+        pairs.append(np.column_stack([np.full(len(rows), cell_dimension(mesh.blocks[b][0])),
+                                      entity, np.full(len(rows), tag)]))
+    table = np.unique(np.concatenate(pairs), axis=0) if pairs else np.zeros((0, 3), int)
+    out: dict = {}
+    for dim, entity, tag in table.tolist():
+        out.setdefault((dim, entity), []).append(tag)
+    return out
+
+
 def _write_meshio(tmp: Path, path: Path, file_format: str, mesh: MeshFile,
                   points: np.ndarray, data: dict, cells_data: dict, notes: list[str]) -> None:
     """Write through meshio (the formats preshape does not write itself): xdmf as XML,
@@ -134,13 +178,23 @@ def _write_meshio(tmp: Path, path: Path, file_format: str, mesh: MeshFile,
                        if not k.startswith("gmsh:")})
         data = {k: v for k, v in data.items() if k.startswith("gmsh:")}
         cells_data = {k: v for k, v in cells_data.items() if k.startswith("gmsh:")}
-    out = meshio.Mesh(points, mesh.blocks, point_data=data, cell_data=cells_data,
+    blocks, copies = mesh.blocks, _group_copies(mesh, cells_data) if gmsh else []
+    if file_format == "gmsh22" and copies:
+        # MSH 2.2 lists an element once per physical group: the copies after the cells,
+        # so that the cells keep element tags 1, 2, ... (the views refer to them)
+        blocks = [*blocks, *((mesh.blocks[b][0], mesh.blocks[b][1][rows])
+                             for b, rows, _ in copies)]
+        cells_data = {k: [*v, *(np.asarray(v[b])[rows] for b, rows, _ in copies)]
+                      for k, v in cells_data.items()}
+        cells_data["gmsh:physical"][len(mesh.blocks):] = [
+            np.full(len(rows), tag) for _, rows, tag in copies]
+    out = meshio.Mesh(points, blocks, point_data=data, cell_data=cells_data,
                       field_data=mesh.field_data)
     with _captured(notes):
         meshio.write(tmp, out, file_format=file_format, **kwargs)
     if gmsh:
         if file_format == "gmsh":
-            formats.drop_zero_physicals(tmp)
+            formats.set_entity_physicals(tmp, _entity_physicals(mesh, cells_data, copies))
         skipped = formats.append_gmsh_data(tmp, *fields_out)
         if skipped:
             notes.append(f"note: {path.name}: gmsh views have 1, 3 or 9"

@@ -570,3 +570,82 @@ def test_plot_regions_and_zoom(tmp_path):
     result = invoke("plot", DATA / "Bunny.vtp", tmp_path / "x.png", "--field", "region")
     assert result.exit_code == 3 and "--field region needs a tag field" in result.stderr
     assert not list(tmp_path.glob("x.png"))
+
+
+# --- a gmsh entity in several physical groups ----------------------------------------
+
+def draw_box_in_two_groups(path: Path, version: str) -> None:
+    """A unit cube whose surface 1 is in "wall" and "all_walls" (all six sides) and whose
+    volume is in "all" and "solid", written by gmsh as MSH ``version``."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [1], 1, name="wall")
+        gmsh.model.addPhysicalGroup(2, [1, 2, 3, 4, 5, 6], 2, name="all_walls")
+        gmsh.model.addPhysicalGroup(3, [1], 3, name="all")
+        gmsh.model.addPhysicalGroup(3, [1], 4, name="solid")
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.4)
+        gmsh.option.setNumber("Mesh.MshFileVersion", float(version))
+        gmsh.model.mesh.generate(3)
+        gmsh.write(str(path))
+
+
+def gmsh_entities(path: Path) -> dict:
+    """{(dim, name): (entities, elements)} of the physical groups gmsh reads in ``path``."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        gmsh.open(str(path))
+        groups = {}
+        for dim, tag in gmsh.model.getPhysicalGroups():
+            entities = [int(e) for e in gmsh.model.getEntitiesForPhysicalGroup(dim, tag)]
+            elements = sum(len(gmsh.model.mesh.getElements(dim, e)[1][0]) for e in entities)
+            groups[(dim, gmsh.model.getPhysicalName(dim, tag))] = (entities, elements)
+    return groups
+
+
+@pytest.mark.parametrize("version", ["4.1", "2.2"])
+def test_an_entity_in_two_physical_groups(tmp_path, version):
+    given = tmp_path / "box.msh"
+    draw_box_in_two_groups(given, version)
+    mesh = read_mesh(given)
+    counts = mesh.cell_counts()
+    per_side = len(select_cells(mesh, "wall").cells)
+    # MSH 2.2 lists surface 1's triangles and the tetrahedra twice: read once each
+    for cell_type, n in counts.items():
+        cells = np.concatenate([b for t, b in mesh.blocks if t == cell_type])
+        assert len(np.unique(np.sort(cells, axis=1), axis=0)) == n
+    assert 0 < per_side < counts["triangle"] / 4
+    info = mesh_info(mesh)
+    groups = {name: group["cells"] for name, group in info["physical_groups"].items()}
+    assert groups == {"wall": per_side, "all_walls": counts["triangle"],
+                      "all": counts["tetra"], "solid": counts["tetra"]}
+    assert info["regions"]["count"] == 1 and info["regions"]["interface_facets"] == 0
+    assert len(select_cells(mesh, "all_walls").cells) == counts["triangle"]
+    assert info["quality"]["inverted_cells"] == 0
+    out = tmp_path / "out.msh"
+    assert invoke("convert", given, out).exit_code == 0
+    assert gmsh_entities(out) == gmsh_entities(given)
+    assert gmsh_entities(out)[(2, "all_walls")][0] == [1, 2, 3, 4, 5, 6]
+    back = mesh_info(read_mesh(out))
+    assert back["cells"] == info["cells"] and back["physical_groups"] == info["physical_groups"]
+    result = invoke("optimize", given, tmp_path / "wall.msh", "--surface", "wall",
+                    "--max-iter", "2", "-q", "--json")
+    assert result.exit_code in (0, 6), result.stderr
+    assert gmsh_entities(tmp_path / "wall.msh") == gmsh_entities(given)
+
+
+def test_a_cell_repeated_in_one_group_is_not_merged(tmp_path):
+    """Only MSH 2.2's copies (one per physical group) are merged: a triangle listed
+    twice with the same physical tag stays twice."""
+    points, triangles, _ = grid(3)
+    cells = np.concatenate([triangles, triangles[:1]])
+    given = tmp_path / "twice.msh"
+    tags = np.ones(len(cells), dtype=int)
+    meshio.write(given, meshio.Mesh(points, [("triangle", cells)],
+                                    cell_data={"gmsh:physical": [tags],
+                                               "gmsh:geometrical": [tags]}),
+                 file_format="gmsh22", binary=False)
+    assert read_mesh(given).cell_counts()["triangle"] == len(cells)
