@@ -148,8 +148,9 @@ def main() -> None:
                    " must contain {stem}, e.g. logs/{stem}.jsonl.")
 @click.option("--series", "series_dir", metavar="DIR",
               help="Write the iterates with all fields to DIR/step_0000.vtu, ... and the"
-                   " ParaView index DIR/series.pvd (timestep = iteration). With --out-dir"
-                   " it must contain {stem}.")
+                   " ParaView index DIR/series.pvd (timestep = iteration); a DIR ending in"
+                   " .msh is one gmsh file instead, the fields as views with one time step"
+                   " per iterate. With --out-dir it must contain {stem}.")
 @click.option("--every", type=click.IntRange(min=1), metavar="K",
               help="With --series: write every K-th iterate, and the last [default: 1].")
 @click.option("--out-dir", type=click.Path(path_type=Path, file_okay=False), metavar="DIR",

@@ -293,13 +293,15 @@ def read_vtk(path: str | Path):
                          " check that the file is complete") from None
 
 
-def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> list[str]:
+def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict, step: int = 0,
+                     time: float = 0.0) -> list[str]:
     """Append ``point_data`` ({name: (N, c)}) as $NodeData and ``cell_data`` ({name: one
     array per block}) as $ElementData sections to the ASCII gmsh file ``path`` (node and
-    element tags 1, 2, ... in order, as meshio writes them). meshio's own ASCII data
-    writer prints numpy reprs that no reader parses. Two-component fields get a zero
-    third component (gmsh views have 1, 3 or 9); other shapes are skipped and named in
-    the returned notes."""
+    element tags 1, 2, ... in order, as meshio writes them), as time step ``step`` at
+    ``time`` (gmsh joins the sections of one name into a view with several steps).
+    meshio's own ASCII data writer prints numpy reprs that no reader parses.
+    Two-component fields get a zero third component (gmsh views have 1, 3 or 9); other
+    shapes are skipped and named in the returned notes."""
     skipped = []
     with open(path, "a") as out:
         for section, fields in (("NodeData", point_data), ("ElementData", cell_data)):
@@ -313,8 +315,8 @@ def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> lis
                 if values.shape[1] not in (1, 3, 9):
                     skipped.append(name)
                     continue
-                out.write(f'${section}\n1\n"{name}"\n1\n0.0\n3\n0\n{values.shape[1]}\n'
-                          f"{len(values)}\n")
+                out.write(f'${section}\n1\n"{name}"\n1\n{time!r}\n3\n{step}\n'
+                          f"{values.shape[1]}\n{len(values)}\n")
                 np.savetxt(out, np.column_stack([np.arange(1, len(values) + 1), values]),
                            fmt=["%d"] + ["%.17g"] * values.shape[1])
                 out.write(f"$End{section}\n")

@@ -32,7 +32,7 @@ def check_output_path(path: str | os.PathLike) -> tuple[str, Path]:
 
 
 #: Cell data and point data names a format stores itself (not as fields).
-_TAGS = ("gmsh:physical", "gmsh:geometrical", "gmsh:dim_tags", "medit:ref", "su2:tag")
+TAG_FIELDS = ("gmsh:physical", "gmsh:geometrical", "gmsh:dim_tags", "medit:ref", "su2:tag")
 
 
 def write_mesh(
@@ -60,7 +60,7 @@ def write_mesh(
     file_format, _ = check_output_path(path)
     data = {**mesh.point_data, **point_data}
     cells_data = {**{k: v for k, v in mesh.cell_data.items() if k not in cell_data}, **cell_data}
-    fields = [k for k in (*data, *cells_data) if k not in _TAGS]
+    fields = [k for k in (*data, *cells_data) if k not in TAG_FIELDS]
     notes = []
     if file_format in ("su2", "medit") and fields:
         notes.append(f"note: {path.name}: {file_format} stores no fields, not written:"

@@ -213,12 +213,13 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     """Optimize mesh file ``inputs`` into ``output`` and return the run's summary.
 
     ``log`` (.jsonl or .csv) gets one record per iteration, ``series`` (a folder) every
-    ``every``-th iterate as .vtu files and a ParaView index. OUT = IN needs
+    ``every``-th iterate as .vtu files and a ParaView index (a ``.msh`` file: one gmsh
+    file with a time step per iterate). OUT = IN needs
     ``in_place``. ``callback(record)`` is called once per iteration (a truthy return
     stops the run, which is then ``interrupted``); ``notify(text)`` gets the notes.
     """
     from .records import LogWriter
-    from .series import SeriesWriter
+    from .series import series_writer as open_series
 
     start = time.perf_counter()
     inputs, output = Path(inputs), Path(output)
@@ -237,7 +238,7 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
             notify(note)
     writers = []
     log_writer = LogWriter(log, LOG_FIELDS) if log is not None else None
-    series_writer = SeriesWriter(series, mesh, every) if series is not None else None
+    series_writer = open_series(series, mesh, every) if series is not None else None
     writers = [w for w in (log_writer, series_writer) if w is not None]
     try:
         result = run_prepared(prepared, options,

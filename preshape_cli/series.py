@@ -6,6 +6,14 @@ iteration, remembers the latest iterate that was not written, and on :meth:`clos
 writes that one too (so the last iterate is always in the series) and the index
 ``series.pvd`` (atomically) with ``timestep`` = iteration. Opening ``series.pvd`` in
 ParaView shows the iterates as an animation with all fields.
+
+``--series FILE.msh`` (:class:`GmshSeriesWriter`, chosen by :func:`series_writer`)
+writes one gmsh file instead: the input mesh once, with its tags and groups, then each
+written iterate's fields appended as one more time step of the views (``$NodeData`` /
+``$ElementData`` with time step k and time = iteration; gmsh joins the sections of a
+name into one multi-step view). The node motion is the ``displacement`` view (X - X0):
+gmsh shows it moving the mesh with the view's vector display set to "Displacement".
+Each step is appended as it comes, so a stopped run keeps the steps so far.
 """
 
 from __future__ import annotations
@@ -102,3 +110,54 @@ class SeriesWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class GmshSeriesWriter(SeriesWriter):
+    """A series as one gmsh file ``path`` (see the module docstring): the same
+    ``add``/``close`` as :class:`SeriesWriter`; ``index_path`` is the file itself."""
+
+    def __init__(self, path: str | os.PathLike, mesh: MeshFile, every: int = 1):
+        from dataclasses import replace
+
+        from .mesh_write import TAG_FIELDS, check_output_path
+
+        if every < 1:
+            raise OptionError("every (--every) must be >= 1")
+        self.path = Path(path)
+        check_output_path(self.path)
+        self.mesh, self.every, self.entries = mesh, int(every), []
+        self._pending, self.closed = None, False
+        bare = replace(mesh, point_data={k: v for k, v in mesh.point_data.items()
+                                         if k in TAG_FIELDS},
+                       cell_data={k: v for k, v in mesh.cell_data.items() if k in TAG_FIELDS})
+        write_mesh(self.path, bare, mesh.points, {}, {})  # the mesh, without views
+
+    @property
+    def index_path(self) -> Path:
+        return self.path
+
+    def _write(self, iteration: int, points: np.ndarray, fields) -> None:
+        from .formats import append_gmsh_data
+
+        point_data, cell_data = fields() if callable(fields) else fields
+        append_gmsh_data(self.path, point_data, cell_data, step=len(self.entries),
+                         time=float(iteration))
+        self.entries.append((iteration, self.path.name))
+
+    def close(self) -> Path:
+        """Append the last iterate if it was not written yet."""
+        if not self.closed:
+            self.closed = True
+            if self._pending is not None:
+                self._write(*self._pending)
+                self._pending = None
+        return self.path
+
+
+def series_writer(target: str | os.PathLike, mesh: MeshFile, every: int = 1
+                  ) -> SeriesWriter:
+    """The series writer ``--series TARGET`` asks for: one gmsh file with multi-step
+    views for a ``.msh`` TARGET, else a folder of .vtu files with a .pvd index."""
+    if Path(target).suffix.lower() == ".msh":
+        return GmshSeriesWriter(target, mesh, every)
+    return SeriesWriter(target, mesh, every)

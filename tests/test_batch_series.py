@@ -159,3 +159,35 @@ def test_series_writer_keeps_the_last_iterate(tmp_path):
     assert pvd_entries(tmp_path / "series.pvd") == [(0, step_name(0)), (3, step_name(3)),
                                                     (4, step_name(4))]
     assert "file=\"a&amp;b.vtu\"" in pvd_text([(0, "a&b.vtu")])
+
+
+def test_series_as_one_gmsh_file_with_time_steps(tmp_path):
+    """--series FILE.msh: one file, the mesh once and the fields as multi-step views
+    (time = iteration) that gmsh reads; the last step's displacement is OUT's."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    series, out = tmp_path / "run.msh", tmp_path / "out.vtu"
+    result = invoke("optimize", SAMPLES / "lshape.msh", out, "--series", series,
+                    "--every", "2", "--max-iter", "5", "-q", "--json")
+    assert result.exit_code == 6, result.stderr
+    assert json.loads(result.stdout)["series"] == str(series)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.vtu", "run.msh"]
+    with gmsh_session() as gmsh:
+        gmsh.open(str(series))
+        groups = gmsh.model.getPhysicalGroups()
+        views = {}
+        for view in gmsh.view.getTags():
+            index = gmsh.view.getIndex(view)
+            steps = int(gmsh.option.getNumber(f"View[{index}].NbTimeStep"))
+            data = [gmsh.view.getModelData(view, k) for k in range(steps)]
+            views[gmsh.option.getString(f"View[{index}].Name")] = data
+    assert set(views) == {"g", "target", "density", "displacement", "density_ratio",
+                          "radius_ratio"}
+    for name, steps in views.items():
+        assert [s[3] for s in steps] == [0.0, 2.0, 4.0, 5.0], name  # every 2nd and the last
+    assert len(groups) == len(meshio.read(SAMPLES / "lshape.msh").field_data)
+    kind, tags, data, _, components = views["displacement"][-1]
+    last = np.asarray(data, dtype=float).reshape(len(tags), -1)[np.argsort(tags)]
+    np.testing.assert_allclose(last[:, :2], meshio.read(out).point_data["displacement"][:, :2],
+                               atol=1e-12)
+    assert np.abs(np.asarray(views["displacement"][0][2], dtype=float)).max() == 0
