@@ -380,3 +380,34 @@ def set_entity_physicals(path: str | Path, physicals: dict[tuple[int, int], list
         tokens[at:at + 1 + n] = [str(len(tags)), *tags]
         out.append(" ".join(tokens))
     path.write_text(text[:start] + "$Entities\n" + "\n".join(out) + "\n" + text[end:])
+
+
+def translate_mixed_cells(data: np.ndarray):
+    """The cell blocks of an XDMF ``Mixed`` topology ``data`` (type, [count,] nodes...
+    per cell; Polyvertex and Polyline carry a node count). meshio's own reader skips
+    the count of a Polyvertex, so it cannot read back the vertex cells it writes (a
+    Bunny.vtp with its vertices written as .xdmf). Runs of one type are cut whole."""
+    from meshio import CellBlock, ReadError
+    from meshio._common import num_nodes_per_cell
+    from meshio.xdmf.common import xdmf_idx_to_meshio_type
+
+    data = np.asarray(data).reshape(-1)
+    cells, r = [], 0
+    while r < len(data):
+        kind = int(data[r])
+        name = xdmf_idx_to_meshio_type.get(kind)
+        if name is None or name not in num_nodes_per_cell:
+            raise ReadError(f"XDMF reader: unknown cell type {kind} in a Mixed topology")
+        counted = 1 if kind in (1, 2) else 0  # Polyvertex, Polyline: a node count first
+        length = 1 + counted + num_nodes_per_cell[name]
+        heads = data[r::length]
+        run = int(np.argmax(heads != kind)) if (heads != kind).any() else len(heads)
+        records = data[r:r + run * length]
+        if len(records) < run * length:
+            raise ReadError("XDMF reader: the Mixed topology ends inside a cell")
+        records = records.reshape(run, length)
+        if counted and (records[:, 1] != num_nodes_per_cell[name]).any():
+            raise ReadError(f"XDMF reader: {name} cells of other node counts are not read")
+        cells.append(CellBlock(name, records[:, 1 + counted:]))
+        r += run * length
+    return cells

@@ -289,7 +289,7 @@ def _read_any(path: Path, preferred: str, notes: list[str]):
     for file_format in [preferred, *(f for f in _mesh_formats(path) if f != preferred)]:
         attempt: list[str] = []
         try:
-            with _captured(attempt):
+            with _captured(attempt), _xdmf_mixed_cells(file_format):
                 mesh = meshio._helpers.reader_map[file_format](str(path))
             # preshape reads and writes back the Medit sections meshio skips
             notes.extend(n for n in attempt if not re.match(
@@ -317,6 +317,26 @@ def _read_any(path: Path, preferred: str, notes: list[str]):
             return mesh, (name, name == "vtk")
     raise InputError(f"{path}: not a readable {preferred} mesh ({reason[:200]}),"
                      " check that the file is complete")
+
+
+@contextlib.contextmanager
+def _xdmf_mixed_cells(file_format: str):
+    """While reading XDMF, meshio's Mixed-topology parser is
+    :func:`~preshape_cli.formats.translate_mixed_cells` (meshio's cannot read the vertex
+    cells its writer writes)."""
+    if file_format != "xdmf":
+        yield
+        return
+    import meshio.xdmf.main as xdmf
+
+    from .formats import translate_mixed_cells
+
+    original = xdmf.translate_mixed_cells
+    xdmf.translate_mixed_cells = translate_mixed_cells
+    try:
+        yield
+    finally:
+        xdmf.translate_mixed_cells = original
 
 
 def _version(path: Path, file_format: str) -> tuple[str, bool]:

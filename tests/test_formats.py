@@ -429,6 +429,24 @@ def test_vtp_round_trip(tmp_path):
     assert np.isfinite(after.cell_data["density_ratio"][1]).all()
 
 
+def test_xdmf_with_vertex_cells_reads_back(tmp_path):
+    """meshio writes vertex cells to XDMF (a Mixed topology) but its reader cannot read
+    them; preshape's Mixed parser does, with every block and field."""
+    before, after, _ = round_trip(tmp_path, DATA / "Bunny.vtp", "bunny.xdmf")
+    assert_kept(before, after)
+    assert [t for t, _ in after.blocks] == ["vertex", "triangle"]
+    assert np.isfinite(after.cell_data["density_ratio"][1]).all()
+    points, triangles, lines = grid(4)
+    mixed = tmp_path / "mixed.xdmf"
+    cells = [("vertex", np.array([[0], [3]])), ("line", lines), ("triangle", triangles),
+             ("vertex", np.array([[5]]))]
+    meshio.write(mixed, meshio.Mesh(points, cells), data_format="XML")
+    read = read_mesh(mixed)
+    assert [t for t, _ in read.blocks] == [t for t, _ in cells]
+    for (_, a), (_, b) in zip(read.blocks, cells):
+        assert np.array_equal(a, b)
+
+
 # --- plots -------------------------------------------------------------------------
 
 def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypatch):
