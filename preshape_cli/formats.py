@@ -12,9 +12,9 @@
   through pyvista; ``.vtp`` written by :func:`write_vtp`.
 - Gmsh files meshio cannot read (partitioned meshes): :func:`read_gmsh_api` through
   the gmsh module (in a separate process). meshio writes ``.msh`` meshes, but its ASCII
-  data sections print numpy reprs and its MSH 4.1 entities get a physical group 0:
-  :func:`append_gmsh_data` writes the fields as views, :func:`drop_zero_physicals`
-  removes the group 0.
+  data sections print numpy reprs and its MSH 4.1 entities get one physical group (0
+  without): :func:`append_gmsh_data` writes the fields as views,
+  :func:`set_entity_physicals` gives each entity all its groups and removes the group 0.
 
 Readers return a ``meshio.Mesh``; writers write to the path they are given (the caller
 makes the write atomic) and raise MeshError, without a path, when the format cannot
@@ -293,13 +293,15 @@ def read_vtk(path: str | Path):
                          " check that the file is complete") from None
 
 
-def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> list[str]:
+def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict, step: int = 0,
+                     time: float = 0.0) -> list[str]:
     """Append ``point_data`` ({name: (N, c)}) as $NodeData and ``cell_data`` ({name: one
     array per block}) as $ElementData sections to the ASCII gmsh file ``path`` (node and
-    element tags 1, 2, ... in order, as meshio writes them). meshio's own ASCII data
-    writer prints numpy reprs that no reader parses. Two-component fields get a zero
-    third component (gmsh views have 1, 3 or 9); other shapes are skipped and named in
-    the returned notes."""
+    element tags 1, 2, ... in order, as meshio writes them), as time step ``step`` at
+    ``time`` (gmsh joins the sections of one name into a view with several steps).
+    meshio's own ASCII data writer prints numpy reprs that no reader parses.
+    Two-component fields get a zero third component (gmsh views have 1, 3 or 9); other
+    shapes are skipped and named in the returned notes."""
     skipped = []
     with open(path, "a") as out:
         for section, fields in (("NodeData", point_data), ("ElementData", cell_data)):
@@ -313,8 +315,8 @@ def append_gmsh_data(path: str | Path, point_data: dict, cell_data: dict) -> lis
                 if values.shape[1] not in (1, 3, 9):
                     skipped.append(name)
                     continue
-                out.write(f'${section}\n1\n"{name}"\n1\n0.0\n3\n0\n{values.shape[1]}\n'
-                          f"{len(values)}\n")
+                out.write(f'${section}\n1\n"{name}"\n1\n{time!r}\n3\n{step}\n'
+                          f"{values.shape[1]}\n{len(values)}\n")
                 np.savetxt(out, np.column_stack([np.arange(1, len(values) + 1), values]),
                            fmt=["%d"] + ["%.17g"] * values.shape[1])
                 out.write(f"$End{section}\n")
@@ -353,10 +355,13 @@ def write_vtp(path: str | Path, points: np.ndarray, blocks, point_data: dict,
     poly.save(str(path))
 
 
-def drop_zero_physicals(path: str | Path) -> None:
-    """In the ASCII MSH 4.1 file ``path`` (as meshio writes it), remove the physical tag 0
-    that meshio gives every entity without a physical group: gmsh would read it as a
-    physical group 0 the input did not have. One pass over the entity lines."""
+def set_entity_physicals(path: str | Path, physicals: dict[tuple[int, int], list[int]]
+                         ) -> None:
+    """In the ASCII MSH 4.1 file ``path`` (as meshio writes it), give each entity (dim,
+    tag) in ``physicals`` those physical tags (an entity may be in several groups; meshio
+    writes one), and remove the physical tag 0 that meshio gives every entity without a
+    physical group (gmsh would read it as a group 0 the input did not have). One pass
+    over the entity lines."""
     path = Path(path)
     text = path.read_text()
     start, end = text.find("$Entities\n"), text.find("$EndEntities")
@@ -369,7 +374,40 @@ def drop_zero_physicals(path: str | Path) -> None:
     for kind, line in zip(kinds, lines[1:]):
         tokens = line.split()
         at = 4 if kind == 0 else 7
-        if tokens[at:at + 2] == ["1", "0"]:
-            tokens[at:at + 2] = ["0"]
+        n = int(tokens[at])
+        tags = physicals.get((int(kind), int(tokens[0])), tokens[at + 1:at + 1 + n])
+        tags = [str(t) for t in tags if int(t) != 0]
+        tokens[at:at + 1 + n] = [str(len(tags)), *tags]
         out.append(" ".join(tokens))
     path.write_text(text[:start] + "$Entities\n" + "\n".join(out) + "\n" + text[end:])
+
+
+def translate_mixed_cells(data: np.ndarray):
+    """The cell blocks of an XDMF ``Mixed`` topology ``data`` (type, [count,] nodes...
+    per cell; Polyvertex and Polyline carry a node count). meshio's own reader skips
+    the count of a Polyvertex, so it cannot read back the vertex cells it writes (a
+    Bunny.vtp with its vertices written as .xdmf). Runs of one type are cut whole."""
+    from meshio import CellBlock, ReadError
+    from meshio._common import num_nodes_per_cell
+    from meshio.xdmf.common import xdmf_idx_to_meshio_type
+
+    data = np.asarray(data).reshape(-1)
+    cells, r = [], 0
+    while r < len(data):
+        kind = int(data[r])
+        name = xdmf_idx_to_meshio_type.get(kind)
+        if name is None or name not in num_nodes_per_cell:
+            raise ReadError(f"XDMF reader: unknown cell type {kind} in a Mixed topology")
+        counted = 1 if kind in (1, 2) else 0  # Polyvertex, Polyline: a node count first
+        length = 1 + counted + num_nodes_per_cell[name]
+        heads = data[r::length]
+        run = int(np.argmax(heads != kind)) if (heads != kind).any() else len(heads)
+        records = data[r:r + run * length]
+        if len(records) < run * length:
+            raise ReadError("XDMF reader: the Mixed topology ends inside a cell")
+        records = records.reshape(run, length)
+        if counted and (records[:, 1] != num_nodes_per_cell[name]).any():
+            raise ReadError(f"XDMF reader: {name} cells of other node counts are not read")
+        cells.append(CellBlock(name, records[:, 1 + counted:]))
+        r += run * length
+    return cells

@@ -429,11 +429,30 @@ def test_vtp_round_trip(tmp_path):
     assert np.isfinite(after.cell_data["density_ratio"][1]).all()
 
 
+def test_xdmf_with_vertex_cells_reads_back(tmp_path):
+    """meshio writes vertex cells to XDMF (a Mixed topology) but its reader cannot read
+    them; preshape's Mixed parser does, with every block and field."""
+    before, after, _ = round_trip(tmp_path, DATA / "Bunny.vtp", "bunny.xdmf")
+    assert_kept(before, after)
+    assert [t for t, _ in after.blocks] == ["vertex", "triangle"]
+    assert np.isfinite(after.cell_data["density_ratio"][1]).all()
+    points, triangles, lines = grid(4)
+    mixed = tmp_path / "mixed.xdmf"
+    cells = [("vertex", np.array([[0], [3]])), ("line", lines), ("triangle", triangles),
+             ("vertex", np.array([[5]]))]
+    meshio.write(mixed, meshio.Mesh(points, cells), data_format="XML")
+    read = read_mesh(mixed)
+    assert [t for t, _ in read.blocks] == [t for t, _ in cells]
+    for (_, a), (_, b) in zip(read.blocks, cells):
+        assert np.array_equal(a, b)
+
+
 # --- plots -------------------------------------------------------------------------
 
 def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypatch):
     pv = pytest.importorskip("pyvista")
-    from preshape_cli.plotting import colour_scale, plot_mesh
+    from preshape_cli.plot_view import colour_scale
+    from preshape_cli.plotting import plot_mesh
 
     points, triangles, _ = grid(9)
     ratio = np.exp(np.linspace(np.log(0.5), np.log(2.0), len(triangles)))
@@ -469,7 +488,7 @@ def test_ratio_field_colour_bar_spans_the_data_on_a_log_scale(tmp_path, monkeypa
 
 
 def test_surface_in_a_hold_all_plots_the_tracked_part():
-    from preshape_cli.plotting import _plotted_blocks
+    from preshape_cli.plot_view import _plotted_blocks
 
     mesh = read_mesh(DATA / "skfem_box.msh")
     nan = {"density_ratio": [np.ones(len(b)) if t == "triangle" and i == 0
@@ -569,3 +588,82 @@ def test_plot_regions_and_zoom(tmp_path):
     result = invoke("plot", DATA / "Bunny.vtp", tmp_path / "x.png", "--field", "region")
     assert result.exit_code == 3 and "--field region needs a tag field" in result.stderr
     assert not list(tmp_path.glob("x.png"))
+
+
+# --- a gmsh entity in several physical groups ----------------------------------------
+
+def draw_box_in_two_groups(path: Path, version: str) -> None:
+    """A unit cube whose surface 1 is in "wall" and "all_walls" (all six sides) and whose
+    volume is in "all" and "solid", written by gmsh as MSH ``version``."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [1], 1, name="wall")
+        gmsh.model.addPhysicalGroup(2, [1, 2, 3, 4, 5, 6], 2, name="all_walls")
+        gmsh.model.addPhysicalGroup(3, [1], 3, name="all")
+        gmsh.model.addPhysicalGroup(3, [1], 4, name="solid")
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.4)
+        gmsh.option.setNumber("Mesh.MshFileVersion", float(version))
+        gmsh.model.mesh.generate(3)
+        gmsh.write(str(path))
+
+
+def gmsh_entities(path: Path) -> dict:
+    """{(dim, name): (entities, elements)} of the physical groups gmsh reads in ``path``."""
+    from preshape_cli.gmsh_tools import gmsh_session
+
+    with gmsh_session() as gmsh:
+        gmsh.open(str(path))
+        groups = {}
+        for dim, tag in gmsh.model.getPhysicalGroups():
+            entities = [int(e) for e in gmsh.model.getEntitiesForPhysicalGroup(dim, tag)]
+            elements = sum(len(gmsh.model.mesh.getElements(dim, e)[1][0]) for e in entities)
+            groups[(dim, gmsh.model.getPhysicalName(dim, tag))] = (entities, elements)
+    return groups
+
+
+@pytest.mark.parametrize("version", ["4.1", "2.2"])
+def test_an_entity_in_two_physical_groups(tmp_path, version):
+    given = tmp_path / "box.msh"
+    draw_box_in_two_groups(given, version)
+    mesh = read_mesh(given)
+    counts = mesh.cell_counts()
+    per_side = len(select_cells(mesh, "wall").cells)
+    # MSH 2.2 lists surface 1's triangles and the tetrahedra twice: read once each
+    for cell_type, n in counts.items():
+        cells = np.concatenate([b for t, b in mesh.blocks if t == cell_type])
+        assert len(np.unique(np.sort(cells, axis=1), axis=0)) == n
+    assert 0 < per_side < counts["triangle"] / 4
+    info = mesh_info(mesh)
+    groups = {name: group["cells"] for name, group in info["physical_groups"].items()}
+    assert groups == {"wall": per_side, "all_walls": counts["triangle"],
+                      "all": counts["tetra"], "solid": counts["tetra"]}
+    assert info["regions"]["count"] == 1 and info["regions"]["interface_facets"] == 0
+    assert len(select_cells(mesh, "all_walls").cells) == counts["triangle"]
+    assert info["quality"]["inverted_cells"] == 0
+    out = tmp_path / "out.msh"
+    assert invoke("convert", given, out).exit_code == 0
+    assert gmsh_entities(out) == gmsh_entities(given)
+    assert gmsh_entities(out)[(2, "all_walls")][0] == [1, 2, 3, 4, 5, 6]
+    back = mesh_info(read_mesh(out))
+    assert back["cells"] == info["cells"] and back["physical_groups"] == info["physical_groups"]
+    result = invoke("optimize", given, tmp_path / "wall.msh", "--surface", "wall",
+                    "--max-iter", "2", "-q", "--json")
+    assert result.exit_code in (0, 6), result.stderr
+    assert gmsh_entities(tmp_path / "wall.msh") == gmsh_entities(given)
+
+
+def test_a_cell_repeated_in_one_group_is_not_merged(tmp_path):
+    """Only MSH 2.2's copies (one per physical group) are merged: a triangle listed
+    twice with the same physical tag stays twice."""
+    points, triangles, _ = grid(3)
+    cells = np.concatenate([triangles, triangles[:1]])
+    given = tmp_path / "twice.msh"
+    tags = np.ones(len(cells), dtype=int)
+    meshio.write(given, meshio.Mesh(points, [("triangle", cells)],
+                                    cell_data={"gmsh:physical": [tags],
+                                               "gmsh:geometrical": [tags]}),
+                 file_format="gmsh22", binary=False)
+    assert read_mesh(given).cell_counts()["triangle"] == len(cells)
