@@ -414,25 +414,12 @@ DISK_SETTINGS = (
 
 
 def disk_with_hole(path: Path, h: float = DISK_H) -> Path:
-    """Write the strong-target disk (``DISK_TARGET``'s mesh) with gmsh's OCC kernel."""
-    import gmsh
+    """Write the strong-target disk (``DISK_TARGET``'s mesh): the ``disk_with_hole``
+    sample of :mod:`preshape_cli.gmsh_tools` at size ``h`` (at the default h = 0.04 it
+    is ``sample_meshes/disk_with_hole.msh``)."""
+    from preshape_cli.gmsh_tools import generate_sample
 
-    gmsh.initialize(["-v", "0"])
-    try:
-        gmsh.model.add("disk")
-        outer = gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
-        hole = gmsh.model.occ.addDisk(0.35, 0.05, 0, 0.3, 0.3)
-        gmsh.model.occ.cut([(2, outer)], [(2, hole)])
-        gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.model.addPhysicalGroup(2, [tag for _, tag in gmsh.model.getEntities(2)],
-                                    name="disk")
-        gmsh.model.mesh.generate(2)
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        gmsh.write(str(path))
-    finally:
-        gmsh.finalize()
+    generate_sample("disk_with_hole", path, h)
     return path
 
 

@@ -212,6 +212,16 @@ SAMPLES: dict[str, Sample] = {
             1e-3,
             _mesh_geo(2),
         ),
+        Sample(
+            "disk_with_hole",
+            "disk r=1 at the origin with a hole r=0.3 at (0.35,0.05), triangles (issue 14's"
+            " strong-target case)",
+            "disk_with_hole.geo",
+            "disk_with_hole.msh",
+            0.04,
+            2e-3,
+            _mesh_geo(2),
+        ),
     )
 }
 

@@ -95,6 +95,7 @@ EXPECTED = {
         {"triangle": (1800, 2200), "line": (110, 150)},
         {"domain": 2, "boundary": 1},
     ),
+    "disk_with_hole.msh": ((2150, 2400), {"triangle": (4100, 4550)}, {"disk": 2}),
 }
 # The distorted square is the square with moved interior nodes: same counts and groups.
 EXPECTED["distorted_square.msh"] = EXPECTED["square.msh"]
