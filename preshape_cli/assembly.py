@@ -96,7 +96,7 @@ class MetricAssembler:
         n = len(self.free_dofs)
         self.shape = (n, n)
 
-    def _scatter(self, blocks: np.ndarray) -> sp.csr_matrix:
+    def scatter(self, blocks: np.ndarray) -> sp.csr_matrix:
         """CSR matrix of element matrices by component (d, d, M, k1, k1) summed on the
         fixed pattern."""
         d = self.dim
@@ -120,7 +120,7 @@ class MetricAssembler:
         k1 = self.cells.shape[1]
         mass_local = element_mass(volumes, k1, self.dim)
         local = alpha_le * element_stiffness(grad_lambda, volumes, mu) + alpha_l2 * mass_local
-        return self._scatter(local), self._scatter(mass_local)
+        return self.scatter(local), self.scatter(mass_local)
 
     def restrict(self, nodal: np.ndarray) -> np.ndarray:
         """Nodal vectors (N, d) -> reduced dof vector (n_free,)."""

@@ -33,6 +33,7 @@ from .errors import (
     ConvergenceError,
 )
 from .floor import quality_floor
+from .gauss_newton import DAMPING_RANGE, GROW, LevenbergMarquardt
 from .geometry import frozen, map_rows, radius_ratio
 from .lbfgs import LbfgsMemory
 from .linesearch import backtracking
@@ -185,6 +186,8 @@ class Descent:
         self.checked: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         self.metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver)
         self.memory = LbfgsMemory(options.memory)
+        self.newton = (LevenbergMarquardt(problem, self.objective, options.solver)
+                       if options.method == "gauss-newton" else None)
         self.value, self.gradient = self.evaluate(self.points)
         self.step, self.trials, self.line_seconds = 0.0, 0, 0.0
         self.next_step = options.step
@@ -267,24 +270,49 @@ class Descent:
             return StopReason.MAX_ITER
         return None
 
-    def advance(self) -> bool:
-        """One line search along the search direction; False when no step is admissible."""
+    def search_direction(self) -> tuple[np.ndarray, float]:
+        """The reduced search direction and the line search's first trial step: the
+        damped Gauss-Newton step (t = 1), the L-BFGS direction (t = 1 once it has
+        pairs) or U."""
+        o = self.options
+        if self.newton is not None:
+            return self.newton.direction(self.points, self.rhs, self.metric), 1.0
+        if o.method == "lbfgs":
+            search = self.memory.direction(self.rhs, self.u)
+            return search, 1.0 if self.memory.pairs else self.next_step
+        return self.u, self.next_step
+
+    def search(self, search: np.ndarray, initial: float):
+        """One backtracking line search along the reduced direction ``search``."""
         o, problem = self.options, self.problem
-        search = self.memory.direction(self.rhs, self.u) if o.method == "lbfgs" else self.u
-        initial = 1.0 if o.method == "lbfgs" and self.memory.pairs else self.next_step
-        t0 = time.perf_counter()
         self.floor_refusals = (0, 0)
         direction = problem.constrain(self.metric.extend(search), self.points)
         slope = float(np.sum(self.gradient * direction))
-        result = backtracking(self.points, direction, self.value, slope, initial,
-                              self.objective.value, self.admissible, retract=problem.project,
-                              sigma=o.armijo, max_trials=o.max_trials,
-                              repair=self.hold if self.floor is not None else None)
+        return backtracking(self.points, direction, self.value, slope, initial,
+                            self.objective.value, self.admissible, retract=problem.project,
+                            sigma=o.armijo, max_trials=o.max_trials,
+                            repair=self.hold if self.floor is not None else None)
+
+    def advance(self) -> bool:
+        """One line search along the search direction; False when no step is admissible.
+        A Gauss-Newton direction that finds no step is followed by one search along U
+        (and more damping). The Gauss-Newton assembly and solve are not counted in
+        ``line_search_seconds``."""
+        o = self.options
+        search, initial = self.search_direction()
+        t0 = time.perf_counter()
+        result = self.search(search, initial)
+        fallback = not result.accepted and self.newton is not None
+        if fallback:
+            self.newton.damping = min(self.newton.damping * GROW**2, DAMPING_RANGE[1])
+            result = self.search(self.u, self.next_step)
         self.line_seconds = time.perf_counter() - t0
         self.floor_history.append(self.floor_refusals)
         if not result.accepted:
             return False
         displacement = self.metric.restrict(result.points - self.points)
+        if self.newton is not None and not fallback:
+            self.newton.update(self.value - result.value, result.step)
         self.points, self.step, self.trials = result.points, result.step, result.trials
         if o.step_rule == "adaptive":
             self.next_step = self.step * o.step_growth

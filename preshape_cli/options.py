@@ -17,7 +17,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from .errors import OptionError
 
 STEP_RULES = ("adaptive", "paper")
-METHODS = ("lbfgs", "gradient")
+METHODS = ("lbfgs", "gradient", "gauss-newton")
 SOLVER_CHOICES = ("auto", "direct", "cg", "amg")
 COMPONENTS = ("tangential", "full", "normal")
 #: ``smooth``: the reconstruction through the input nodes (:mod:`.reconstruct`);
@@ -241,7 +241,8 @@ class Options(Validated):
         "adaptive", "adaptive: next trial is twice the last step; paper: always start at c.",
         choices=STEP_RULES)
     method: str = option(
-        "lbfgs", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it.",
+        "lbfgs", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it;"
+                 " gauss-newton: Gauss-Newton steps damped by the metric (Levenberg-Marquardt).",
         choices=METHODS)
     gtol: float = option(1e-3, "Stop when ||U||_L2 <= gtol * ||U_0||_L2.", **NON_NEGATIVE)
     ftol: float = option(

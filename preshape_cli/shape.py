@@ -376,6 +376,24 @@ class AngleShape:
         log_sin = log_c[:, None] - log_f[:, self.pairs[:, 0]] - log_f[:, self.pairs[:, 1]]
         return log_sin, ok, (None, None, None)
 
+    def corner_gradients(self, points: np.ndarray, rows: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """log sin(theta_a) (m, n) of the cells ``self.cells[rows]`` and its local
+        derivative (m, n, k+1, d): ``dL_C + dL_sigma - dL_{F_i} - dL_{F_j}`` per corner
+        a = {i, j} (class docstring), for the Gauss-Newton part of the term."""
+        log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines(points, rows, gradient=True)
+        n = len(self.pairs)
+        grads = np.repeat(grad_c[:, None], n, axis=1)  # (m, n, k+1, d)
+        for facet, vertices in enumerate(self.facet_vertices):
+            corners = np.flatnonzero(self.pair_incidence[:, facet])
+            for slot, vertex in enumerate(vertices):
+                grads[:, corners, vertex] -= grad_f[:, facet, None, slot]
+        if grad_s is not None:
+            for corner, vertices in enumerate(self.sigma_vertices):
+                for slot, vertex in enumerate(vertices):
+                    grads[:, corner, vertex] += grad_s[:, corner, slot]
+        return log_sin, grads
+
     def sines(self, points: np.ndarray) -> np.ndarray:
         """sin(theta) per corner, (M, n); 0 for an inverted or degenerate cell."""
         sines = np.empty((len(self.cells), len(self.pairs)))
@@ -402,6 +420,10 @@ class AngleShape:
             x = self._excess(log_sin)
             per_cell[block] = np.where(ok, (x**self.exponent).mean(axis=1), np.inf)
         return self.cache.put(points, per_cell)
+
+    def cell_values(self, points: np.ndarray) -> np.ndarray:
+        """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell."""
+        return self._per_cell(points)
 
     def value(self, points: np.ndarray) -> float:
         """J_angle(X) for points (N, d); +inf if a cell is inverted or degenerate."""

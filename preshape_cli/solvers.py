@@ -129,13 +129,14 @@ class MetricSystem:
         self.n_points = n_points
         self.factor = choose_solver(solver, len(self.assembler.free_dofs), dim)
         self.solve_reduced = None
-        self.mass = None
+        self.mass = self.matrix = None
 
     def assemble(self, points: np.ndarray, mu: np.ndarray, alpha_le: float,
                  alpha_l2: float) -> None:
-        """Assemble the metric at ``points`` (N, d) and factorise it (the rigid motions of
-        the free dofs are the AMG near-null space)."""
+        """Assemble the metric A at ``points`` (N, d) (kept as ``matrix``) and factorise it
+        (the rigid motions of the free dofs are the AMG near-null space)."""
         matrix, self.mass = self.assembler.assemble(points, mu, alpha_le, alpha_l2)
+        self.matrix = matrix
         self.solve_reduced = self.factor(matrix, rigid_motions(points,
                                                                self.assembler.free_dofs))
 

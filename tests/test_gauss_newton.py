@@ -1,0 +1,153 @@
+"""The Gauss-Newton / Levenberg-Marquardt method (preshape_cli.gauss_newton): Taylor
+tests of the residual Jacobian and of the angle term's corner gradients, the
+Gauss-Newton matrix against finite differences of DJ at a zero-residual point, and runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import SAMPLES, TAYLOR_T, sample_mesh
+
+from preshape_cli.api import optimize
+from preshape_cli.density import ExpressionTarget
+from preshape_cli.gauss_newton import (
+    LevenbergMarquardt,
+    density_jacobian,
+    density_residuals,
+    split_projection,
+)
+from preshape_cli.geometry import row_blocks
+from preshape_cli.objective import Objective
+from preshape_cli.problem import TrackingProblem
+from preshape_cli.shape import AngleShape
+
+GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+
+
+def random_direction(points: np.ndarray, fixed: np.ndarray, cells: np.ndarray,
+                     seed: int) -> np.ndarray:
+    """V (N, d), zero on ``fixed``, max |V_i| = the shortest edge."""
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal(points.shape)
+    v[fixed] = 0.0
+    edges = np.concatenate([cells[:, [a, b]] for a in range(cells.shape[1])
+                            for b in range(a + 1, cells.shape[1])])
+    h = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).min()
+    return v * (h / np.abs(v).max())
+
+
+def slope_of(residuals: np.ndarray, ts: np.ndarray = TAYLOR_T) -> float:
+    above = residuals > 1e-14 * residuals.max()
+    return float(np.polyfit(np.log(ts[above]), np.log(residuals[above]), 1)[0])
+
+
+def jacobian_times(term, points: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J V (M, P): sum_a dr_Cp/dx_a . V_a."""
+    out = np.empty((len(term.cells), len(term.weights)))
+    for block in row_blocks(len(term.cells)):
+        jac = density_jacobian(term, points, block)
+        out[block] = np.einsum("mpad,mad->mp", jac, v[term.cells[block]])
+    return out
+
+
+@pytest.mark.parametrize(("name", "expr"), [("distorted_square.msh", GRADED),
+                                            ("distorted_square.msh", "1"),
+                                            ("cube.msh", "1+0.5*sin(2*pi*x)*cos(pi*y)+0.3*z")])
+def test_residual_jacobian_taylor_second_order(name, expr):
+    points, cells = sample_mesh(name)
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(expr))
+    term = problem.density
+    q_integral = term.state(points).q_integral
+    r0 = density_residuals(term, points, q_integral)
+    for seed in (0, 1):
+        v = random_direction(points, problem.fixed, cells, seed)
+        jv = jacobian_times(term, points, v)
+        errors = np.array([np.abs(density_residuals(term, points + t * v, q_integral)
+                                  - r0 - t * jv).max() for t in TAYLOR_T])
+        assert slope_of(errors) == pytest.approx(2.0, abs=0.1), errors
+
+
+def test_residuals_square_to_j():
+    """1/2 sum r^2 with the current Q is the density term's J."""
+    points, cells = sample_mesh("distorted_square.msh")
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(GRADED))
+    moved = points + 0.3 * random_direction(points, problem.fixed, cells, 0)
+    r = density_residuals(problem.density, moved, problem.density.state(moved).q_integral)
+    assert 0.5 * np.sum(r * r) == pytest.approx(problem.density.value(moved), rel=1e-12)
+
+
+@pytest.mark.parametrize(("name", "min_angle"), [("distorted_square.msh", 30.0),
+                                                 ("cube.msh", 15.0)])
+def test_corner_gradients_taylor_second_order(name, min_angle):
+    points, cells = sample_mesh(name)
+    term = AngleShape(points, cells, min_angle)
+    rows = np.arange(len(cells))
+    fixed = np.zeros(len(points), dtype=bool)
+    log0, grads = term.corner_gradients(points, rows)
+    for seed in (0, 1):
+        v = random_direction(points, fixed, cells, seed)
+        dv = np.einsum("mnad,mad->mn", grads, v[cells])
+        errors = np.array([np.abs(term.corner_gradients(points + t * v, rows)[0]
+                                  - log0 - t * dv).max() for t in TAYLOR_T])
+        assert slope_of(errors) == pytest.approx(2.0, abs=0.1), errors
+
+
+def uniform_grid(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The unit square, n x n squares of two equal triangles: g is constant on it."""
+    x, y = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1), indexing="ij")
+    points = np.column_stack([x.ravel(), y.ravel()])
+    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b = index[:-1, :-1].ravel(), index[1:, :-1].ravel()
+    c, d = index[1:, 1:].ravel(), index[:-1, 1:].ravel()
+    return points, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+def test_gauss_newton_matrix_is_the_hessian_at_zero_residual():
+    """At a zero-residual point (equal cells, uniform target) the Hessian of J is
+    J_r^T J_r; with the boundary fixed dQ[V] = 0, so the Q-frozen Gauss-Newton matrix
+    times v matches central differences of DJ to O(t^2)."""
+    points, cells = uniform_grid(8)
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse("1"),
+                                     boundary="fixed")
+    assert problem.density.value(points) < 1e-28
+    newton = LevenbergMarquardt(problem, Objective([(1.0, problem.density)]))
+    hessian = newton.matrix(points)
+    restrict = newton.assembler.restrict
+    v = random_direction(points, problem.fixed, cells, 0)
+    hv = hessian @ restrict(v)
+    errors = []
+    for t in (1e-2, 1e-3, 1e-4):
+        plus = problem.density.value_and_gradient(points + t * v)[1]
+        minus = problem.density.value_and_gradient(points - t * v)[1]
+        errors.append(np.abs(restrict(plus - minus) / (2 * t) - hv).max())
+    assert errors[-1] < 1e-6 * np.abs(hv).max()
+    assert slope_of(np.array(errors), np.array([1e-2, 1e-3, 1e-4])) == pytest.approx(
+        2.0, abs=0.2), errors
+
+
+def test_split_projection_is_the_tangential_split():
+    points, cells = sample_mesh("disk_with_hole.msh")
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(DISK_TARGET))
+    p = split_projection(problem, points)
+    v = random_direction(points, problem.fixed, cells, 0)
+    assert np.allclose(np.einsum("nij,nj->ni", p, v), problem.split(v, points))
+    assert split_projection(TrackingProblem.volume(points, cells, problem.target,
+                                                   boundary="fixed"), points) is None
+
+
+def test_square_graded_converges_in_fewer_iterations():
+    """Issue 14: the paper's graded square with Gauss-Newton meets issue 8's bounds in
+    fewer than 77 iterations."""
+    r = optimize(SAMPLES / "distorted_square.msh", target=GRADED, method="gauss-newton")
+    assert r.converged and r.iterations < 40
+    ratio = r.cell_fields()["density_ratio"]
+    assert 0.90 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.15
+
+
+def test_disk_without_angle_term_near_best_j_in_40_iterations():
+    """Issue 14: the strong-target disk with ``--shape-weight 0`` comes within 5% of
+    the best J known (1.1824e-2: 400 Gauss-Newton iterations) in 40 iterations."""
+    r = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET, shape_weight=0.0,
+                 method="gauss-newton", max_iter=40, gtol=0.0, ftol=0.0)
+    assert r.J <= 1.05 * 1.1824e-2
