@@ -459,6 +459,21 @@ def strong_front() -> list[dict]:
     return rows
 
 
+def methods_section(say, only_small: bool) -> list[dict]:
+    """Print and return the methods benchmark (``bench/methods.py``)."""
+    from methods import HEADER as METHODS_HEADER
+    from methods import REACH, method_front, table_rows
+
+    rows = method_front(only_small=only_small)
+    say()
+    say(f"methods (issue 14): iterations and seconds (IterationRecord.seconds) until J <="
+        f" {REACH:g} x the best J known (the smallest J of the case's runs, with a"
+        " 400-iteration Gauss-Newton run where listed); the density ratio p1..p99 and"
+        " smallest angle they end at; defaults otherwise (--quick leaves out disk-1e5)")
+    say(format_table(table_rows(rows), header=METHODS_HEADER))
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="add the ~1e6-cell cases")
@@ -468,7 +483,8 @@ def main(argv=None) -> int:
                         help="max_iter of the scaling series (default 10, 5 with --quick)")
     parser.add_argument("--only", metavar="PREFIX", action="append", default=None,
                         help="run only the cases whose name starts with PREFIX (repeatable,"
-                             " e.g. --only tri --only sphere); skips the CLI timings and"
+                             " e.g. --only tri --only sphere; --only methods: the methods"
+                             " benchmark, bench/methods.py); skips the CLI timings and"
                              " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
@@ -533,8 +549,11 @@ def main(argv=None) -> int:
         text = "n/a" if exponent is None else f"{exponent:.2f}"
         say(f"growth exponent of s/iter vs cells, {series} series: {text}")
 
+    methods = []
+    if args.only is None or any("methods".startswith(p) for p in args.only):
+        methods = methods_section(say, only_small=args.quick)
     if args.only is not None:
-        report = {"date": datetime.datetime.now().isoformat(timespec="seconds"),
+        report = {"methods": methods,"date": datetime.datetime.now().isoformat(timespec="seconds"),
                   "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
                   "target_cost": target_cost}
         out.write_text(json.dumps(report, indent=2) + "\n")
@@ -594,6 +613,7 @@ def main(argv=None) -> int:
         "cases": results,
         "shape_front": front,
         "strong_front": strong,
+        "methods": methods,
         "growth_exponent": exponents,
         "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,

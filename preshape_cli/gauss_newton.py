@@ -38,15 +38,32 @@ import numpy as np
 
 from .assembly import MetricAssembler
 from .geometry import barycentric_gradients, row_blocks
-from .solvers import choose_solver, rigid_motions
+from .solvers import choose_solver, factor_direct, rigid_motions
 
 #: Initial damping: lambda = DAMPING * tr(H) / tr(A).
 DAMPING = 1e-2
 #: Bounds of the damping, and its factors after a poor / a good step.
 DAMPING_RANGE = (1e-6, 1e4)
 GROW, SHRINK = 4.0, 1.0 / 3.0
+#: ``auto`` solver of the 3D systems: a new matrix every iteration, so no direct
+#: factors (the sphere in the cube: 20 iterations in 74 s direct, 23 s AMG-CG, 24 s
+#: Jacobi-CG, on a busy machine).
+GN_AUTO_3D = "amg"
 #: A step is poor below this ratio of actual to predicted decrease, good above the other.
 POOR, GOOD = 0.25, 0.75
+
+
+def factor_colamd(matrix, near_null=None):
+    """Sparse LU factors of the SPD ``matrix`` with COLAMD; returns ``solve(rhs, guess)``.
+
+    On ``H + lambda A`` of the graded square (4092 unknowns) COLAMD fills 5.5e5
+    nonzeros and factors 40% faster than the metric's minimum degree on A^T + A
+    (7.7e5), which does better on A alone (:func:`~preshape_cli.solvers.factor_direct`).
+    """
+    import scipy.sparse.linalg as spla
+
+    factors = spla.splu(matrix.tocsc(), permc_spec="COLAMD")
+    return lambda rhs, guess=None: factors.solve(rhs)
 
 
 def density_jacobian(term, points: np.ndarray, block: slice) -> np.ndarray:
@@ -152,7 +169,11 @@ class LevenbergMarquardt:
         self.problem = problem
         n, d = problem.points0.shape
         self.assembler = MetricAssembler(problem.tracked_cells, n, d, problem.fixed)
+        if solver == "auto" and d == 3:
+            solver = GN_AUTO_3D
         self.factor = choose_solver(solver, len(self.assembler.free_dofs), d)
+        if self.factor is factor_direct:
+            self.factor = factor_colamd
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
         self.damping = DAMPING
         self.hessian = None
