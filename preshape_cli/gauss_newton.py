@@ -49,6 +49,10 @@ GROW, SHRINK = 4.0, 1.0 / 3.0
 #: factors (the sphere in the cube: 20 iterations in 74 s direct, 23 s AMG-CG, 24 s
 #: Jacobi-CG, on a busy machine).
 GN_AUTO_3D = "amg"
+#: ``auto`` in 2D: COLAMD factors up to this many unknowns, Jacobi-CG beyond (the disk
+#: at 9.6e4 triangles, 1.9e5 unknowns: 10 iterations in 50 s direct, 30 s AMG-CG,
+#: 28 s Jacobi-CG, on a busy machine).
+GN_DIRECT_2D = 50_000
 #: A step is poor below this ratio of actual to predicted decrease, good above the other.
 POOR, GOOD = 0.25, 0.75
 
@@ -169,9 +173,10 @@ class LevenbergMarquardt:
         self.problem = problem
         n, d = problem.points0.shape
         self.assembler = MetricAssembler(problem.tracked_cells, n, d, problem.fixed)
-        if solver == "auto" and d == 3:
-            solver = GN_AUTO_3D
-        self.factor = choose_solver(solver, len(self.assembler.free_dofs), d)
+        n_free = len(self.assembler.free_dofs)
+        if solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D):
+            solver = GN_AUTO_3D if d == 3 else "cg"
+        self.factor = choose_solver(solver, n_free, d)
         if self.factor is factor_direct:
             self.factor = factor_colamd
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
