@@ -34,6 +34,13 @@ Cases:
   ``max_iter`` (``--series-iter``, default 10; 5 with ``--quick``) so every series case
   runs the same number of iterations and seconds/iteration is comparable.
 
+The methods section (``bench/methods.py``; ``--only methods`` runs it alone, ``--quick``
+leaves out its 1e5-triangle disk) runs L-BFGS and Gauss-Newton on the paper's squares,
+the sphere, issue 14's strong-target disk (defaults and ``--shape-weight 0``) and that
+disk at 1e5 triangles: iterations and seconds to come within 5% of the best J known,
+and the density ratio p1..p99 / smallest angle they end at. Gauss-Newton's assembly
+and solve fall in the "other" column of the case table.
+
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
 Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
 least squares) for each series, times ``preshape --help`` (best of 5) and a whole
