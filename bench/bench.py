@@ -34,6 +34,13 @@ Cases:
   ``max_iter`` (``--series-iter``, default 10; 5 with ``--quick``) so every series case
   runs the same number of iterations and seconds/iteration is comparable.
 
+The methods section (``bench/methods.py``; ``--only methods`` runs it alone, ``--quick``
+leaves out its 1e5-triangle disk) runs L-BFGS and Gauss-Newton on the paper's squares,
+the sphere, issue 14's strong-target disk (defaults and ``--shape-weight 0``) and that
+disk at 1e5 triangles: iterations and seconds to come within 5% of the best J known,
+and the density ratio p1..p99 / smallest angle they end at. Gauss-Newton's assembly
+and solve fall in the "other" column of the case table.
+
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
 Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
 least squares) for each series, times ``preshape --help`` (best of 5) and a whole
@@ -414,25 +421,12 @@ DISK_SETTINGS = (
 
 
 def disk_with_hole(path: Path, h: float = DISK_H) -> Path:
-    """Write the strong-target disk (``DISK_TARGET``'s mesh) with gmsh's OCC kernel."""
-    import gmsh
+    """Write the strong-target disk (``DISK_TARGET``'s mesh): the ``disk_with_hole``
+    sample of :mod:`preshape_cli.gmsh_tools` at size ``h`` (at the default h = 0.04 it
+    is ``sample_meshes/disk_with_hole.msh``)."""
+    from preshape_cli.gmsh_tools import generate_sample
 
-    gmsh.initialize(["-v", "0"])
-    try:
-        gmsh.model.add("disk")
-        outer = gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
-        hole = gmsh.model.occ.addDisk(0.35, 0.05, 0, 0.3, 0.3)
-        gmsh.model.occ.cut([(2, outer)], [(2, hole)])
-        gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-        gmsh.model.addPhysicalGroup(2, [tag for _, tag in gmsh.model.getEntities(2)],
-                                    name="disk")
-        gmsh.model.mesh.generate(2)
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        gmsh.write(str(path))
-    finally:
-        gmsh.finalize()
+    generate_sample("disk_with_hole", path, h)
     return path
 
 
@@ -472,6 +466,21 @@ def strong_front() -> list[dict]:
     return rows
 
 
+def methods_section(say, only_small: bool) -> list[dict]:
+    """Print and return the methods benchmark (``bench/methods.py``)."""
+    from methods import HEADER as METHODS_HEADER
+    from methods import REACH, method_front, table_rows
+
+    rows = method_front(only_small=only_small)
+    say()
+    say(f"methods (issue 14): iterations and seconds (IterationRecord.seconds) until J <="
+        f" {REACH:g} x the best J known (the smallest J of the case's runs, with a"
+        " 400-iteration Gauss-Newton run where listed); the density ratio p1..p99 and"
+        " smallest angle they end at; defaults otherwise (--quick leaves out disk-1e5)")
+    say(format_table(table_rows(rows), header=METHODS_HEADER))
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="add the ~1e6-cell cases")
@@ -481,7 +490,8 @@ def main(argv=None) -> int:
                         help="max_iter of the scaling series (default 10, 5 with --quick)")
     parser.add_argument("--only", metavar="PREFIX", action="append", default=None,
                         help="run only the cases whose name starts with PREFIX (repeatable,"
-                             " e.g. --only tri --only sphere); skips the CLI timings and"
+                             " e.g. --only tri --only sphere; --only methods: the methods"
+                             " benchmark, bench/methods.py); skips the CLI timings and"
                              " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
@@ -546,8 +556,11 @@ def main(argv=None) -> int:
         text = "n/a" if exponent is None else f"{exponent:.2f}"
         say(f"growth exponent of s/iter vs cells, {series} series: {text}")
 
+    methods = []
+    if args.only is None or any("methods".startswith(p) for p in args.only):
+        methods = methods_section(say, only_small=args.quick)
     if args.only is not None:
-        report = {"date": datetime.datetime.now().isoformat(timespec="seconds"),
+        report = {"methods": methods,"date": datetime.datetime.now().isoformat(timespec="seconds"),
                   "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
                   "target_cost": target_cost}
         out.write_text(json.dumps(report, indent=2) + "\n")
@@ -607,6 +620,7 @@ def main(argv=None) -> int:
         "cases": results,
         "shape_front": front,
         "strong_front": strong,
+        "methods": methods,
         "growth_exponent": exponents,
         "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
