@@ -6,10 +6,10 @@ STAMP := $(VENV)/.installed
 COMPARE_STAMP := $(VENV)/.installed-compare
 
 .DEFAULT_GOAL := help
-.PHONY: help venv demo test samples lint paper bench fuzz compare clean
+.PHONY: help venv demo test samples lint paper bench fuzz compare clean mpi test-mpi
 
 help: ## Show this help
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-9s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,6 +43,37 @@ fuzz: $(STAMP) ## Long fuzzing and property runs (5000 property examples, 2000+ 
 bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
 	$(BIN)/python bench/bench.py $(BENCH_ARGS)
 
+# make mpi: the PETSc backend (--backend petsc). No petsc4py wheel exists on the package
+# index, so Debian's python3-petsc4py (PETSc 3.18, OpenMPI) is installed as root and seen
+# by a venv of the system Python (--system-site-packages); it is built against numpy 1.x,
+# hence numpy<2 in that venv. PETSC_DIR points petsc4py at the real-scalar PETSc.
+MPI_VENV := .venv-mpi
+MPI_BIN := $(MPI_VENV)/bin
+MPI_STAMP := $(MPI_VENV)/.installed
+SYSTEM_PYTHON ?= /usr/bin/python3
+export PETSC_DIR ?= /usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
+MPIEXEC ?= mpiexec --allow-run-as-root --oversubscribe
+MPI_RANKS ?= 1 2 3
+
+$(MPI_STAMP): pyproject.toml
+	@$(SYSTEM_PYTHON) -c "import petsc4py, mpi4py" 2>/dev/null || { \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-petsc4py python3-mpi4py \
+	    python3-venv >/dev/null; }
+	$(SYSTEM_PYTHON) -m venv --system-site-packages $(MPI_VENV)
+	$(MPI_BIN)/python -m pip install --quiet 'numpy<2' -e . pytest
+	$(MPI_BIN)/python -c "from petsc4py import PETSc; from mpi4py import MPI"
+	touch $(MPI_STAMP)
+
+mpi: $(MPI_STAMP) ## Install the PETSc/MPI backend into .venv-mpi (as root: apt-get python3-petsc4py)
+
+test-mpi: $(MPI_STAMP) ## Run the MPI tests (tests/mpi) on 1, 2 and 3 ranks
+	@for p in $(MPI_RANKS); do \
+	  echo "== $$p rank(s)"; \
+	  $(MPIEXEC) -n $$p $(MPI_BIN)/python -m pytest tests/mpi -q -p no:cacheprovider \
+	    -o addopts="" || exit 1; \
+	done
+
 $(COMPARE_STAMP): $(STAMP) pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,compare]'
 	touch $(COMPARE_STAMP)
@@ -50,5 +81,5 @@ $(COMPARE_STAMP): $(STAMP) pyproject.toml
 compare: $(COMPARE_STAMP) ## Run gmsh, mmg and MFEM TMOP beside preshape into docs/COMPARE.md (not in make test)
 	$(BIN)/python -m compare.run $(COMPARE_ARGS)
 
-clean: ## Remove .venv and outputs
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+clean: ## Remove .venv, .venv-mpi and outputs
+	rm -rf $(VENV) $(MPI_VENV) out .pytest_cache .hypothesis

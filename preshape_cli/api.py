@@ -311,7 +311,13 @@ def optimize(mesh_or_path: MeshFile | str | os.PathLike, callback=None,
 def run_prepared(prepared: Prepared, options: Options, callback=None) -> OptimizeResult:
     """Run the descent on a prepared problem; the result remembers ``prepared``."""
     try:
-        result = run(prepared.problem, options, callback)
+        if options.backend == "petsc":  # every MPI rank runs this with the same problem
+            from .parallel.comm import session
+            from .parallel.descent import run_parallel
+
+            result = run_parallel(session(), prepared.problem, options, callback)
+        else:
+            result = run(prepared.problem, options, callback)
     except np.linalg.LinAlgError as error:
         raise ConvergenceError(f"a cell became numerically degenerate ({error}),"
                                " check the mesh for slivers or far-away nodes") from None

@@ -96,6 +96,10 @@ def problem_options(names: tuple[str, ...] | None = None):
     def decorate(command):
         for spec in reversed(specs):
             meta = spec.metadata
+            if field_type(spec) is bool:
+                command = click.option(flag_name(spec.name), spec.name, is_flag=True,
+                                       default=spec.default, help=meta["help"])(command)
+                continue
             command = click.option(flag_name(spec.name), spec.name, type=click_type(spec),
                                    default=spec.default, show_default=meta["show_default"],
                                    metavar=meta["metavar"], help=meta["help"])(command)
@@ -186,6 +190,10 @@ def optimize(paths, log_path, series_dir, every, out_dir, suffix, jobs, as_json,
     if every is not None and series_dir is None:
         raise click.UsageError("--every needs --series DIR", ctx=ctx)
     problem, options = split_keywords(values)
+    if options.backend == "petsc":
+        start_parallel(ctx, out_dir, jobs, debug)
+    elif options.parallel_output:
+        raise click.UsageError("--parallel-output needs --backend petsc", ctx=ctx)
     job = dict(problem=problem, options=options, in_place=in_place, every=every or 1)
     if out_dir is not None:
         from .cli_batch import optimize_batch
@@ -209,6 +217,20 @@ def optimize(paths, log_path, series_dir, every, out_dir, suffix, jobs, as_json,
     if as_json:
         click.echo(json.dumps(summary.as_dict()))
     sys.exit(summary.exit_code)
+
+
+def start_parallel(ctx, out_dir, jobs, debug: bool) -> None:
+    """``--backend petsc``: start MPI and PETSc (one error line and exit 2 without
+    them: run ``make mpi``) and silence every rank but 0."""
+    if out_dir is not None or jobs is not None:
+        raise click.UsageError("--backend petsc runs one mesh on all MPI ranks: give IN"
+                               " and OUT, without --out-dir and --jobs", ctx=ctx)
+    try:
+        from .parallel.comm import session, silence_other_ranks
+
+        silence_other_ranks(session())
+    except PreshapeError as error:
+        fail(error, debug)
 
 
 def optimize_one(inputs: Path, output: Path, *, problem, options, quiet: bool,

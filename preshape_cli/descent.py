@@ -173,9 +173,8 @@ class Descent:
         self.problem, self.options = problem, options
         self.start = time.perf_counter()
         self.points = frozen(problem.points0.copy())
-        n, d = self.points.shape
-        self.objective = build_objective(problem, options)
-        self.floor = quality_floor(problem, options)
+        self.objective = self.build_objective()
+        self.floor = self.build_floor()
         #: Line-search trials refused by the angle floor and by the radius-ratio floor,
         #: in the last search, and per search.
         self.floor_refusals = (0, 0)
@@ -183,13 +182,29 @@ class Descent:
         #: The last candidate admissible() checked and its cells below the quality floor
         #: (None when it was refused for inversion or the floor is off).
         self.checked: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
-        self.metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver)
+        self.metric = self.build_metric()
         self.memory = LbfgsMemory(options.memory)
         self.value, self.gradient = self.evaluate(self.points)
         self.step, self.trials, self.line_seconds = 0.0, 0, 0.0
         self.next_step = options.step
         self.guess = None
         self.norm0: float | None = None
+
+    # The three parts a backend replaces (:mod:`preshape_cli.parallel` evaluates them on
+    # its own cells and solves with PETSc); the rest of the descent is shared.
+    def build_objective(self):
+        """J: the density term and the optional terms (:func:`build_objective`)."""
+        return build_objective(self.problem, self.options)
+
+    def build_floor(self):
+        """The quality floor of the line search, or None when it is off."""
+        return quality_floor(self.problem, self.options)
+
+    def build_metric(self) -> MetricSystem:
+        """The metric system on the problem's metric cells and free nodes."""
+        n, d = self.problem.points0.shape
+        return MetricSystem(self.problem.metric_cells, n, d, self.problem.fixed,
+                            self.options.solver, self.options.linear_rtol)
 
     def evaluate(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J and the part of its derivative that drives the descent at ``points``."""
@@ -245,7 +260,12 @@ class Descent:
         j0 = history[0].J
         if j0 - self.value >= PROGRESS * j0:
             return True
-        return j0 <= FLOOR * self.problem.density.target_scale(self.problem.points0)
+        return j0 <= FLOOR * self.density.target_scale(self.problem.points0)
+
+    @property
+    def density(self):
+        """The density term of J (the first of :func:`build_objective`'s terms)."""
+        return self.objective.terms[0][1]
 
     def stop_reason(self, history: list[IterationRecord],
                     stop_requested: bool) -> StopReason | None:
@@ -329,6 +349,12 @@ class Descent:
             return False
         return True
 
+    def angle_term(self):
+        """(weight, term) of the angle term of J, or None without one."""
+        from .shape import AngleShape
+
+        angle = [(w, t) for w, t in self.objective.terms if isinstance(t, AngleShape)]
+        return angle[0] if angle else None
 
     def term_norm(self, term, weight: float) -> float:
         """||U||_L2 of one weighted term's derivative at the iterate (one solve)."""
@@ -350,8 +376,6 @@ class Descent:
           ``FTOL_WINDOW`` line searches, ``floor_refusals`` their sum;
           ``angle_floor``, ``radius_ratio_floor``: the floors (None when off).
         """
-        from .shape import AngleShape
-
         out = {"angle_share_J": 0.0, "angle_share_gradient": 0.0, "total_share_gradient": 1.0,
                "angle_floor_refusals": int(sum(a for a, _ in self.floor_history[-FTOL_WINDOW:])),
                "radius_ratio_floor_refusals": int(sum(
@@ -360,12 +384,12 @@ class Descent:
                "radius_ratio_floor": None if self.floor is None else self.floor.radius_ratio}
         out["floor_refusals"] = out["angle_floor_refusals"] + out[
             "radius_ratio_floor_refusals"]
-        angle = [(w, t) for w, t in self.objective.terms if isinstance(t, AngleShape)]
-        if not angle or not np.isfinite(self.value) or self.value <= 0:
+        angle = self.angle_term()
+        if angle is None or not np.isfinite(self.value) or self.value <= 0:
             return out
-        weight, term = angle[0]
+        weight, term = angle
         out["angle_share_J"] = float(weight * term.value(self.points) / self.value)
-        density_norm = self.term_norm(self.problem.density, 1.0)
+        density_norm = self.term_norm(self.density, 1.0)
         angle_norm = self.term_norm(term, weight)
         if density_norm > 0:
             out["angle_share_gradient"] = float(angle_norm / density_norm)
@@ -377,9 +401,12 @@ def run(
     problem: TrackingProblem,
     options: Options = Options(),
     callback: Callable[[IterationRecord], object] | None = None,
+    descent: Descent | None = None,
 ) -> OptimizeResult:
-    """Run the descent on ``problem``; see the module docstring."""
-    descent = Descent(problem, options)
+    """Run the descent on ``problem``; see the module docstring. ``descent`` is the
+    state to run (default ``Descent(problem, options)``; the PETSc backend passes its
+    own)."""
+    descent = Descent(problem, options) if descent is None else descent
     history: list[IterationRecord] = []
     iteration = 0
     while True:

@@ -102,7 +102,13 @@ class DensityTracking:
         self.bary, self.weights = quadrature_rule(self.cells.shape[1] - 1)
         self.volumes0 = cell_volumes(self.points0, self.cells)
         self.g_quad = self.g[self.cells] @ self.bary.T
-        self.g_integral = float(np.sum(self.volumes0 * (self.g_quad @ self.weights)))
+        self.g_integral = self.total(float(np.sum(self.volumes0 * (self.g_quad @ self.weights))))
+
+    def total(self, value: float) -> float:
+        """The sum over all cells of a sum over this term's cells: ``value`` itself here;
+        the PETSc backend (:mod:`preshape_cli.parallel`), whose ranks each hold a part of
+        the cells, sums it over the ranks."""
+        return value
 
     def state(self, points: np.ndarray) -> DensityState:
         """Per-cell quantities at ``points``; the last one is kept for a frozen iterate,
@@ -123,7 +129,7 @@ class DensityTracking:
             q_quad[block] = self.target.value(x_quad.reshape(-1, d),
                                               key=("quadrature", block.start)
                                               ).reshape(-1, n_quad)
-        q_integral = float(volumes @ (q_quad @ self.weights))
+        q_integral = self.total(float(volumes @ (q_quad @ self.weights)))
         # Work with q / Q (so that f = G q/Q), which keeps every product of order one
         # whatever the scale of the user's q (1e-200 and 1e200 alike).
         q_quad /= q_integral
@@ -139,7 +145,7 @@ class DensityTracking:
             volumes = st.volumes[block]
             value += 0.5 * float(volumes @ ((residual * residual) @ self.weights))
             r_q += float(volumes @ ((residual * st.q_quad[block]) @ self.weights))
-        return value, r_q
+        return self.total(value), self.total(r_q)
 
     def value(self, points: np.ndarray) -> float:
         """J(X) for points (N, d)."""
@@ -181,7 +187,7 @@ class DensityTracking:
         nodes' density at all (g rho = 0); J / target_scale is the squared relative L2
         error of the density."""
         st = self.state(points)
-        return 0.5 * float(st.volumes @ ((st.f_quad * st.f_quad) @ self.weights))
+        return 0.5 * self.total(float(st.volumes @ ((st.f_quad * st.f_quad) @ self.weights)))
 
     def cell_density_ratio(self, points: np.ndarray) -> np.ndarray:
         """Achieved over target density per cell, (M,): mean(g) rho / mean(f); 1 is perfect."""

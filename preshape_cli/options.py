@@ -19,6 +19,9 @@ from .errors import OptionError
 STEP_RULES = ("adaptive", "paper")
 METHODS = ("lbfgs", "gradient")
 SOLVER_CHOICES = ("auto", "direct", "cg", "amg")
+#: ``petsc``: the same descent on PETSc over MPI (:mod:`preshape_cli.parallel`), run as
+#: ``mpiexec -n P preshape optimize ... --backend petsc``.
+BACKENDS = ("serial", "petsc")
 COMPONENTS = ("tangential", "full", "normal")
 #: ``smooth``: the reconstruction through the input nodes (:mod:`.reconstruct`);
 #: ``polygon`` (alias ``mesh``): the input triangulation or polyline.
@@ -83,6 +86,10 @@ def check_value(name: str, value, expected: type, meta) -> None:
         if not isinstance(value, (str, os.PathLike)):
             raise OptionError(f"{label} must be a file path, not {value!r}")
         return
+    if expected is bool:
+        if not isinstance(value, bool):
+            raise OptionError(f"{label} must be True or False, not {value!r}")
+        return
     if expected is str:
         if not isinstance(value, str):
             alternatives = (" (or, from Python, a callable or nodal values)"
@@ -102,8 +109,10 @@ def check_value(name: str, value, expected: type, meta) -> None:
 
 
 def field_type(spec) -> type:
-    """int, float or str: the scalar type of a field, from its annotation."""
+    """bool, int, float or str: the scalar type of a field, from its annotation."""
     annotation = str(spec.type)
+    if annotation == "bool":
+        return bool
     return int if annotation.startswith("int") else float if "float" in annotation else str
 
 
@@ -290,6 +299,17 @@ class Options(Validated):
         1e-3, "Steps that shrink a cell below this fraction of its input measure are refused.",
         low=0.0, high=1.0, high_open=True, cli=False)
     memory: int = option(10, "L-BFGS: number of stored pairs.", **NON_NEGATIVE, cli=False)
+    linear_rtol: float | None = option(
+        None, "Relative residual of the iterative metric solves (--solver cg, amg, and"
+              " --backend petsc) [default: 1e-6 for cg, 1e-4 for amg and petsc].",
+        low=0.0, high=1.0, low_open=True, high_open=True, metavar="RTOL")
+    backend: str = option(
+        "serial", "serial: this process; petsc: the same descent on PETSc over MPI, run as"
+                  " mpiexec -n P preshape optimize ... --backend petsc (make mpi installs it).",
+        choices=BACKENDS)
+    parallel_output: bool = option(
+        False, "With --backend petsc: write OUT (.pvtu) as one .vtu piece per rank instead"
+               " of gathering the mesh on rank 0.")
 
     def angle_threshold(self, k: int) -> float | None:
         """theta0 in degrees of the angle term on k-simplices, or None: no angle term."""

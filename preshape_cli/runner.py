@@ -77,14 +77,17 @@ class RunSummary:
     #: of tetrahedra (None for curves).
     min_angle_before: float | None = None
     min_angle_after: float | None = None
+    #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
+    ranks: int | None = None
     result: OptimizeResult | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         """The JSON object: every field but ``result`` (and ``series`` if none);
         non-finite numbers become None."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "result"}
-        if out["series"] is None:
-            del out["series"]
+        for name in ("series", "ranks"):
+            if out[name] is None:
+                del out[name]
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in out.items()}
 
@@ -217,6 +220,12 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     ``in_place``. ``callback(record)`` is called once per iteration (a truthy return
     stops the run, which is then ``interrupted``); ``notify(text)`` gets the notes.
     """
+    if options.backend == "petsc":
+        from .parallel.runner import optimize_file_petsc
+
+        return optimize_file_petsc(inputs, output, problem, options, log=log, series=series,
+                                   every=every, in_place=in_place, callback=callback,
+                                   notify=notify)
     from .records import LogWriter
     from .series import SeriesWriter
 

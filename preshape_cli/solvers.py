@@ -26,7 +26,8 @@ CG_RTOL = 1e-6
 AMG_RTOL = 1e-4
 
 
-def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
+def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
+                  rtol: float | None = None):
     """Sparse LU factors of the SPD ``matrix``; returns ``solve(rhs, guess)``.
 
     Minimum degree on A^T + A with symmetric pivoting: on the sphere's hold-all metric
@@ -39,8 +40,9 @@ def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
     return lambda rhs, guess=None: factors.solve(rhs)
 
 
-def factor_cg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
-    """Jacobi-preconditioned CG to relative residual ``CG_RTOL``, warm-started from
+def factor_cg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
+              rtol: float = CG_RTOL):
+    """Jacobi-preconditioned CG to relative residual ``rtol``, warm-started from
     ``guess``; returns ``solve(rhs, guess)``."""
     import scipy.sparse.linalg as spla
 
@@ -48,7 +50,7 @@ def factor_cg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
     preconditioner = spla.LinearOperator(matrix.shape, matvec=lambda r: inverse_diagonal * r)
 
     def solve(rhs: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
-        solution, info = spla.cg(matrix, rhs, x0=guess, rtol=CG_RTOL, atol=0.0,
+        solution, info = spla.cg(matrix, rhs, x0=guess, rtol=rtol, atol=0.0,
                                  maxiter=10 * matrix.shape[0], M=preconditioner)
         if info != 0:
             raise ConvergenceError(f"conjugate gradients did not converge in {info}"
@@ -58,11 +60,12 @@ def factor_cg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
     return solve
 
 
-def factor_amg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
+def factor_amg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
+               rtol: float = AMG_RTOL):
     """Smoothed-aggregation AMG (pyamg) as a CG preconditioner; ``near_null`` (n, m) are
     the rigid motions of the free degrees of freedom (translations and rotations), the
     near-null space of vector elasticity. Set up once per metric; returns
-    ``solve(rhs, guess)`` to relative residual ``AMG_RTOL``."""
+    ``solve(rhs, guess)`` to relative residual ``rtol``."""
     import numpy as np
     import pyamg
 
@@ -70,9 +73,9 @@ def factor_amg(matrix: sp.csr_matrix, near_null: np.ndarray | None = None):
 
     def solve(rhs: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
         residuals: list[float] = []
-        solution = hierarchy.solve(rhs, x0=guess, tol=AMG_RTOL, accel="cg", maxiter=200,
+        solution = hierarchy.solve(rhs, x0=guess, tol=rtol, accel="cg", maxiter=200,
                                    residuals=residuals)
-        if residuals and residuals[-1] > 10 * AMG_RTOL * max(np.linalg.norm(rhs), 1e-300):
+        if residuals and residuals[-1] > 10 * rtol * max(np.linalg.norm(rhs), 1e-300):
             raise ConvergenceError("AMG-preconditioned CG did not converge in 200 iterations,"
                                    " try --solver direct")
         return solution
@@ -118,16 +121,21 @@ class MetricSystem:
     """The metric ``(alpha_LE K_mu + alpha_L2 M) U = b`` on the free dofs (paper
     ``Eq_LinElasMetric``), assembled on some iterate and factorised once per assembly.
 
-    ``cells`` (M, k+1) carry the metric, ``fixed`` (N,) marks the nodes with U = 0.
+    ``cells`` (M, k+1) carry the metric, ``fixed`` (N,) marks the nodes with U = 0;
+    ``rtol`` is the relative residual of the iterative solvers (None: their default).
     """
 
     def __init__(self, cells: np.ndarray, n_points: int, dim: int, fixed: np.ndarray,
-                 solver: str = "auto"):
+                 solver: str = "auto", rtol: float | None = None):
+        from functools import partial
+
         from .assembly import MetricAssembler
 
         self.assembler = MetricAssembler(cells, n_points, dim, fixed)
         self.n_points = n_points
         self.factor = choose_solver(solver, len(self.assembler.free_dofs), dim)
+        if rtol is not None:
+            self.factor = partial(self.factor, rtol=rtol)
         self.solve_reduced = None
         self.mass = None
 

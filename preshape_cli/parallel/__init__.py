@@ -1,0 +1,67 @@
+"""The PETSc/MPI backend: the serial descent, with its cells spread over MPI ranks.
+
+``mpiexec -n P preshape optimize IN OUT --backend petsc`` runs the same algorithm as the
+serial path, so that it gives the same iterates (to rounding and the linear solver's
+tolerance). The design, and why:
+
+- **Cells are partitioned, node state is replicated.** Rank 0 reads IN and broadcasts
+  it; every rank builds the same :class:`~preshape_cli.problem.TrackingProblem`. The
+  cells are split by PT-Scotch (``MatPartitioning`` on the cell dual graph; Debian's
+  PETSc has no ParMETIS) and each rank evaluates the existing vectorised kernels (the
+  density term, the angle and hold-all terms, the inversion, volume and quality-floor
+  checks, the element matrices of the metric) on its own cells only. Scalars are summed
+  over the ranks, nodal gradients (N, d) are summed into one array that every rank
+  holds. Node-level state (points, gradient, the L-BFGS pairs, the sliding and surface
+  projections) is kept whole on every rank and updated identically there: the L-BFGS
+  recursion, the line search's decisions and the projections are then the serial code
+  itself, which is what makes the iterates match the serial run. The cost is O(N d)
+  floats per rank for each node vector and O(M) integers for the cell arrays; the
+  per-cell work and memory (element matrices, the metric matrix, AMG) are divided by P.
+  A ghosted layout (``Vec`` with ghost points) would remove the replicated O(N + M)
+  part, which starts to matter at about 10^7 cells per node (README, "Large meshes").
+- **Reductions are deterministic.** Every sum is reduced onto rank 0 and broadcast, so
+  that all ranks hold bitwise the same numbers and take the same branches.
+- **The metric** is a distributed AIJ ``Mat`` (block size d) preallocated from the node
+  graph, assembled from each rank's element matrices (the serial
+  :class:`~preshape_cli.assembly.MetricAssembler` on the rank's cells, added through a
+  local-to-global map), solved by ``KSP`` CG with ``GAMG`` and the rigid motions as
+  near-null space (``MatNullSpace.createRigidBody``), to ``--linear-rtol`` (default the
+  serial AMG path's ``AMG_RTOL``) in the unpreconditioned residual norm, as pyamg measures
+  it.
+
+petsc4py and mpi4py are imported in this package only, and only for ``--backend petsc``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from ..errors import OptionError
+
+#: Where Debian's python3-petsc4py-real3.18 keeps the real-scalar PETSc (``dpkg -L``).
+DEBIAN_PETSC_DIR = "/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real"
+MISSING = ("--backend petsc needs petsc4py and mpi4py ({}): run `make mpi` and use"
+           " .venv-mpi/bin/preshape under mpiexec")
+
+
+def load():
+    """The modules ``(PETSc, MPI)``; an :class:`OptionError` (exit 2) that says to run
+    ``make mpi`` when they cannot be imported."""
+    if "PETSC_DIR" not in os.environ and os.path.isdir(DEBIAN_PETSC_DIR):
+        os.environ["PETSC_DIR"] = DEBIAN_PETSC_DIR
+    # Debian's petsc4py.pth adds $PETSC_DIR/lib/python3/dist-packages to sys.path at
+    # start-up only: add it here when PETSC_DIR was not set then.
+    modules = os.path.join(os.environ.get("PETSC_DIR", ""), "lib", "python3", "dist-packages")
+    if os.path.isdir(modules) and modules not in sys.path:
+        sys.path.append(modules)
+    try:
+        import petsc4py
+
+        petsc4py.init()
+        from mpi4py import MPI
+        from petsc4py import PETSc
+    except Exception as error:  # ImportError, or numpy 2 against a numpy 1 build
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise OptionError(MISSING.format(reason)) from None
+    return PETSc, MPI

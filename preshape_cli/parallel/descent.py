@@ -1,0 +1,160 @@
+"""The serial descent (:class:`~preshape_cli.descent.Descent`) on PETSc over MPI.
+
+:class:`ParallelDescent` swaps what touches cells: J and its gradient
+(:mod:`.terms`), the metric (:mod:`.metric`), the line search's inversion, volume and
+quality-floor checks and the per-iteration record, each on the rank's cells with the
+counts, extrema and sums taken over all ranks. The L-BFGS memory, the line search, the
+projections and the stop test are the serial code, run on every rank on the same
+(bitwise) replicated node vectors, so all ranks take the same decisions.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..descent import Descent, IterationRecord, OptimizeResult, run
+from ..geometry import map_rows, orientation_changed, radius_ratio, signed_cell_volumes
+from ..shape import AngleShape
+from .metric import PetscMetric
+from .partition import Layout
+from .terms import parallel_objective
+
+
+class ParallelDescent(Descent):
+    """The state of one descent, on the cells :class:`Layout` gives this rank."""
+
+    def __init__(self, session, problem, options):
+        self.session = session
+        self.layout = Layout.build(session, problem)
+        rows = [self.layout.metric_rows]
+        if len(problem.check_cells) > 1:  # a surface in a hold-all: its triangles too
+            rows.append(self.layout.tracked_rows)
+        #: This rank's cells of each of problem.check_cells, with their references.
+        self.checks = [(cells[r], refs[r]) for cells, refs, r in
+                       zip(problem.check_cells, problem.references, rows)]
+        super().__init__(problem, options)
+
+    def build_objective(self):
+        return parallel_objective(self.session, self.problem, self.options, self.layout)
+
+    def build_floor(self):
+        floor = super().build_floor()  # the input's smallest angle of the whole mesh
+        if floor is not None:
+            floor.cells = floor.cells[self.layout.tracked_rows]
+        return floor
+
+    def build_metric(self) -> PetscMetric:
+        return PetscMetric(self.session, self.problem, self.layout, self.options.solver,
+                           self.options.linear_rtol)
+
+    def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
+        """Cells inverted or shrunk to <= floor of their input measure, on all ranks."""
+        local = sum(int(map_rows(lambda c, r: orientation_changed(points, c, r, floor),
+                                 cells, refs).sum()) for cells, refs in self.checks)
+        return self.session.count(local)
+
+    def admissible(self, candidate: np.ndarray) -> bool:
+        """:meth:`Descent.admissible` with the counts over all ranks."""
+        self.checked = (candidate, None)
+        if self.count_bad_cells(candidate, self.options.volume_floor) != 0:
+            return False
+        if self.floor is None:
+            return True
+        bad = self.floor.bad_cells(candidate)
+        angle, ratio = (self.session.count(n) for n in self.floor.last_counts)
+        self.checked = (candidate, bad if angle + ratio else None)  # None: none anywhere
+        if angle + ratio:
+            self.floor_refusals = (self.floor_refusals[0] + (angle > 0),
+                                   self.floor_refusals[1] + (ratio > 0))
+            return False
+        return True
+
+    def hold(self, candidate: np.ndarray, direction: np.ndarray):
+        """:meth:`Descent.hold` with the nodes of the bad cells of all ranks."""
+        checked, bad = self.checked
+        if checked is not candidate or bad is None:
+            return None
+        nodes = self.session.union(np.unique(self.floor.cells[bad]))
+        if not np.any(direction[nodes]):
+            return None
+        held = direction.copy()
+        held[nodes] = 0.0
+        slope = float(np.sum(self.gradient * held))
+        if slope <= 0.0:
+            return None
+        return held, slope
+
+    def record(self, iteration: int, assembly_seconds: float,
+               solve_seconds: float) -> IterationRecord:
+        """The log record of the current iterate (:meth:`Descent.record`)."""
+        problem, points, session = self.problem, self.points, self.session
+        errors = np.abs(self.density.cell_density_ratio(points) - 1.0)
+        deviation, volume_change = self.shape_deviation(points)
+        quality = map_rows(lambda c: radius_ratio(points, c), self.density.cells)
+        return IterationRecord(
+            iteration=iteration, J=self.value, grad_norm=self.metric.norm(self.u),
+            step=self.step, line_search_trials=self.trials,
+            density_error_max=session.max(errors.max(initial=0.0)),
+            density_error_p99=session.percentile(errors, 99),
+            min_quality=session.min(quality.min(initial=np.inf)),
+            inverted_cells=self.count_bad_cells(points, 0.0),
+            shape_deviation=deviation, volume_change=volume_change,
+            region_change=self.region_change(points),
+            seconds=time.perf_counter() - self.start, assembly_seconds=assembly_seconds,
+            solve_seconds=solve_seconds, line_search_seconds=self.line_seconds,
+            points=points)
+
+    def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
+        """:meth:`TrackingProblem.shape_deviation`: surfaces as serial (their nodes
+        and triangles are few), the domain's volume change summed over the ranks."""
+        problem = self.problem
+        if problem.is_surface:
+            return problem.shape_deviation(points)
+        distance = (float(problem.slider.distance(points).max(initial=0.0))
+                    if problem.slider is not None else 0.0)
+        cells, refs = self.checks[0]
+        after = self.session.sum(np.sum(signed_cell_volumes(points, cells) * np.sign(refs)))
+        before = self.session.sum(np.sum(self.density.volumes0))
+        return distance, (after - before) / before
+
+    def region_change(self, points: np.ndarray) -> float:
+        """:meth:`TrackingProblem.region_change` with the region measures summed over
+        the ranks."""
+        problem = self.problem
+        if problem.is_surface:
+            return float("nan")
+        rows = self.layout.tracked_rows
+        region_all = (problem.regions.cell_region if problem.regions is not None
+                      else np.zeros(len(problem.tracked_cells), dtype=np.int64))
+        n_regions = int(region_all.max(initial=0)) + 1
+        cells, region = problem.tracked_cells[rows], region_all[rows]
+        sign = np.sign(signed_cell_volumes(problem.points0, cells))
+        before = self.session.sum_array(np.bincount(
+            region, weights=np.abs(signed_cell_volumes(problem.points0, cells)),
+            minlength=n_regions))
+        after = self.session.sum_array(np.bincount(
+            region, weights=sign * signed_cell_volumes(points, cells), minlength=n_regions))
+        used = before > 0
+        return float(np.max(np.abs(after[used] - before[used]) / before[used], initial=0.0))
+
+    def angle_term(self):
+        angle = [(w, t) for w, t in self.objective.terms
+                 if isinstance(getattr(t, "term", None), AngleShape)]
+        return angle[0] if angle else None
+
+    def term_norm(self, term, weight: float) -> float:
+        gradient = self.session.sum_array(term.value_and_gradient(self.points)[1])
+        gradient = weight * self.problem.split(gradient, self.points)
+        return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
+
+
+def run_parallel(session, problem, options, callback=None) -> OptimizeResult:
+    """:func:`~preshape_cli.descent.run` on PETSc: every rank calls it with the same
+    problem; ``callback`` (on every rank) asks to stop when it does so on any rank."""
+    def collective(record: IterationRecord) -> bool:
+        return session.any(bool(callback(record)) if callback is not None else False)
+
+    return run(problem, options, collective,
+               descent=ParallelDescent(session, problem, options))

@@ -1,0 +1,175 @@
+"""The metric system on PETSc: a distributed AIJ matrix and KSP CG + GAMG.
+
+:class:`PetscMetric` has the interface of :class:`~preshape_cli.solvers.MetricSystem`
+(``assemble``, ``restrict``, ``extend``, ``solve``, ``norm``) on the same reduced dof
+vectors (node-major free dofs, whole on every rank), so the descent cannot tell them
+apart. Each rank assembles the element matrices of its own metric cells with the serial
+:class:`~preshape_cli.assembly.MetricAssembler` (in a local numbering of the nodes of
+those cells) and adds them into the distributed matrix through a local-to-global map;
+PETSc sums the rows shared between ranks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..assembly import MetricAssembler
+from ..errors import ConvergenceError, OptionError
+from ..solvers import AMG_RTOL, CG_RTOL
+
+#: KSP iteration caps: GAMG-preconditioned CG converges in tens of iterations; Jacobi
+#: CG gets 10 n as the serial one.
+GAMG_MAX_IT = 1000
+
+
+def node_graph_counts(cells: np.ndarray, petsc_node: np.ndarray, node_start: int,
+                      n_owned: int) -> tuple[np.ndarray, np.ndarray]:
+    """Block preallocation of this rank's rows: for each owned free node (PETSc order),
+    the free nodes sharing a cell with it that this rank owns and that it does not,
+    ``(diagonal (n_owned,), off_diagonal (n_owned,))``. ``cells`` (M, k+1) are all the
+    metric cells (each rank holds them all)."""
+    local = petsc_node[cells] - node_start  # owned free nodes in [0, n_owned)
+    touching = ((local >= 0) & (local < n_owned)).any(axis=1)
+    nodes = petsc_node[cells[touching]]
+    k1 = cells.shape[1]
+    rows = np.repeat(nodes, k1, axis=1).ravel()
+    cols = np.tile(nodes, (1, k1)).ravel()
+    keep = (rows >= node_start) & (rows < node_start + n_owned) & (cols >= 0)
+    pairs = np.unique((rows[keep] - node_start) * (petsc_node.max() + 1) + cols[keep])
+    row, col = pairs // (petsc_node.max() + 1), pairs % (petsc_node.max() + 1)
+    inside = (col >= node_start) & (col < node_start + n_owned)
+    return (np.bincount(row[inside], minlength=n_owned),
+            np.bincount(row[~inside], minlength=n_owned))
+
+
+class PetscMetric:
+    """``(alpha_LE K_mu + alpha_L2 M) U = b`` on the free dofs, distributed over the ranks.
+
+    ``session`` the MPI session, ``problem`` the TrackingProblem, ``layout`` the
+    :class:`~preshape_cli.parallel.partition.Layout`; ``solver`` ``auto``/``amg`` (CG +
+    GAMG) or ``cg`` (CG + Jacobi); ``rtol`` the relative residual (None: the serial
+    default of that solver).
+    """
+
+    def __init__(self, session, problem, layout, solver: str = "auto",
+                 rtol: float | None = None):
+        if solver == "direct":
+            raise OptionError("--backend petsc solves the metric iteratively: use --solver"
+                              " auto, amg or cg (and --linear-rtol for a tight tolerance)")
+        PETSc = self.PETSc = session.PETSc
+        self.session, self.layout = session, layout
+        n, d = problem.points0.shape
+        self.n_points, self.dim = n, d
+        self.free_dofs = np.flatnonzero(np.repeat(~problem.fixed, d))
+        # Serial reduced dof j <-> PETSc dof: the free nodes in node order, d dofs each.
+        free_nodes = np.flatnonzero(~problem.fixed)
+        self.to_petsc = (layout.petsc_node[free_nodes][:, None] * d + np.arange(d)).ravel()
+        owned = (layout.petsc_node[layout.owned_nodes][:, None] * d + np.arange(d)).ravel()
+        self.owned_reduced = np.argsort(self.to_petsc)[owned]  # reduced dofs of own rows
+        cells = problem.metric_cells[layout.metric_rows]
+        self.local_nodes, local_cells = np.unique(cells, return_inverse=True)
+        local_cells = local_cells.reshape(cells.shape)
+        self.mu = problem.mu[layout.metric_rows]
+        self.assembler = MetricAssembler(local_cells, len(self.local_nodes), d,
+                                         problem.fixed[self.local_nodes])
+        free_local = self.local_nodes[~problem.fixed[self.local_nodes]]
+        self.lgmap = PETSc.LGMap().create(layout.petsc_node[free_local].astype(PETSc.IntType),
+                                          bsize=d, comm=session.comm)
+        n_owned = len(layout.owned_nodes)
+        diagonal, off = node_graph_counts(problem.metric_cells, layout.petsc_node,
+                                          layout.node_start, n_owned)
+        sizes = ((n_owned * d, layout.n_free * d), (n_owned * d, layout.n_free * d))
+        self.matrices = []
+        for _ in range(2):  # the metric and the mass matrix
+            matrix = PETSc.Mat().createAIJ(sizes, bsize=d, comm=session.comm,
+                                           nnz=(np.repeat(d * diagonal, d).astype(PETSc.IntType),
+                                                np.repeat(d * off, d).astype(PETSc.IntType)))
+            matrix.setLGMap(self.lgmap, self.lgmap)
+            self.matrices.append(matrix)
+        self.ksp = self._ksp(solver, rtol)
+        self.x, self.b = self.matrices[0].createVecs()
+        self.y = self.x.duplicate()
+        self.gather, self.full = PETSc.Scatter.toAll(self.x)
+
+    def _ksp(self, solver: str, rtol: float | None):
+        """CG with GAMG (``auto``, ``amg``) or Jacobi (``cg``) on the metric matrix,
+        to ``rtol`` in the unpreconditioned residual norm, warm-started."""
+        PETSc = self.PETSc
+        ksp = PETSc.KSP().create(comm=self.session.comm)
+        ksp.setOperators(self.matrices[0])
+        ksp.setType("cg")
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        jacobi = solver == "cg"
+        default = CG_RTOL if jacobi else AMG_RTOL
+        ksp.setTolerances(rtol=default if rtol is None else rtol, atol=0.0,
+                          max_it=10 * max(self.layout.n_free * self.dim, 1) if jacobi
+                          else GAMG_MAX_IT)
+        ksp.getPC().setType("jacobi" if jacobi else "gamg")
+        ksp.setInitialGuessNonzero(True)
+        ksp.setFromOptions()
+        return ksp
+
+    def assemble(self, points: np.ndarray, mu: np.ndarray, alpha_le: float,
+                 alpha_l2: float) -> None:
+        """Assemble the metric and mass matrices at ``points`` (N, d) from this rank's
+        cells and set the rigid motions at ``points`` as GAMG's near-null space.
+        ``mu`` (all metric cells) is taken on this rank's cells."""
+        PETSc = self.PETSc
+        local_points = points[self.local_nodes]
+        matrix, mass = self.assembler.assemble(local_points, self.mu, alpha_le, alpha_l2)
+        for target, source in zip(self.matrices, (matrix, mass)):
+            target.zeroEntries()
+            target.setValuesLocalCSR(source.indptr.astype(PETSc.IntType),
+                                     source.indices.astype(PETSc.IntType), source.data,
+                                     addv=PETSc.InsertMode.ADD_VALUES)
+            target.assemble()
+        del matrix, mass
+        coordinates = self.matrices[0].createVecRight()
+        coordinates.setBlockSize(self.dim)
+        coordinates.array[:] = points[self.layout.owned_nodes].ravel()
+        self.matrices[0].setNearNullSpace(PETSc.NullSpace().createRigidBody(coordinates))
+        self.ksp.setOperators(self.matrices[0])
+        self.ksp.setUp()
+
+    def restrict(self, nodal: np.ndarray) -> np.ndarray:
+        """Nodal vectors (N, d) -> reduced dof vector (n_free,)."""
+        return nodal.reshape(-1)[self.free_dofs]
+
+    def extend(self, reduced: np.ndarray) -> np.ndarray:
+        """Reduced dof vector -> nodal vectors (N, d), zero on fixed nodes."""
+        full = np.zeros(self.n_points * self.dim)
+        full[self.free_dofs] = reduced
+        return full.reshape(self.n_points, self.dim)
+
+    def _whole(self, vector) -> np.ndarray:
+        """The distributed ``vector`` as a reduced dof vector on every rank."""
+        self.gather.scatter(vector, self.full, addv=self.PETSc.InsertMode.INSERT_VALUES,
+                            mode=self.PETSc.ScatterMode.FORWARD)
+        return self.full.array[self.to_petsc].copy()
+
+    def solve(self, rhs: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        """U (reduced dofs, on every rank) for a reduced right-hand side; 0 for a zero
+        one. Raises ConvergenceError when KSP diverges or hits its cap."""
+        if not rhs.any():
+            return np.zeros_like(rhs)
+        self.b.array[:] = rhs[self.owned_reduced]
+        self.x.array[:] = 0.0 if guess is None else guess[self.owned_reduced]
+        self.ksp.solve(self.b, self.x)
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            raise ConvergenceError(
+                f"PETSc CG did not converge (KSP reason {reason} after"
+                f" {self.ksp.getIterationNumber()} iterations), try a larger --linear-rtol")
+        return self._whole(self.x)
+
+    def norm(self, reduced: np.ndarray) -> float:
+        """||U||_L2 = sqrt(U^T M U), the same on every rank."""
+        self.x.array[:] = reduced[self.owned_reduced]
+        self.matrices[1].mult(self.x, self.y)
+        local = float(self.x.array @ self.y.array)
+        return float(max(self.session.sum(local), 0.0)) ** 0.5
+
+    @property
+    def iterations(self) -> int:
+        """KSP iterations of the last solve."""
+        return self.ksp.getIterationNumber()

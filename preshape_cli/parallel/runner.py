@@ -1,0 +1,112 @@
+"""``preshape optimize --backend petsc``: :func:`~preshape_cli.runner.optimize_file` on
+the ranks of an MPI run.
+
+Rank 0 reads IN and broadcasts it; every rank builds the same problem and runs
+:class:`~.descent.ParallelDescent`; rank 0 writes the log (one record per iteration, as
+serial) and OUT, or every rank writes its piece of a ``.pvtu`` (``--parallel-output``).
+Every rank returns the same :class:`~preshape_cli.runner.RunSummary` (the serial one,
+with ``ranks``). An error raised on every rank (bad input or options, a solver that
+does not converge, OUT that cannot be written) is raised on every rank, so that the CLI
+ends each with the serial exit code and only rank 0 prints; an error on one rank alone
+ends the run through :meth:`~.comm.Session.settle`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from ..errors import InputError, OutputError
+from .comm import session as current_session
+
+
+def optimize_file_petsc(inputs, output, problem, options, *, log=None, series=None,
+                        every: int = 1, in_place: bool = False, callback=None, notify=None):
+    """:func:`~preshape_cli.runner.optimize_file` with ``options.backend == "petsc"``,
+    called on every rank with the same arguments; returns the run's summary."""
+    session = current_session()
+    try:
+        return _optimize(session, Path(inputs), Path(output), problem, options, log=log,
+                         series=series, every=every, in_place=in_place, callback=callback,
+                         notify=notify if session.root else None)
+    except Exception as error:
+        session.settle(error, f"preshape: error: rank {session.rank}: {error}")
+        raise
+
+
+def _optimize(session, inputs: Path, output: Path, problem, options, *, log, series,
+              every, in_place, callback, notify):
+    from ..api import prepare, run_prepared, write_result
+    from ..descent import LOG_FIELDS
+    from ..files import same_file
+    from ..mesh_io import read_mesh
+    from ..mesh_write import check_output_path
+    from ..records import LogWriter
+    from ..runner import _recording, planar_note, summarize, surface_note
+    from ..series import SeriesWriter
+
+    start = time.perf_counter()
+    if same_file(inputs, output) and not in_place:
+        raise InputError(f"{output}: OUT is the same file as IN, give another OUT"
+                         " or pass --in-place")
+    if options.parallel_output:
+        check_pieces_path(output)
+    else:
+        check_output_path(output)
+    mesh = session.from_root(lambda: read_mesh(inputs))
+    for text in mesh.notes if notify is not None else ():
+        notify(text)
+    prepared = prepare(mesh, problem)
+    for note in (surface_note(mesh) if problem.surface is None else None,
+                 planar_note(mesh, prepared)):
+        if note is not None and notify is not None:
+            notify(note)
+    log_writer = session.on_root(
+        lambda: LogWriter(log, LOG_FIELDS) if log is not None else None)
+    series_writer = session.on_root(
+        lambda: SeriesWriter(series, mesh, every) if series is not None else None)
+    recording = (_recording(prepared, log_writer, series_writer, callback) if session.root
+                 else callback)
+    try:
+        result = run_prepared(prepared, options, recording)
+    finally:
+        for writer in (log_writer, series_writer) if session.root else ():
+            if writer is not None:
+                writer.close()
+    if options.parallel_output:
+        from .pieces import write_pieces
+
+        notes = write_pieces(session, output, result)
+    else:
+        notes = session.on_root(lambda: write_result(output, result))
+    for text in notes or () if notify is not None else ():
+        notify(text)
+    index = session.from_root(
+        lambda: str(series_writer.index_path) if series_writer is not None else None)
+    return _summary(session, result, inputs, output, start, index)
+
+
+def _summary(session, result, inputs: Path, output: Path, start: float, index):
+    """The serial summary with ``ranks``, computed on rank 0 and sent to all ranks
+    (with its result on rank 0 only)."""
+    from ..runner import summarize
+
+    full = None
+    if session.root:
+        full = replace(summarize(result, inputs, output, time.perf_counter() - start, index),
+                       ranks=session.size)
+    light = session.from_root(lambda: replace(full, result=None))
+    return full if session.root else light
+
+
+def check_pieces_path(path: Path) -> None:
+    """``--parallel-output`` writes a ``.pvtu`` index and its pieces: OutputError for
+    another extension or a folder that cannot be written."""
+    if path.suffix != ".pvtu":
+        raise OutputError(f"{path}: --parallel-output writes a .pvtu (one .vtu piece per"
+                          " rank), give OUT ending in .pvtu")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise OutputError(f"{path}: folder {folder} does not exist or is not writable")
