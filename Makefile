@@ -70,9 +70,11 @@ mpi: $(MPI_STAMP) ## Install the PETSc/MPI backend into .venv-mpi (as root: apt-
 test-mpi: $(MPI_STAMP) ## Run the MPI tests (tests/mpi) on 1, 2 and 3 ranks
 	@for p in $(MPI_RANKS); do \
 	  echo "== $$p rank(s)"; \
-	  $(MPIEXEC) -n $$p $(MPI_BIN)/python -m pytest tests/mpi -q -p no:cacheprovider \
+	  $(MPIEXEC) -n $$p $(MPI_BIN)/python -m pytest tests/mpi/test_equal.py -q \
+	    -p no:cacheprovider \
 	    -o addopts="" || exit 1; \
 	done
+	$(MPI_BIN)/python -m pytest tests/mpi/test_cli.py -q -p no:cacheprovider -o addopts=""
 
 $(COMPARE_STAMP): $(STAMP) pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,compare]'

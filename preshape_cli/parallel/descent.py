@@ -156,5 +156,8 @@ def run_parallel(session, problem, options, callback=None) -> OptimizeResult:
     def collective(record: IterationRecord) -> bool:
         return session.any(bool(callback(record)) if callback is not None else False)
 
-    return run(problem, options, collective,
-               descent=ParallelDescent(session, problem, options))
+    descent = ParallelDescent(session, problem, options)
+    result = run(problem, options, collective, descent=descent)
+    #: For --parallel-output: this rank's cells and its part of the density term.
+    result.layout, result.partitioned_density = descent.layout, descent.density
+    return result

@@ -1,0 +1,100 @@
+"""``--backend petsc`` gives the serial run's iterates (run under mpiexec -n 1, 2, 3).
+
+Serial runs solve the metric directly, PETSc runs to a relative residual of 1e-12, so
+both solve it exactly to the precision that matters here. Every rank computes the
+serial reference itself and asserts the same things on the same (broadcast) numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from preshape_cli.api import prepare, run_prepared
+from preshape_cli.mesh_io import read_mesh
+from preshape_cli.options import Options, Problem, split_keywords
+from preshape_cli.runner import optimize_file
+
+UNDER_MPI = "OMPI_COMM_WORLD_SIZE" in os.environ or "PMI_RANK" in os.environ
+pytestmark = pytest.mark.skipif(not UNDER_MPI, reason="runs under mpiexec (make test-mpi)")
+
+GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
+#: name: (mesh, options). The sample cube with preshape's defaults; the paper's graded
+#: square (its method: plain gradient descent, step c, fixed boundary, density only);
+#: the sphere in the cube, density only (with the angle terms, rounding differences
+#: of 1e-16 grow to 1e-6 of J over 90 iterations, serial against serial too: README).
+CASES = {
+    "cube": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)"}),
+    "graded_square": ("sample_meshes/distorted_square.msh",
+                      {"target": GRADED, "method": "gradient", "step_rule": "paper",
+                       "boundary": "fixed", "shape_weight": 0.0}),
+    "sphere": ("sample_meshes/sphere_in_cube.msh",
+               {"surface": "sphere", "shape_weight": 0.0, "holdall_shape_weight": 0.0}),
+}
+TIGHT = 1e-12
+
+
+def comm():
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD
+
+
+def runs(name: str):
+    """(serial result, PETSc result) of case ``name``."""
+    path, keywords = CASES[name]
+    problem, options = split_keywords(keywords)
+    serial = run_prepared(prepare(read_mesh(path), problem),
+                          Options(**{**vars(options), "solver": "direct"}))
+    petsc = run_prepared(prepare(read_mesh(path), problem),
+                         Options(**{**vars(options), "backend": "petsc",
+                                    "linear_rtol": TIGHT}))
+    return serial, petsc
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_same_iterates(name):
+    serial, petsc = runs(name)
+    assert petsc.stop_reason == serial.stop_reason
+    assert petsc.iterations == serial.iterations
+    for a, b in zip(serial.history, petsc.history):
+        assert b.J == pytest.approx(a.J, rel=1e-8, abs=0), a.iteration
+        assert b.inverted_cells == 0
+        assert b.line_search_trials == a.line_search_trials
+    size = float(np.ptp(serial.problem.points0, axis=0).max())
+    assert np.abs(petsc.points - serial.points).max() <= 1e-8 * size
+    # every rank holds the same final iterate
+    assert np.array_equal(comm().bcast(petsc.points, root=0), petsc.points)
+
+
+def test_cli_run_log_and_summary(tmp_path):
+    """optimize_file on all ranks: rank 0 writes OUT and one log record per iteration,
+    the summary is the serial one plus ``ranks``."""
+    folder = comm().bcast(str(tmp_path), root=0)
+    path, keywords = CASES["cube"]
+    problem, options = split_keywords(keywords)
+    serial = optimize_file(path, f"{folder}/s.vtu", problem,
+                           Options(**{**vars(options), "solver": "direct"}),
+                           log=f"{folder}/s{comm().rank}.jsonl")
+    petsc = optimize_file(path, f"{folder}/p.vtu", problem,
+                          Options(**{**vars(options), "backend": "petsc",
+                                     "linear_rtol": TIGHT}), log=f"{folder}/p.jsonl")
+    comm().barrier()
+    with open(f"{folder}/p.jsonl") as handle:
+        records = [json.loads(line) for line in handle]
+    with open(f"{folder}/s{comm().rank}.jsonl") as handle:
+        reference = [json.loads(line) for line in handle]
+    assert len(records) == len(reference) == serial.iterations + 1
+    for a, b in zip(reference, records):
+        assert b["J"] == pytest.approx(a["J"], rel=1e-8, abs=0)
+    out = petsc.as_dict()
+    assert out.pop("ranks") == comm().size
+    assert "ranks" not in serial.as_dict()
+    assert set(out) == set(serial.as_dict())
+    assert out["iterations"] == serial.iterations
+    assert out["stop_reason"] == serial.stop_reason
+    assert out["inverted_cells"] == 0
+    assert out["exit_code"] == serial.exit_code
