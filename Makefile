@@ -42,6 +42,8 @@ fuzz: $(STAMP) ## Long fuzzing and property runs (5000 property examples, 2000+ 
 
 bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
 	$(BIN)/python bench/bench.py $(BENCH_ARGS)
+	@if [ -f $(MPI_STAMP) ]; then $(MPI_BIN)/python bench/scaling.py $(SCALING_ARGS); \
+	else echo "(make mpi first for the --backend petsc strong-scaling table)"; fi
 
 # make mpi: the PETSc backend (--backend petsc). No petsc4py wheel exists on the package
 # index, so Debian's python3-petsc4py (PETSc 3.18, OpenMPI) is installed as root and seen

@@ -89,7 +89,7 @@ class ParallelDescent(Descent):
     def record(self, iteration: int, assembly_seconds: float,
                solve_seconds: float) -> IterationRecord:
         """The log record of the current iterate (:meth:`Descent.record`)."""
-        problem, points, session = self.problem, self.points, self.session
+        points, session = self.points, self.session
         errors = np.abs(self.density.cell_density_ratio(points) - 1.0)
         deviation, volume_change = self.shape_deviation(points)
         quality = map_rows(lambda c: radius_ratio(points, c), self.density.cells)

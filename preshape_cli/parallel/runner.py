@@ -44,7 +44,7 @@ def _optimize(session, inputs: Path, output: Path, problem, options, *, log, ser
     from ..mesh_io import read_mesh
     from ..mesh_write import check_output_path
     from ..records import LogWriter
-    from ..runner import _recording, planar_note, summarize, surface_note
+    from ..runner import _recording, planar_note, surface_note
     from ..series import SeriesWriter
 
     start = time.perf_counter()

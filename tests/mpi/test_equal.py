@@ -15,7 +15,7 @@ import pytest
 
 from preshape_cli.api import prepare, run_prepared
 from preshape_cli.mesh_io import read_mesh
-from preshape_cli.options import Options, Problem, split_keywords
+from preshape_cli.options import Options, split_keywords
 from preshape_cli.runner import optimize_file
 
 UNDER_MPI = "OMPI_COMM_WORLD_SIZE" in os.environ or "PMI_RANK" in os.environ
