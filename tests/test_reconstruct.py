@@ -85,10 +85,11 @@ def test_projector_matches_brute_force_near_a_coarse_irregular_surface(seed):
 # ----------------------------------------------------------------- exact shapes by gmsh
 
 
-def gmsh_shape(kind, h, path=None, minor=0.2):
+def gmsh_shape(kind, h, path=None, minor=0.2, brep=None):
     """Nodes (N, 3) and cells of a gmsh mesh of an exact unit circle (segments), unit
     sphere, torus (1, minor) (triangles), or the disk of radius 1 with a hole of radius
-    0.3 at (0.35, 0.05) ("annulus", triangles in 2D); written to ``path`` if given."""
+    0.3 at (0.35, 0.05) ("annulus", triangles in 2D); written to ``path`` if given, its
+    geometry to ``brep`` if given."""
     import gmsh
 
     gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
@@ -104,6 +105,8 @@ def gmsh_shape(kind, h, path=None, minor=0.2):
         else:
             occ.cut([(2, occ.addDisk(0, 0, 0, 1, 1))], [(2, occ.addDisk(0.35, 0.05, 0, 0.3, 0.3))])
         occ.synchronize()
+        if brep is not None:
+            gmsh.write(str(brep))
         gmsh.option.setNumber("Mesh.MeshSizeMin", h)
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
@@ -537,3 +540,23 @@ def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):
     (line,) = result.stderr.strip().splitlines()
     assert "is it the geometry the mesh was made from?" in line
     assert not gmsh.isInitialized()  # the geometry's gmsh session was closed
+
+
+@pytest.mark.parametrize("kind", ["sphere", "torus"])
+def test_stl_surface_with_its_geometry_stays_on_the_exact_shape(kind, tmp_path):
+    """--geometry with a standalone STL surface: the tracked nodes go onto the CAD
+    surface (the .brep the STL was meshed from) to 1e-10 of its radius, where the
+    smooth reconstruction alone ends 1.0e-5 R (sphere) and 4.8e-5 r (torus) off
+    (test_stl_sphere_stays_on_the_true_sphere, test_stl_torus_stays_on_the_true_torus)."""
+    from preshape_cli import optimize
+
+    path, brep = tmp_path / f"{kind}.stl", tmp_path / f"{kind}.brep"
+    gmsh_shape(kind, 0.1, path, minor=0.3, brep=brep)
+    result = optimize(path, geometry=brep, target="1+3*exp(-4*((x-0.8)**2+y**2))",
+                      max_iter=8)
+    problem = result.prepared.problem
+    nodes = problem.surface_nodes
+    radius = 1.0 if kind == "sphere" else 0.3
+    assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 0.05
+    assert off_shape(kind, result.points[nodes], minor=0.3).max() / radius <= 1e-10
+    assert result.J < result.J0
