@@ -318,7 +318,10 @@ def mesh_info(mesh: MeshFile) -> dict:
 def region_info(mesh: MeshFile) -> dict | None:
     """The regions of a volume mesh as ``optimize`` sees them with ``--regions auto``:
     their count, the tag fields they come from, interface and embedded facets and
-    Medit's required nodes; None for surfaces and meshes preshape cannot track."""
+    Medit's required nodes, and with the defaults of ``--boundary slide`` the fixed
+    feature nodes, the nodes sliding on feature lines and the nodes of boundaries too
+    coarse to slide on; None for surfaces and meshes preshape cannot track."""
+    from .boundary import BoundarySlider
     from .errors import PreshapeError
     from .regions import find_regions, region_table
     from .selection import select_cells
@@ -328,12 +331,17 @@ def region_info(mesh: MeshFile) -> dict | None:
         if selection.is_surface:
             return None
         regions = find_regions(mesh, selection)
+        slider = BoundarySlider(selection.points, selection.cells,
+                                **regions.slider_arguments())
     except PreshapeError:
         return None
     return {"count": regions.n_regions, "fields": regions.fields,
             "interface_facets": regions.n_interface_facets,
             "embedded_facets": regions.n_embedded_facets,
             "required_nodes": int(len(regions.fixed_nodes)),
+            "feature_nodes": int(len(slider.fixed_nodes)),
+            "feature_line_nodes": int(len(slider.line_nodes)),
+            "coarse_boundary_nodes": int(slider.coarse_mask.sum()),
             "list": region_table(mesh, selection, regions)}
 
 
@@ -388,6 +396,10 @@ def info_rows(info: dict) -> list[tuple[str, str]]:
         rows.append(("interfaces", f"{regions['interface_facets']} facets between regions,"
                                    f" {regions['embedded_facets']} embedded,"
                                    f" {regions['required_nodes']} required nodes"))
+        rows.append(("features", f"{regions['feature_nodes']} fixed nodes (corners,"
+                                 f" junctions; {regions['coarse_boundary_nodes']} on"
+                                 f" boundaries too coarse to slide on),"
+                                 f" {regions['feature_line_nodes']} on feature lines"))
         rows.extend(region_rows(regions.get("list", []), info["cells"]))
     report = info.get("quality")
     if report is None:

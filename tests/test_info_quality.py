@@ -8,7 +8,7 @@ import re
 
 import numpy as np
 import pytest
-from helpers import SAMPLES
+from helpers import ROOT, SAMPLES
 from helpers import invoke as run
 
 from preshape_cli.errors import EXIT_INPUT, EXIT_MESH, EXIT_QUALITY_FAILED, EXIT_USAGE
@@ -261,3 +261,18 @@ def test_sample_usage_errors():
     assert run("sample", "--size", 0.1).exit_code == EXIT_USAGE
     result = run("sample", "nope", "x.msh")
     assert result.exit_code == EXIT_INPUT and "unknown sample 'nope'" in result.stderr
+
+
+@pytest.mark.parametrize("path,fixed,lines,coarse", [
+    (SAMPLES / "cube.msh", 8, 180, 0),  # corners; the 12 edges are feature lines
+    (ROOT / "tests" / "data" / "skfem_annulus.msh", 22, 0, 15),  # 15-segment outer circle
+])
+def test_info_counts_the_feature_nodes_optimize_uses(path, fixed, lines, coarse):
+    """info shows the feature nodes as optimize's defaults see them: fixed ones (with
+    those of boundaries too coarse to slide on) and those sliding on feature lines."""
+    result = run("info", path, "--json")
+    regions = json.loads(result.stdout)["regions"]
+    assert (regions["feature_nodes"], regions["feature_line_nodes"],
+            regions["coarse_boundary_nodes"]) == (fixed, lines, coarse)
+    text = run("info", path).stdout
+    assert f"features          {fixed} fixed nodes" in text
