@@ -201,6 +201,9 @@ class Descent:
         self.next_step = options.step
         self.guess = None
         self.norm0: float | None = None
+        #: Index in the history of the first record of J's current form (ftol's window
+        #: starts there; :mod:`preshape_cli.angle_rule` moves it).
+        self.stage_start = 0
 
     # The three parts a backend replaces (:mod:`preshape_cli.parallel` evaluates them on
     # its own cells and solves with PETSc); the rest of the descent is shared.
@@ -302,7 +305,7 @@ class Descent:
                 return StopReason.STATIONARY
         elif grad_norm <= o.gtol * self.norm0:
             return StopReason.GTOL if self.progressed(history) else StopReason.STALLED
-        elif len(history) > FTOL_WINDOW and (
+        elif len(history) - self.stage_start > FTOL_WINDOW and (
                 history[-1 - FTOL_WINDOW].J - self.value
                 <= FTOL_WINDOW * o.ftol * history[-1 - FTOL_WINDOW].J):
             return StopReason.FTOL if self.progressed(history) else StopReason.STALLED
@@ -456,7 +459,10 @@ def run(
     """Run the descent on ``problem``; see the module docstring. ``descent`` is the
     state to run (default ``Descent(problem, options)``; the PETSc backend passes its
     own)."""
+    from .angle_rule import AngleRule
+
     descent = Descent(problem, options) if descent is None else descent
+    rule = AngleRule(descent) if options.min_angle_rule == "lower" else None
     history: list[IterationRecord] = []
     iteration = 0
     while True:
@@ -464,9 +470,16 @@ def run(
         history.append(record)
         stop_requested = bool(callback(record)) if callback is not None else False
         reason = descent.stop_reason(history, stop_requested)
+        if rule is not None and rule.should_lower(descent, history, reason):
+            rule.lower(descent, history)
+            descent.represent(iteration)
+            reason = None
         if reason is None and not descent.advance():
             reason = StopReason.LINE_SEARCH
         if reason is not None:
+            diagnosis = descent.diagnose()
+            if rule is not None:
+                diagnosis["min_angle_changes"] = rule.changes
             return OptimizeResult(descent.points, history, reason, problem,
-                                  options=options, diagnosis=descent.diagnose())
+                                  options=options, diagnosis=diagnosis)
         iteration += 1

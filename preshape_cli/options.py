@@ -27,6 +27,9 @@ COMPONENTS = ("tangential", "full", "normal")
 #: ``polygon`` (alias ``mesh``): the input triangulation or polyline.
 PROJECTIONS = ("smooth", "polygon", "mesh", "cad", "none")
 BOUNDARY_MODES = ("fixed", "slide")
+#: ``lower``: the angle threshold is lowered in steps while it holds the density back
+#: (:mod:`preshape_cli.angle_rule`).
+MIN_ANGLE_RULES = ("fixed", "lower")
 #: ftol compares J with its value this many iterations back (per-iteration average).
 FTOL_WINDOW = 5
 #: Threshold (degrees) of the angle term when ``min_angle`` is None, by cell dimension k:
@@ -279,6 +282,11 @@ class Options(Validated):
               " of tetrahedra [default: 30 for triangles; tetrahedra: no angle term"
               " unless given].", low=0.0, high=90.0, low_open=True, high_open=True,
         metavar="DEGREES")
+    min_angle_rule: str = option(
+        "fixed", "fixed: the angle term keeps --min-angle; lower: start there and lower it"
+                 " by 5 degrees (never below the angle floor + 3) each time the angle term"
+                 " holds the density back with the target not met.",
+        choices=MIN_ANGLE_RULES)
     angle_floor: float | None = option(
         None, "Quality floor: no step takes the smallest angle (triangle corners,"
               " dihedral angles of tetrahedra) below min(the input's smallest, DEGREES)"
@@ -324,6 +332,9 @@ class Options(Validated):
         if self.backend == "petsc" and self.method == "gauss-newton":
             raise OptionError("--method gauss-newton runs in one process only: use"
                               " --backend serial, or lbfgs/gradient with --backend petsc")
+        if self.backend == "petsc" and self.min_angle_rule != "fixed":
+            raise OptionError("--min-angle-rule lower runs in one process only: use"
+                              " --backend serial")
 
     def angle_threshold(self, k: int) -> float | None:
         """theta0 in degrees of the angle term on k-simplices, or None: no angle term."""

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .angle_rule import angle_term_holds
 from .api import Prepared, output_fields, prepare, run_prepared, write_result
 from .descent import LOG_FIELDS, IterationRecord, OptimizeResult, StopReason
 from .errors import InputError
@@ -133,10 +134,7 @@ HELD_BACK = {
                   " --min-angle or --shape-weight",
 }
 #: The angle term holds the density back when the target is not met and, at the last
-#: iterate (``Descent.diagnose``), its pull is at least ANGLE_SHARE of the density's
-#: while the whole J's ||U|| is at most CANCELLED of the density's alone: the density
-#: would still descend, the angle term cancels it.
-ANGLE_SHARE, CANCELLED = 0.5, 0.5
+#: iterate, :func:`~preshape_cli.angle_rule.angle_term_holds` (ANGLE_SHARE, CANCELLED).
 
 
 def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
@@ -149,8 +147,7 @@ def held_back_by(result: OptimizeResult, target_met: bool) -> list[str]:
         names.append("angle_floor")
     if d.get("radius_ratio_floor_refusals", 0) > 0:
         names.append("radius_ratio_floor")
-    if (d.get("angle_share_gradient", 0.0) >= ANGLE_SHARE
-            and d.get("total_share_gradient", 1.0) <= CANCELLED):
+    if angle_term_holds(d):
         names.append("angle_term")
     return names
 
