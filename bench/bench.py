@@ -38,7 +38,9 @@ The methods section (``bench/methods.py``; ``--only methods`` runs it alone, ``-
 leaves out its 1e5-triangle disk) runs L-BFGS and Gauss-Newton on the paper's squares,
 the sphere, issue 14's strong-target disk (defaults and ``--shape-weight 0``) and that
 disk at 1e5 triangles: iterations and seconds to come within 5% of the best J known,
-and the density ratio p1..p99 / smallest angle they end at. Gauss-Newton's assembly
+and the density ratio p1..p99 / smallest angle they end at. The density/angle front
+(``bench/front.py``; ``--only front``, ``--quick`` leaves out its cube) runs issue 14's
+strong-target cases over method x angle threshold x radius-ratio floor. Gauss-Newton's assembly
 and solve fall in the "other" column of the case table.
 
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
@@ -491,7 +493,8 @@ def main(argv=None) -> int:
     parser.add_argument("--only", metavar="PREFIX", action="append", default=None,
                         help="run only the cases whose name starts with PREFIX (repeatable,"
                              " e.g. --only tri --only sphere; --only methods: the methods"
-                             " benchmark, bench/methods.py); skips the CLI timings and"
+                             " benchmark, bench/methods.py; --only front: the density/angle"
+                             " front, bench/front.py); skips the CLI timings and"
                              " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
@@ -556,11 +559,16 @@ def main(argv=None) -> int:
         text = "n/a" if exponent is None else f"{exponent:.2f}"
         say(f"growth exponent of s/iter vs cells, {series} series: {text}")
 
-    methods = []
+    methods, density_front = [], []
     if args.only is None or any("methods".startswith(p) for p in args.only):
         methods = methods_section(say, only_small=args.quick)
+    if args.only is None or any("front".startswith(p) for p in args.only):
+        from front import front_section  # bench/front.py
+
+        density_front = front_section(say, format_table, quick=args.quick)
     if args.only is not None:
-        report = {"methods": methods,"date": datetime.datetime.now().isoformat(timespec="seconds"),
+        report = {"methods": methods, "density_angle_front": density_front,
+                  "date": datetime.datetime.now().isoformat(timespec="seconds"),
                   "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
                   "target_cost": target_cost}
         out.write_text(json.dumps(report, indent=2) + "\n")
@@ -621,6 +629,7 @@ def main(argv=None) -> int:
         "shape_front": front,
         "strong_front": strong,
         "methods": methods,
+        "density_angle_front": density_front,
         "growth_exponent": exponents,
         "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
