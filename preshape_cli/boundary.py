@@ -57,15 +57,12 @@ import math
 
 import numpy as np
 
+from .cad import CAD_TOLERANCE
 from .errors import MeshError, OptionError
-from .geometry import cell_normals, facets, paired_rows
+from .geometry import bounding_box_diagonal, cell_normals, facets, paired_rows
 from .options import Problem, check_value
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
-
-#: With a CAD geometry, the input nodes of a curved patch must lie on it to this fraction
-#: of the mesh's extent (gmsh puts them there to about 1e-12).
-CAD_TOLERANCE = 1e-6
 
 
 def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -143,6 +140,7 @@ class BoundarySlider:
                               f" with it, not {projection!r}")
         self.projection, self.cad = projection, cad
         self.points0 = points0
+        self.extent = bounding_box_diagonal(points0)
         self.facets = oriented_boundary_facets(points0, cells)
         self.n_outer_facets = len(self.facets)
         if groups is not None:
@@ -310,7 +308,7 @@ class BoundarySlider:
         reconstruction would leave the input polygon by that much, one sliding on the
         polygon would cut its corners; both change the domain, so these nodes stay."""
         coarse = np.zeros(len(self.points0), dtype=bool)
-        limit = tolerance * float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+        limit = tolerance * self.extent
         for patch in np.flatnonzero(~self.flat_patch):
             rows = np.flatnonzero(self.patch == patch)
             offset = self.projector(int(patch)).flat_offset()
@@ -358,9 +356,8 @@ class BoundarySlider:
         if patch not in self._projectors:
             facets_of = self.facets[self.patch == patch]
             if self.projection == "cad":
-                extent = float(np.linalg.norm(np.ptp(self.points0, axis=0)))
                 self._projectors[patch] = self.cad.patch(
-                    self.points0[np.unique(facets_of)], CAD_TOLERANCE * extent)
+                    self.points0[np.unique(facets_of)], CAD_TOLERANCE * self.extent)
             elif self.projection == "smooth":
                 self._projectors[patch] = reconstruction(self.points0, facets_of)
             else:

@@ -14,6 +14,10 @@ from types import ModuleType
 
 from .errors import InputError, PreshapeError
 
+#: The input nodes of a boundary patch or feature line must lie on the CAD geometry to
+#: this fraction of the mesh's extent (gmsh puts them there to about 1e-12).
+CAD_TOLERANCE = 1e-6
+
 
 class GmshSessionError(PreshapeError, RuntimeError):
     """A gmsh session was asked for while one is active (gmsh is a process-wide singleton)."""

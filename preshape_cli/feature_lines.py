@@ -25,6 +25,8 @@ import math
 
 import numpy as np
 
+from .cad import CAD_TOLERANCE
+from .geometry import bounding_box_diagonal
 from .reconstruct import reconstruction, unit
 from .surface import SurfaceProjector
 
@@ -57,6 +59,7 @@ class FeatureLines:
 
         n = len(points0)
         self.points0, self.projection, self.cad = points0, projection, cad
+        self.extent = bounding_box_diagonal(points0)
         edges = np.unique(np.sort(np.asarray(edges, dtype=np.int64).reshape(-1, 2), axis=1),
                           axis=0)
         edges = edges[edges[:, 0] != edges[:, 1]]
@@ -98,11 +101,9 @@ class FeatureLines:
         if line not in self._projectors:
             segments = self.edges[self.edge_line == line]
             if self.projection == "cad":
-                from .boundary import CAD_TOLERANCE
-
-                extent = float(np.linalg.norm(np.ptp(self.points0, axis=0)))
                 self._projectors[line] = self.cad.patch(
-                    self.points0[np.unique(segments)], CAD_TOLERANCE * extent, curves=True)
+                    self.points0[np.unique(segments)], CAD_TOLERANCE * self.extent,
+                    curves=True)
             elif self.projection == "smooth":
                 self._projectors[line] = reconstruction(self.points0, segments)
             else:
@@ -112,7 +113,7 @@ class FeatureLines:
     def _mark_coarse(self, tolerance: float) -> None:
         """Mark (``coarse``) the nodes of lines whose smooth curve leaves a chord by more
         than ``tolerance`` times the bounding-box diagonal."""
-        limit = tolerance * float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+        limit = tolerance * self.extent
         for line in range(self.n_lines):
             offset = self.projector(line).flat_offset()
             if offset.max(initial=0.0) > limit:

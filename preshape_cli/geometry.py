@@ -35,6 +35,12 @@ def is_planar(points: np.ndarray) -> bool:
     return float(np.ptp(points[:, 2])) <= PLANAR_TOLERANCE * float(np.ptp(points[:, :2]))
 
 
+def bounding_box_diagonal(points: np.ndarray) -> float:
+    """The diagonal of the axis-aligned bounding box of ``points`` (N, d): the mesh's
+    extent, of which the geometric tolerances are fractions."""
+    return float(np.linalg.norm(np.ptp(points, axis=0)))
+
+
 def row_blocks(n_rows: int) -> list[slice]:
     """Consecutive slices of at most ``CHUNK`` rows covering range(n_rows)."""
     return [slice(start, min(start + CHUNK, n_rows)) for start in range(0, n_rows, CHUNK)]

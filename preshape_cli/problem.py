@@ -8,7 +8,6 @@ fixed nodes, mu, the target and, for surfaces, the projection back onto the shap
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +18,7 @@ from .density import Target, check_target_on_mesh, initial_density
 from .errors import MeshError, plural
 from .geometry import (
     boundary_point_mask,
+    bounding_box_diagonal,
     cell_volumes,
     folded_cells,
     map_rows,
@@ -249,14 +249,13 @@ class TrackingProblem:
         """The mesh's length scale: its bounding-box diagonal over sqrt(d), 1 for a unit
         square or cube (hold-all included). The descent works in coordinates divided by
         it, so that its defaults do not depend on the units of the mesh."""
-        d = self.points0.shape[1]
-        return float(np.linalg.norm(np.ptp(self.points0, axis=0))) / math.sqrt(d) or 1.0
+        return self.extent / math.sqrt(self.points0.shape[1]) or 1.0
 
     @property
     def extent(self) -> float:
-        """The bounding-box diagonal of the input nodes: the mesh size figures are
-        relative to."""
-        return float(np.linalg.norm(np.ptp(self.points0, axis=0)))
+        """The bounding-box diagonal of the input nodes, of which the geometric
+        tolerances (``OFF_GEOMETRY``, ``geometry_tolerance``) are fractions."""
+        return bounding_box_diagonal(self.points0)
 
     def polygon_deviation(self, points: np.ndarray) -> float:
         """Largest distance of a sliding boundary or interface node (surfaces: of a
