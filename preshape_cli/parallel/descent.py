@@ -81,7 +81,7 @@ class ParallelDescent(Descent):
             return None
         held = direction.copy()
         held[nodes] = 0.0
-        slope = float(np.sum(self.gradient * held))
+        slope = float(np.sum(self.gradient * held)) / self.length  # held: in units of X
         if slope <= 0.0:
             return None
         return held, slope
@@ -146,7 +146,7 @@ class ParallelDescent(Descent):
 
     def term_norm(self, term, weight: float) -> float:
         gradient = self.session.sum_array(term.value_and_gradient(self.points)[1])
-        gradient = weight * self.problem.split(gradient, self.points)
+        gradient = weight * self.length * self.problem.split(gradient, self.points)
         return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
 
 

@@ -70,6 +70,28 @@ def test_same_iterates(name):
     assert np.array_equal(comm().bcast(petsc.points, root=0), petsc.points)
 
 
+def test_scaled_mesh_same_iterates_and_diagnosis():
+    """The distorted square in other units (x 100), with the angle term and the quality
+    floor on: the iterates and the diagnosis's term norms (of d J / d(X / length)) are
+    the serial ones."""
+    from dataclasses import replace
+
+    mesh = read_mesh("sample_meshes/distorted_square.msh")
+    mesh = replace(mesh, points=100.0 * mesh.points)
+    problem, options = split_keywords({"target": "1+0.5*sin(2*pi*x/100)", "max_iter": 10})
+    serial = run_prepared(prepare(mesh, problem),
+                          Options(**{**vars(options), "solver": "direct"}))
+    petsc = run_prepared(prepare(mesh, problem),
+                         Options(**{**vars(options), "backend": "petsc",
+                                    "linear_rtol": TIGHT}))
+    assert petsc.iterations == serial.iterations
+    for a, b in zip(serial.history, petsc.history):
+        assert b.J == pytest.approx(a.J, rel=1e-8, abs=0), a.iteration
+    for key in ("angle_share_gradient", "total_share_gradient"):
+        assert petsc.diagnosis[key] == pytest.approx(serial.diagnosis[key], rel=1e-6), key
+    assert serial.diagnosis["angle_share_J"] > 0
+
+
 def test_cli_run_log_and_summary(tmp_path):
     """optimize_file on all ranks: rank 0 writes OUT and one log record per iteration,
     the summary is the serial one plus ``ranks``."""
