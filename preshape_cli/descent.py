@@ -33,7 +33,7 @@ from .errors import (
     ConvergenceError,
 )
 from .floor import quality_floor
-from .gauss_newton import DAMPING_RANGE, GROW, LevenbergMarquardt
+from .gauss_newton import LevenbergMarquardt
 from .geometry import frozen, map_rows, radius_ratio
 from .lbfgs import LbfgsMemory
 from .linesearch import backtracking
@@ -346,7 +346,7 @@ class Descent:
         result = self.search(search, initial)
         fallback = not result.accepted and self.newton is not None
         if fallback:
-            self.newton.damping = min(self.newton.damping * GROW**2, DAMPING_RANGE[1])
+            self.newton.refused()
             result = self.search(self.u, self.next_step)
         self.line_seconds = time.perf_counter() - t0
         self.floor_history.append(self.floor_refusals)

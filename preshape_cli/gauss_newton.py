@@ -182,7 +182,6 @@ class LevenbergMarquardt:
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
         self.density_weight = objective.terms[0][0]
         self.damping = DAMPING
-        self.hessian = None
         self.predicted = None
 
     def matrix(self, points: np.ndarray):
@@ -209,13 +208,18 @@ class LevenbergMarquardt:
         solve = self.factor(system, rigid_motions(points / self.problem.length,
                                                   self.assembler.free_dofs))
         u = solve(rhs, None)
-        self.hessian, self.predicted = hessian, (float(rhs @ u), float(u @ (hessian @ u)))
+        self.predicted = (float(rhs @ u), float(u @ (hessian @ u)))
         return u
 
     def predicted_decrease(self, step: float) -> float:
         """``t b.U - t^2/2 U.PHP.U`` for the last direction and step t."""
         slope, curvature = self.predicted
         return step * slope - 0.5 * step * step * curvature
+
+    def refused(self) -> None:
+        """Grow the damping twice over (up to its bound) after a direction the line
+        search found no step along."""
+        self.damping = min(self.damping * GROW**2, DAMPING_RANGE[1])
 
     def update(self, actual: float, step: float) -> float:
         """Adapt the damping to the accepted step t and its actual decrease of J: grow it
