@@ -40,6 +40,7 @@ from .linesearch import backtracking
 from .objective import build_objective
 from .options import FTOL_WINDOW, Options
 from .problem import TrackingProblem
+from .shape import AngleShape
 from .solvers import MetricSystem
 
 #: A run counts as converged only when J fell at least by this fraction of J0 ...
@@ -202,8 +203,8 @@ class Descent:
         self.guess = None
         self.norm0: float | None = None
 
-    # The three parts a backend replaces (:mod:`preshape_cli.parallel` evaluates them on
-    # its own cells and solves with PETSc); the rest of the descent is shared.
+    # What a backend replaces (:mod:`preshape_cli.parallel`: these builders, and the
+    # cell figures and checks after record(), on its own cells); the rest is shared.
     def build_objective(self):
         """J: the density term and the optional terms (:func:`build_objective`)."""
         return build_objective(self.problem, self.options)
@@ -242,22 +243,50 @@ class Descent:
     def record(self, iteration: int, assembly_seconds: float,
                solve_seconds: float) -> IterationRecord:
         """The log record of the current iterate."""
-        problem, points = self.problem, self.points
-        errors = problem.density_errors(points)
-        deviation, volume_change = problem.shape_deviation(points)
+        points = self.points
+        error_max, error_p99, min_quality = self.cell_figures(points)
+        deviation, volume_change = self.shape_deviation(points)
         return IterationRecord(
             iteration=iteration, J=self.value, grad_norm=self.metric.norm(self.u),
             step=self.step, line_search_trials=self.trials,
-            density_error_max=float(errors.max()),
-            density_error_p99=float(np.percentile(errors, 99)),
-            min_quality=float(map_rows(partial(radius_ratio, points),
-                                       problem.tracked_cells).min()),
-            inverted_cells=problem.count_bad_cells(points, 0.0),
+            density_error_max=error_max, density_error_p99=error_p99,
+            min_quality=min_quality, inverted_cells=self.count_bad_cells(points, 0.0),
             shape_deviation=deviation, volume_change=volume_change,
-            region_change=problem.region_change(points),
+            region_change=self.region_change(points),
             seconds=time.perf_counter() - self.start, assembly_seconds=assembly_seconds,
             solve_seconds=solve_seconds, line_search_seconds=self.line_seconds,
             points=points)
+
+    def cell_figures(self, points: np.ndarray) -> tuple[float, float, float]:
+        """Max and p99 of |density ratio - 1| and the least radius ratio of the cells."""
+        errors = self.problem.density_errors(points)
+        return (float(errors.max()), float(np.percentile(errors, 99)),
+                float(map_rows(partial(radius_ratio, points),
+                               self.problem.tracked_cells).min()))
+
+    def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
+        """:meth:`TrackingProblem.shape_deviation`."""
+        return self.problem.shape_deviation(points)
+
+    def region_change(self, points: np.ndarray) -> float:
+        """:meth:`TrackingProblem.region_change`."""
+        return self.problem.region_change(points)
+
+    def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
+        """Cells inverted or shrunk to <= floor of their input measure."""
+        return self.problem.count_bad_cells(points, floor)
+
+    def floor_counts(self) -> tuple[int, int]:
+        """Cells below the angle floor, below the radius-ratio floor at the last check."""
+        return self.floor.last_counts
+
+    def held_nodes(self, bad: np.ndarray) -> np.ndarray:
+        """The nodes of the cells ``bad`` (M,) bool below the quality floor."""
+        return np.unique(self.floor.cells[bad])
+
+    def term_gradient(self, term) -> np.ndarray:
+        """One term's nodal derivative (N, d) at the iterate."""
+        return term.value_and_gradient(self.points)[1]
 
     def reference_norm(self, grad_norm: float) -> float:
         """gtol's reference ||U_0||: of the terms that count towards gtol only."""
@@ -370,9 +399,9 @@ class Descent:
         refused for inversion: the step is too long anyway), nothing would change or
         the held direction is no longer a descent direction."""
         checked, bad = self.checked
-        if checked is not candidate or bad is None or not bad.any():
+        if checked is not candidate or bad is None:
             return None
-        nodes = np.unique(self.floor.cells[bad])
+        nodes = self.held_nodes(bad)
         if not np.any(direction[nodes]):
             return None
         held = direction.copy()
@@ -386,14 +415,15 @@ class Descent:
         """No cell inverted or shrunk below the volume floor, and none below the
         quality floor (:mod:`preshape_cli.floor`) when it is on."""
         self.checked = (candidate, None)
-        if self.problem.count_bad_cells(candidate, self.options.volume_floor) != 0:
+        if self.count_bad_cells(candidate, self.options.volume_floor) != 0:
             return False
         if self.floor is None:
             return True
         bad = self.floor.bad_cells(candidate)
-        self.checked = (candidate, bad)  # for hold(), which the line search calls next
-        if bad.any():
-            angle, ratio = self.floor.last_counts
+        angle, ratio = self.floor_counts()
+        # for hold(), which the line search calls next (None: no cell below the floor)
+        self.checked = (candidate, bad if angle + ratio else None)
+        if angle + ratio:
             self.floor_refusals = (self.floor_refusals[0] + (angle > 0),
                                    self.floor_refusals[1] + (ratio > 0))
             return False
@@ -401,15 +431,13 @@ class Descent:
 
     def angle_term(self):
         """(weight, term) of the angle term of J, or None without one."""
-        from .shape import AngleShape
-
         angle = [(w, t) for w, t in self.objective.terms if isinstance(t, AngleShape)]
         return angle[0] if angle else None
 
     def term_norm(self, term, weight: float) -> float:
         """||U||_L2 of one weighted term's derivative at the iterate (one solve)."""
-        gradient = weight * self.length * self.problem.split(
-            term.value_and_gradient(self.points)[1], self.points)
+        gradient = weight * self.length * self.problem.split(self.term_gradient(term),
+                                                             self.points)
         return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
 
     def diagnose(self) -> dict:

@@ -2,15 +2,13 @@
 
 :class:`ParallelDescent` swaps what touches cells: J and its gradient
 (:mod:`.terms`), the metric (:mod:`.metric`), the line search's inversion, volume and
-quality-floor checks and the per-iteration record, each on the rank's cells with the
-counts, extrema and sums taken over all ranks. The L-BFGS memory, the line search, the
-projections and the stop test are the serial code, run on every rank on the same
-(bitwise) replicated node vectors, so all ranks take the same decisions.
+quality-floor checks and the figures of the per-iteration record, each on the rank's
+cells with the counts, extrema and sums taken over all ranks. The L-BFGS memory, the
+line search, the projections and the stop test are the serial code, run on every rank
+on the same (bitwise) replicated node vectors, so all ranks take the same decisions.
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
@@ -55,56 +53,21 @@ class ParallelDescent(Descent):
                                  cells, refs).sum()) for cells, refs in self.checks)
         return self.session.count(local)
 
-    def admissible(self, candidate: np.ndarray) -> bool:
-        """:meth:`Descent.admissible` with the counts over all ranks."""
-        self.checked = (candidate, None)
-        if self.count_bad_cells(candidate, self.options.volume_floor) != 0:
-            return False
-        if self.floor is None:
-            return True
-        bad = self.floor.bad_cells(candidate)
-        angle, ratio = (self.session.count(n) for n in self.floor.last_counts)
-        self.checked = (candidate, bad if angle + ratio else None)  # None: none anywhere
-        if angle + ratio:
-            self.floor_refusals = (self.floor_refusals[0] + (angle > 0),
-                                   self.floor_refusals[1] + (ratio > 0))
-            return False
-        return True
+    def floor_counts(self) -> tuple[int, int]:
+        """:meth:`Descent.floor_counts` over all ranks."""
+        return tuple(self.session.count(n) for n in self.floor.last_counts)
 
-    def hold(self, candidate: np.ndarray, direction: np.ndarray):
-        """:meth:`Descent.hold` with the nodes of the bad cells of all ranks."""
-        checked, bad = self.checked
-        if checked is not candidate or bad is None:
-            return None
-        nodes = self.session.union(np.unique(self.floor.cells[bad]))
-        if not np.any(direction[nodes]):
-            return None
-        held = direction.copy()
-        held[nodes] = 0.0
-        slope = float(np.sum(self.gradient * held)) / self.length  # held: in units of X
-        if slope <= 0.0:
-            return None
-        return held, slope
+    def held_nodes(self, bad: np.ndarray) -> np.ndarray:
+        """The nodes of the cells below the quality floor on all ranks."""
+        return self.session.union(super().held_nodes(bad))
 
-    def record(self, iteration: int, assembly_seconds: float,
-               solve_seconds: float) -> IterationRecord:
-        """The log record of the current iterate (:meth:`Descent.record`)."""
-        points, session = self.points, self.session
+    def cell_figures(self, points: np.ndarray) -> tuple[float, float, float]:
+        """:meth:`Descent.cell_figures` of the rank's cells, over all ranks."""
         errors = np.abs(self.density.cell_density_ratio(points) - 1.0)
-        deviation, volume_change = self.shape_deviation(points)
         quality = map_rows(lambda c: radius_ratio(points, c), self.density.cells)
-        return IterationRecord(
-            iteration=iteration, J=self.value, grad_norm=self.metric.norm(self.u),
-            step=self.step, line_search_trials=self.trials,
-            density_error_max=session.max(errors.max(initial=0.0)),
-            density_error_p99=session.percentile(errors, 99),
-            min_quality=session.min(quality.min(initial=np.inf)),
-            inverted_cells=self.count_bad_cells(points, 0.0),
-            shape_deviation=deviation, volume_change=volume_change,
-            region_change=self.region_change(points),
-            seconds=time.perf_counter() - self.start, assembly_seconds=assembly_seconds,
-            solve_seconds=solve_seconds, line_search_seconds=self.line_seconds,
-            points=points)
+        return (self.session.max(errors.max(initial=0.0)),
+                self.session.percentile(errors, 99),
+                self.session.min(quality.min(initial=np.inf)))
 
     def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
         """:meth:`TrackingProblem.shape_deviation`: surfaces as serial (their nodes
@@ -144,10 +107,9 @@ class ParallelDescent(Descent):
                  if isinstance(getattr(t, "term", None), AngleShape)]
         return angle[0] if angle else None
 
-    def term_norm(self, term, weight: float) -> float:
-        gradient = self.session.sum_array(term.value_and_gradient(self.points)[1])
-        gradient = weight * self.length * self.problem.split(gradient, self.points)
-        return self.metric.norm(self.metric.solve(self.metric.restrict(gradient)))
+    def term_gradient(self, term) -> np.ndarray:
+        """:meth:`Descent.term_gradient` summed over the ranks."""
+        return self.session.sum_array(super().term_gradient(term))
 
 
 def run_parallel(session, problem, options, callback=None) -> OptimizeResult:
