@@ -45,7 +45,7 @@ def _optimize(session, inputs: Path, output: Path, problem, options, *, log, ser
     from ..mesh_write import check_output_path
     from ..records import LogWriter
     from ..runner import _recording, planar_note, surface_note
-    from ..series import SeriesWriter
+    from ..series import series_writer as open_series
 
     start = time.perf_counter()
     if same_file(inputs, output) and not in_place:
@@ -66,7 +66,7 @@ def _optimize(session, inputs: Path, output: Path, problem, options, *, log, ser
     log_writer = session.on_root(
         lambda: LogWriter(log, LOG_FIELDS) if log is not None else None)
     series_writer = session.on_root(
-        lambda: SeriesWriter(series, mesh, every) if series is not None else None)
+        lambda: open_series(series, mesh, every) if series is not None else None)
     recording = (_recording(prepared, log_writer, series_writer, callback) if session.root
                  else callback)
     try:

@@ -95,3 +95,14 @@ def test_one_json_line_from_rank_0(tmp_path):
                  "--json", "-q")
     assert len(run.stdout.splitlines()) == 1
     assert Path(tmp_path / "c.vtu").exists()
+
+
+def test_series_msh_is_one_gmsh_file(tmp_path):
+    """--series FILE.msh under --backend petsc is the serial one gmsh file with
+    multi-step views (not a folder named FILE.msh)."""
+    series = tmp_path / "steps.msh"
+    run = mpirun("sample_meshes/cube.msh", str(tmp_path / "c.vtu"), "--max-iter", "2",
+                 "--series", str(series), "-q")
+    assert run.returncode == 6, run.stderr
+    assert series.is_file()
+    assert series.read_text().count("$NodeData") >= 3  # iterates 0, 1, 2
