@@ -17,7 +17,6 @@ from ..geometry import radius_ratio
 from ..mesh_io import MeshFile
 from ..mesh_write import write_mesh
 
-VTU_TYPES = {"tetra": 10, "triangle": 5, "line": 3}
 CELL_TYPES = {2: "line", 3: "triangle", 4: "tetra"}
 
 
