@@ -110,6 +110,10 @@ class DensityTracking:
         the cells, sums it over the ranks."""
         return value
 
+    def total_nodes(self, values: np.ndarray) -> np.ndarray:
+        """:meth:`total` of a nodal array (N,) of sums over this term's cells."""
+        return values
+
     def state(self, points: np.ndarray) -> DensityState:
         """Per-cell quantities at ``points``; the last one is kept for a frozen iterate,
         since the optimizer asks for J, DJ and the log's density errors at the same
@@ -203,12 +207,13 @@ class DensityTracking:
         st = self.state(points)
         n = len(points)
         k1 = self.cells.shape[1]
-        used = np.bincount(self.cells.ravel(), minlength=n) > 0
+        counts = self.total_nodes(np.bincount(self.cells.ravel(), minlength=n))
+        used = counts > 0
         target = np.zeros(n)
         target[used] = st.scale * self.target.value(points[used]) / st.q_integral
         cell_density = (st.g_quad @ self.weights) * st.rho
-        sums = np.bincount(self.cells.ravel(), weights=np.repeat(cell_density, k1), minlength=n)
-        counts = np.bincount(self.cells.ravel(), minlength=n)
+        sums = self.total_nodes(np.bincount(self.cells.ravel(),
+                                            weights=np.repeat(cell_density, k1), minlength=n))
         density = np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
         return {"target": target, "density": density}
 

@@ -20,22 +20,13 @@ from ..mesh_write import write_mesh
 CELL_TYPES = {2: "line", 3: "triangle", 4: "tetra"}
 
 
-def piece_fields(session, result, rows: np.ndarray):
-    """Point fields (N, ...) and cell fields of this rank's tracked cells ``rows``."""
+def piece_fields(result, rows: np.ndarray):
+    """Point fields (N, ...; over all ranks) and cell fields of this rank's tracked cells
+    ``rows``."""
     problem, points = result.problem, result.points
     density = result.partitioned_density
     cells = problem.tracked_cells[rows]
-    state = density.state(points)
-    n, k1 = len(points), cells.shape[1]
-    cell_density = (state.g_quad @ density.weights) * state.rho
-    sums = session.sum_array(np.bincount(cells.ravel(), weights=np.repeat(cell_density, k1),
-                                         minlength=n))
-    counts = session.sum_array(np.bincount(cells.ravel(), minlength=n).astype(float))
-    used = counts > 0
-    target = np.zeros(n)
-    target[used] = state.scale * problem.target.value(points[used]) / state.q_integral
-    point = {"g": problem.density.g, "target": target,
-             "density": np.divide(sums, counts, out=np.zeros(n), where=used),
+    point = {"g": problem.density.g, **density.node_fields(points),
              "displacement": points - problem.points0}
     cell = {"density_ratio": density.cell_density_ratio(points),
             "radius_ratio": radius_ratio(points, cells)}
@@ -45,7 +36,7 @@ def piece_fields(session, result, rows: np.ndarray):
 def write_pieces(session, output: Path, result) -> list[str]:
     """Write this rank's piece and (rank 0) the ``.pvtu`` index; returns no notes."""
     rows = result.layout.tracked_rows
-    point, cell = piece_fields(session, result, rows)
+    point, cell = piece_fields(result, rows)
     cells = result.problem.tracked_cells[rows]
     nodes, local = np.unique(cells, return_inverse=True)
     points = result.points[nodes]

@@ -31,6 +31,9 @@ class PartitionedDensity(DensityTracking):
     def total(self, value: float) -> float:
         return self.session.sum(value)
 
+    def total_nodes(self, values: np.ndarray) -> np.ndarray:
+        return self.session.sum_array(values)
+
 
 class PartitionedTerm:
     """A term restricted to a rank's cells; ``value`` is summed over the ranks, the
