@@ -145,7 +145,7 @@ def test_square_graded_converges_in_fewer_iterations():
     assert 0.90 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.15
 
 
-def test_disk_with_defaults_converges_further_than_lbfgs():
+def test_disk_with_defaults_converges():
     """Issue 14's strong-target disk with defaults (angle term and quality floor on):
     Gauss-Newton stops on ftol after 55 iterations at J0/J 53, where L-BFGS reaches 36
     at the iteration cap (measured; both held back by the quality floor). Without the
