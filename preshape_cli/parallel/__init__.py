@@ -34,6 +34,7 @@ petsc4py and mpi4py are imported in this package only, and only for ``--backend 
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 
@@ -64,4 +65,33 @@ def load():
     except Exception as error:  # ImportError, or numpy 2 against a numpy 1 build
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise OptionError(MISSING.format(reason)) from None
+    restore_malloc()
     return PETSc, MPI
+
+
+#: glibc's mallopt parameters and their defaults: at most 65536 mmap'ed blocks, heap
+#: top trimmed above 128 KiB.
+M_MMAP_MAX, MMAP_MAX_DEFAULT = -4, 65536
+M_TRIM_THRESHOLD, TRIM_THRESHOLD_DEFAULT = -1, 128 * 1024
+
+
+def restore_malloc() -> bool:
+    """Give freed memory back to the system again, as in a serial run; True when done.
+
+    Debian's libpetsc links SuperLU_DIST, whose load-time constructor calls
+    ``mallopt(M_MMAP_MAX, 0)`` and ``mallopt(M_TRIM_THRESHOLD, -1)``: from then on glibc
+    allocates every block (numpy's large arrays too) on the heap and never returns
+    freed memory, so each rank's resident memory stays at the peak of its heap (measured
+    with ``bench/memory_stages.py``: the RSS after every stage equals the largest so
+    far). This sets glibc's defaults back (large blocks mmap'ed and unmapped when freed,
+    the heap trimmed); the backend does not use SuperLU_DIST. A C library without
+    ``mallopt`` (not glibc) is left alone.
+    """
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(M_MMAP_MAX, MMAP_MAX_DEFAULT)
+                and mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_DEFAULT))
