@@ -3,18 +3,22 @@
 :class:`PetscMetric` has the interface of :class:`~preshape_cli.solvers.MetricSystem`
 (``assemble``, ``restrict``, ``extend``, ``solve``, ``norm``) on the same reduced dof
 vectors (node-major free dofs, whole on every rank), so the descent cannot tell them
-apart. Each rank assembles the element matrices of its own metric cells with the serial
-:class:`~preshape_cli.assembly.MetricAssembler` (in a local numbering of the nodes of
-those cells) and adds them into the distributed matrix through a local-to-global map;
-PETSc sums the rows shared between ranks.
+apart. Each rank computes the element matrices of its own metric cells with the serial
+kernels (:func:`~preshape_cli.assembly.element_stiffness`, ``element_mass``), a block
+of :data:`~preshape_cli.geometry.CHUNK` cells at a time, and adds them into the
+distributed matrix through a blocked local-to-global map of the nodes of those cells
+(fixed nodes map to -1, which PETSc drops); PETSc sums the rows shared between ranks.
+No pattern is kept on the Python side, and the element matrices of all the rank's
+cells never exist at once.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..assembly import MetricAssembler
+from ..assembly import element_mass, element_stiffness
 from ..errors import ConvergenceError, OptionError
+from ..geometry import barycentric_gradients, cell_volumes, row_blocks
 from ..solvers import AMG_RTOL, CG_RTOL
 
 #: KSP iteration caps: GAMG-preconditioned CG converges in tens of iterations; Jacobi
@@ -40,6 +44,22 @@ def node_graph_counts(cells: np.ndarray, petsc_node: np.ndarray, node_start: int
     inside = (col >= node_start) & (col < node_start + n_owned)
     return (np.bincount(row[inside], minlength=n_owned),
             np.bincount(row[~inside], minlength=n_owned))
+
+
+def element_matrices(points: np.ndarray, cells: np.ndarray, mu: np.ndarray,
+                     alpha_le: float, alpha_l2: float) -> tuple[np.ndarray, np.ndarray]:
+    """The element matrices of the metric ``alpha_LE K_mu + alpha_L2 M`` and of the mass
+    ``M`` on ``cells`` (m, k1) at ``points`` (local nodes, d), each (m, k1 d, k1 d) with
+    rows and columns node-major (node a, component i at a d + i), as PETSc's blocked
+    insertion takes them; the serial assembler's entries (``MetricAssembler.assemble``)."""
+    volumes = cell_volumes(points, cells)
+    mass = element_mass(volumes, cells.shape[1], points.shape[1])
+    metric = alpha_le * element_stiffness(barycentric_gradients(points, cells), volumes,
+                                          mu) + alpha_l2 * mass
+    m, size = len(cells), cells.shape[1] * points.shape[1]
+    # (d, d, m, k1, k1) [i, j, m, a, b] -> (m, a, i, b, j)
+    return tuple(np.ascontiguousarray(blocks.transpose(2, 3, 0, 4, 1)).reshape(m, size, size)
+                 for blocks in (metric, mass))
 
 
 class PetscMetric:
@@ -68,13 +88,11 @@ class PetscMetric:
         self.owned_reduced = np.argsort(self.to_petsc)[owned]  # reduced dofs of own rows
         cells = problem.metric_cells[layout.metric_rows]
         self.local_nodes, local_cells = np.unique(cells, return_inverse=True)
-        local_cells = local_cells.reshape(cells.shape)
+        self.local_cells = local_cells.reshape(cells.shape).astype(PETSc.IntType)
         self.mu = problem.mu[layout.metric_rows]
-        self.assembler = MetricAssembler(local_cells, len(self.local_nodes), d,
-                                         problem.fixed[self.local_nodes])
-        free_local = self.local_nodes[~problem.fixed[self.local_nodes]]
-        self.lgmap = PETSc.LGMap().create(layout.petsc_node[free_local].astype(PETSc.IntType),
-                                          bsize=d, comm=session.comm)
+        self.lgmap = PETSc.LGMap().create(
+            layout.petsc_node[self.local_nodes].astype(PETSc.IntType), bsize=d,
+            comm=session.comm)
         n_owned = len(layout.owned_nodes)
         diagonal, off = node_graph_counts(problem.metric_cells, layout.petsc_node,
                                           layout.node_start, n_owned)
@@ -116,14 +134,16 @@ class PetscMetric:
         ``mu`` (all metric cells) is taken on this rank's cells."""
         PETSc = self.PETSc
         local_points = points[self.local_nodes]
-        matrix, mass = self.assembler.assemble(local_points, self.mu, alpha_le, alpha_l2)
-        for target, source in zip(self.matrices, (matrix, mass)):
+        for target in self.matrices:
             target.zeroEntries()
-            target.setValuesLocalCSR(source.indptr.astype(PETSc.IntType),
-                                     source.indices.astype(PETSc.IntType), source.data,
-                                     addv=PETSc.InsertMode.ADD_VALUES)
+        for block in row_blocks(len(self.local_cells)):
+            cells = self.local_cells[block]
+            for target, values in zip(self.matrices, element_matrices(
+                    local_points, cells, self.mu[block], alpha_le, alpha_l2)):
+                target.setValuesBlockedLocalRCV(cells, cells, values,
+                                                addv=PETSc.InsertMode.ADD_VALUES)
+        for target in self.matrices:
             target.assemble()
-        del matrix, mass
         coordinates = self.matrices[0].createVecRight()
         coordinates.setBlockSize(self.dim)
         coordinates.array[:] = points[self.layout.owned_nodes].ravel()
