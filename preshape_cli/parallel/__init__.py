@@ -69,10 +69,13 @@ def load():
     return PETSc, MPI
 
 
-#: glibc's mallopt parameters and their defaults: at most 65536 mmap'ed blocks, heap
-#: top trimmed above 128 KiB.
-M_MMAP_MAX, MMAP_MAX_DEFAULT = -4, 65536
-M_TRIM_THRESHOLD, TRIM_THRESHOLD_DEFAULT = -1, 128 * 1024
+#: glibc's mallopt parameters, and the values restore_malloc sets: at most 65536
+#: mmap'ed blocks (glibc's default), blocks of 32 MiB and more mmap'ed (and unmapped when
+#: freed), the heap's top trimmed beyond 64 MiB free: where glibc's own dynamic
+#: threshold ends up in a serial run (its largest mmap threshold, and twice it).
+M_MMAP_MAX, MMAP_MAX = -4, 65536
+M_MMAP_THRESHOLD, MMAP_THRESHOLD = -3, 32 * 2**20
+M_TRIM_THRESHOLD, TRIM_THRESHOLD = -1, 64 * 2**20
 
 
 def restore_malloc() -> bool:
@@ -83,15 +86,16 @@ def restore_malloc() -> bool:
     allocates every block (numpy's large arrays too) on the heap and never returns
     freed memory, so each rank's resident memory stays at the peak of its heap (measured
     with ``bench/memory_stages.py``: the RSS after every stage equals the largest so
-    far). This sets glibc's defaults back (large blocks mmap'ed and unmapped when freed,
-    the heap trimmed); the backend does not use SuperLU_DIST. A C library without
-    ``mallopt`` (not glibc) is left alone.
+    far). This sets mmap and trimming back on, at the thresholds a serial run's glibc
+    reaches by itself (a fixed 128 KiB threshold, glibc's start, costs a page fault per
+    page of every array above it: 30% more time on the sample cube). The backend does
+    not use SuperLU_DIST. A C library without ``mallopt`` (not glibc) is left alone.
     """
     try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return bool(mallopt(M_MMAP_MAX, MMAP_MAX_DEFAULT)
-                and mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_DEFAULT))
+    return all(mallopt(option, value) for option, value in (
+        (M_MMAP_MAX, MMAP_MAX), (M_MMAP_THRESHOLD, MMAP_THRESHOLD),
+        (M_TRIM_THRESHOLD, TRIM_THRESHOLD)))
