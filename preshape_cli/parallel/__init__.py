@@ -22,12 +22,11 @@ tolerance). The design, and why:
 - **Reductions are deterministic.** Every sum is reduced onto rank 0 and broadcast, so
   that all ranks hold bitwise the same numbers and take the same branches.
 - **The metric** is a distributed AIJ ``Mat`` (block size d) preallocated from the node
-  graph, assembled from each rank's element matrices (the serial
-  :class:`~preshape_cli.assembly.MetricAssembler` on the rank's cells, added through a
-  local-to-global map), solved by ``KSP`` CG with ``GAMG`` and the rigid motions as
-  near-null space (``MatNullSpace.createRigidBody``), to ``--linear-rtol`` (default the
-  serial AMG path's ``AMG_RTOL``) in the unpreconditioned residual norm, as pyamg measures
-  it.
+  graph, assembled from each rank's element matrices (the serial kernels on the rank's
+  cells, a block at a time, added through a blocked local-to-global map), solved by
+  ``KSP`` CG with ``GAMG`` and the rigid motions as near-null space
+  (``MatNullSpace.createRigidBody``), to ``--linear-rtol`` (default the serial AMG
+  path's ``AMG_RTOL``) in the unpreconditioned residual norm, as pyamg measures it.
 
 petsc4py and mpi4py are imported in this package only, and only for ``--backend petsc``.
 """

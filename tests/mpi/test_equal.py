@@ -98,3 +98,11 @@ def test_cli_run_log_and_summary(tmp_path):
     assert out["stop_reason"] == serial.stop_reason
     assert out["inverted_cells"] == 0
     assert out["exit_code"] == serial.exit_code
+
+
+def test_freed_memory_goes_back_to_the_system():
+    """PETSc's SuperLU_DIST turns glibc's mmap and trimming off at load time;
+    :func:`~preshape_cli.parallel.restore_malloc` (called by ``load``) turns them on."""
+    from preshape_cli.parallel import restore_malloc
+
+    assert restore_malloc()
