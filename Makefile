@@ -48,17 +48,23 @@ bench: $(STAMP) ## Benchmarks (not part of make test); --large adds 1e6 cells
 # make mpi: the PETSc backend (--backend petsc). No petsc4py wheel exists on the package
 # index, so Debian's python3-petsc4py (PETSc 3.18, OpenMPI) is installed as root and seen
 # by a venv of the system Python (--system-site-packages); it is built against numpy 1.x,
-# hence numpy<2 in that venv. PETSC_DIR points petsc4py at the real-scalar PETSc.
+# hence numpy<2 in that venv. PETSC_DIR points petsc4py at the real-scalar PETSc
+# (bookworm: /usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real), any version and
+# architecture; a deferred variable, looked up again for each recipe line, so that it
+# finds PETSc once apt-get has installed it. Not root and no petsc4py: a one-line error.
 MPI_VENV := .venv-mpi
 MPI_BIN := $(MPI_VENV)/bin
 MPI_STAMP := $(MPI_VENV)/.installed
 SYSTEM_PYTHON ?= /usr/bin/python3
-export PETSC_DIR ?= /usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
+export PETSC_DIR ?= $(lastword $(sort $(wildcard /usr/lib/petscdir/petsc*/*-linux-gnu-real)))
 MPIEXEC ?= mpiexec --allow-run-as-root --oversubscribe
 MPI_RANKS ?= 1 2 3
 
 $(MPI_STAMP): pyproject.toml
 	@$(SYSTEM_PYTHON) -c "import petsc4py, mpi4py" 2>/dev/null || { \
+	  [ "$$(id -u)" = 0 ] || { echo "make mpi: $(SYSTEM_PYTHON) has no petsc4py/mpi4py;" \
+	    "run make mpi as root (it apt-get installs python3-petsc4py python3-mpi4py" \
+	    "python3-venv)" >&2; exit 1; }; \
 	  DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-petsc4py python3-mpi4py \
 	    python3-venv >/dev/null; }

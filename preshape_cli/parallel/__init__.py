@@ -34,13 +34,15 @@ petsc4py and mpi4py are imported in this package only, and only for ``--backend 
 from __future__ import annotations
 
 import ctypes
+import glob
 import os
 import sys
 
 from ..errors import OptionError
 
-#: Where Debian's python3-petsc4py-real3.18 keeps the real-scalar PETSc (``dpkg -L``).
-DEBIAN_PETSC_DIR = "/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real"
+#: Where Debian's python3-petsc4py-real<version> keeps the real-scalar PETSc (``dpkg -L``;
+#: bookworm: petsc3.18/x86_64-linux-gnu-real), for any version and architecture.
+DEBIAN_PETSC_DIRS = "/usr/lib/petscdir/petsc*/*-linux-gnu-real"
 MISSING = ("--backend petsc needs petsc4py and mpi4py ({}): run `make mpi` and use"
            " .venv-mpi/bin/preshape under mpiexec")
 
@@ -48,8 +50,9 @@ MISSING = ("--backend petsc needs petsc4py and mpi4py ({}): run `make mpi` and u
 def load():
     """The modules ``(PETSc, MPI)``; an :class:`OptionError` (exit 2) that says to run
     ``make mpi`` when they cannot be imported."""
-    if "PETSC_DIR" not in os.environ and os.path.isdir(DEBIAN_PETSC_DIR):
-        os.environ["PETSC_DIR"] = DEBIAN_PETSC_DIR
+    found = sorted(glob.glob(DEBIAN_PETSC_DIRS))
+    if not os.environ.get("PETSC_DIR") and found:
+        os.environ["PETSC_DIR"] = found[-1]
     # Debian's petsc4py.pth adds $PETSC_DIR/lib/python3/dist-packages to sys.path at
     # start-up only: add it here when PETSC_DIR was not set then.
     modules = os.path.join(os.environ.get("PETSC_DIR", ""), "lib", "python3", "dist-packages")
