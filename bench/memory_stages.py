@@ -62,6 +62,49 @@ class Stages:
         setattr(owner, name, wrapped)
 
 
+def wrap_stages(stages: Stages, petsc: bool) -> None:
+    """Wrap the stages of a run (serial :class:`Descent` or ``ParallelDescent``)."""
+    from preshape_cli import api
+    from preshape_cli.descent import Descent
+
+    stages.wrap(api, "prepare", "problem (prepare)")
+    cls = Descent
+    if petsc:
+        from preshape_cli.parallel import descent, partition
+
+        stages.wrap(partition.Layout, "build", "partition (Layout.build)")
+        cls = descent.ParallelDescent
+    for name, label in (("__init__", "descent set-up (all below)"),
+                        ("build_objective", "objective"), ("build_floor", "quality floor"),
+                        ("build_metric", "metric set-up"), ("evaluate", "J and gradient"),
+                        ("represent", "represent (assemble, AMG, solve)"),
+                        ("advance", "advance (line search)"), ("record", "record")):
+        stages.wrap(cls, name, label)
+
+
+def read_cube(cells: float, comm):
+    """The jittered cube of about ``cells`` tetrahedra as a MeshFile: written to a
+    temporary .vtu and read by rank 0 (broadcast to the others, as the CLI does)."""
+    from preshape_cli.mesh_io import read_mesh
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = str(Path(folder) / "cube.vtu")
+        if comm is None or comm.rank == 0:
+            import meshio
+
+            from bench import cube_mesh
+
+            points, tets = cube_mesh(max(2, round((cells / 6) ** (1 / 3))))
+            meshio.write(path, meshio.Mesh(points, [("tetra", tets)]))
+            del points, tets
+        reset_peak()
+        if comm is None:
+            return read_mesh(path)
+        from preshape_cli.parallel.comm import session
+
+        return session().from_root(lambda: read_mesh(path))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=float, default=1e5)
@@ -70,57 +113,23 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     sys.path.insert(0, str(ROOT / "bench"))
     sys.path.insert(0, str(ROOT))
-    from preshape_cli import api, mesh_io
-    from preshape_cli.descent import Descent
+    from preshape_cli import api
 
-    rank, size, comm = 0, 1, None
+    comm = None
     if args.backend == "petsc":
         from mpi4py import MPI
 
-        from preshape_cli.parallel import descent as pdescent
-        from preshape_cli.parallel import partition
-
         comm = MPI.COMM_WORLD
-        rank, size = comm.rank, comm.size
     stages = Stages()
-    stages.wrap(api, "prepare", "problem (prepare)")
-    if comm:
-        stages.wrap(partition.Layout, "build", "partition (Layout.build)")
-        cls = pdescent.ParallelDescent
-    else:
-        cls = Descent
-    for name, label in (("__init__", "descent set-up (all below)"),
-                        ("build_objective", "objective"), ("build_floor", "quality floor"),
-                        ("build_metric", "metric set-up"), ("evaluate", "J and gradient"),
-                        ("represent", "represent (assemble, AMG, solve)"),
-                        ("advance", "advance (line search)"), ("record", "record")):
-        stages.wrap(cls, name, label)
-    folder = tempfile.mkdtemp() if rank == 0 else None
-    folder = comm.bcast(folder, root=0) if comm else folder
-    mesh = str(Path(folder) / "cube.vtu")
-    if rank == 0:
-        import meshio
-
-        from bench import cube_mesh
-
-        points, cells = cube_mesh(max(2, round((args.cells / 6) ** (1 / 3))))
-        meshio.write(mesh, meshio.Mesh(points, [("tetra", cells)]))
-        del points, cells
-    if comm:
-        comm.Barrier()
-    reset_peak()
-    if comm:  # read on rank 0 only and broadcast, as the CLI does
-        from preshape_cli.parallel.comm import session
-
-        mesh = session().from_root(lambda: mesh_io.read_mesh(mesh))
-    else:
-        mesh = mesh_io.read_mesh(mesh)
+    wrap_stages(stages, comm is not None)
+    mesh = read_cube(args.cells, comm)
     stages.rows.append(("read" + (" (rank 0) + broadcast" if comm else ""), *status()))
     api.optimize(mesh, target=TARGET, gtol=0.0, ftol=0.0, max_iter=args.iter,
                  backend=args.backend)
     rows = comm.gather(stages.rows, root=0) if comm else [stages.rows]
-    if rank == 0:
-        print(f"{args.backend}, {size} rank(s), {args.cells:.0e} cells: peak / after, MiB")
+    if comm is None or comm.rank == 0:
+        print(f"{args.backend}, {len(rows)} rank(s), {args.cells:.0e} cells:"
+              " peak / after, MiB")
         for i, (label, _, _) in enumerate(rows[0]):
             cells = "  ".join(f"{r[i][1]:7.0f} /{r[i][2]:7.0f}" for r in rows)
             print(f"{label:36} {cells}")
