@@ -22,25 +22,27 @@ tolerance). The design, and why:
 - **Reductions are deterministic.** Every sum is reduced onto rank 0 and broadcast, so
   that all ranks hold bitwise the same numbers and take the same branches.
 - **The metric** is a distributed AIJ ``Mat`` (block size d) preallocated from the node
-  graph, assembled from each rank's element matrices (the serial
-  :class:`~preshape_cli.assembly.MetricAssembler` on the rank's cells, added through a
-  local-to-global map), solved by ``KSP`` CG with ``GAMG`` and the rigid motions as
-  near-null space (``MatNullSpace.createRigidBody``), to ``--linear-rtol`` (default the
-  serial AMG path's ``AMG_RTOL``) in the unpreconditioned residual norm, as pyamg measures
-  it.
+  graph, assembled from each rank's element matrices (the serial kernels on the rank's
+  cells, a block at a time, added through a blocked local-to-global map), solved by
+  ``KSP`` CG with ``GAMG`` and the rigid motions as near-null space
+  (``MatNullSpace.createRigidBody``), to ``--linear-rtol`` (default the serial AMG
+  path's ``AMG_RTOL``) in the unpreconditioned residual norm, as pyamg measures it.
 
 petsc4py and mpi4py are imported in this package only, and only for ``--backend petsc``.
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
 import os
 import sys
 
 from ..errors import OptionError
 
-#: Where Debian's python3-petsc4py-real3.18 keeps the real-scalar PETSc (``dpkg -L``).
-DEBIAN_PETSC_DIR = "/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real"
+#: Where Debian's python3-petsc4py-real<version> keeps the real-scalar PETSc (``dpkg -L``;
+#: bookworm: petsc3.18/x86_64-linux-gnu-real), for any version and architecture.
+DEBIAN_PETSC_DIRS = "/usr/lib/petscdir/petsc*/*-linux-gnu-real"
 MISSING = ("--backend petsc needs petsc4py and mpi4py ({}): run `make mpi` and use"
            " .venv-mpi/bin/preshape under mpiexec")
 
@@ -48,8 +50,9 @@ MISSING = ("--backend petsc needs petsc4py and mpi4py ({}): run `make mpi` and u
 def load():
     """The modules ``(PETSc, MPI)``; an :class:`OptionError` (exit 2) that says to run
     ``make mpi`` when they cannot be imported."""
-    if "PETSC_DIR" not in os.environ and os.path.isdir(DEBIAN_PETSC_DIR):
-        os.environ["PETSC_DIR"] = DEBIAN_PETSC_DIR
+    found = sorted(glob.glob(DEBIAN_PETSC_DIRS))
+    if not os.environ.get("PETSC_DIR") and found:
+        os.environ["PETSC_DIR"] = found[-1]
     # Debian's petsc4py.pth adds $PETSC_DIR/lib/python3/dist-packages to sys.path at
     # start-up only: add it here when PETSC_DIR was not set then.
     modules = os.path.join(os.environ.get("PETSC_DIR", ""), "lib", "python3", "dist-packages")
@@ -64,4 +67,37 @@ def load():
     except Exception as error:  # ImportError, or numpy 2 against a numpy 1 build
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise OptionError(MISSING.format(reason)) from None
+    restore_malloc()
     return PETSc, MPI
+
+
+#: glibc's mallopt parameters, and the values restore_malloc sets: at most 65536
+#: mmap'ed blocks (glibc's default), blocks of 32 MiB and more mmap'ed (and unmapped when
+#: freed), the heap's top trimmed beyond 64 MiB free: where glibc's own dynamic
+#: threshold ends up in a serial run (its largest mmap threshold, and twice it).
+M_MMAP_MAX, MMAP_MAX = -4, 65536
+M_MMAP_THRESHOLD, MMAP_THRESHOLD = -3, 32 * 2**20
+M_TRIM_THRESHOLD, TRIM_THRESHOLD = -1, 64 * 2**20
+
+
+def restore_malloc() -> bool:
+    """Give freed memory back to the system again, as in a serial run; True when done.
+
+    Debian's libpetsc links SuperLU_DIST, whose load-time constructor calls
+    ``mallopt(M_MMAP_MAX, 0)`` and ``mallopt(M_TRIM_THRESHOLD, -1)``: from then on glibc
+    allocates every block (numpy's large arrays too) on the heap and never returns
+    freed memory, so each rank's resident memory stays at the peak of its heap (measured
+    with ``bench/memory_stages.py``: the RSS after every stage equals the largest so
+    far). This sets mmap and trimming back on, at the thresholds a serial run's glibc
+    reaches by itself (a fixed 128 KiB threshold, glibc's start, costs a page fault per
+    page of every array above it: 30% more time on the sample cube). The backend does
+    not use SuperLU_DIST. A C library without ``mallopt`` (not glibc) is left alone.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return all(mallopt(option, value) for option, value in (
+        (M_MMAP_MAX, MMAP_MAX), (M_MMAP_THRESHOLD, MMAP_THRESHOLD),
+        (M_TRIM_THRESHOLD, TRIM_THRESHOLD)))
