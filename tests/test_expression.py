@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from datetime import timedelta
 
 import numpy as np
@@ -21,10 +20,6 @@ from preshape_cli.expression import (
     VARIABLES,
     Expression,
 )
-
-settings.register_profile("default", max_examples=200)
-settings.register_profile("fuzz", max_examples=2500)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 RNG = np.random.default_rng(20240611)
 POINTS = RNG.uniform(-1.0, 1.0, size=(64, 3))
