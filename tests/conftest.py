@@ -7,13 +7,17 @@ from pathlib import Path
 
 import pytest
 from helpers import SAMPLES
-from hypothesis import settings
 
-# make test draws the same property and fuzz examples every run (a CI run is
-# reproducible and takes the same time); make fuzz (HYPOTHESIS_PROFILE=fuzz) explores.
-settings.register_profile("default", max_examples=200, derandomize=True)
-settings.register_profile("fuzz", max_examples=2500)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+try:  # not in .venv-mpi, whose tests (tests/mpi) draw no examples
+    from hypothesis import settings
+except ImportError:
+    settings = None
+if settings is not None:
+    # make test draws the same property and fuzz examples every run (a CI run is
+    # reproducible and takes the same time); make fuzz (HYPOTHESIS_PROFILE=fuzz) explores.
+    settings.register_profile("default", max_examples=200, derandomize=True)
+    settings.register_profile("fuzz", max_examples=2500)
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 @pytest.fixture
