@@ -560,3 +560,36 @@ def test_stl_surface_with_its_geometry_stays_on_the_exact_shape(kind, tmp_path):
     assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 0.05
     assert off_shape(kind, result.points[nodes], minor=0.3).max() / radius <= 1e-10
     assert result.J < result.J0
+
+
+def test_gmsh_t4_arcs_stay_arcs():
+    """gmsh's tutorial t4 (fillets and arcs; each gmsh curve entity's nodes in
+    gmsh:dim_tags): every curve whose input nodes lie on a circle (to 1e-9 of the model
+    size) has its nodes on that circle after the run (measured 2.7e-10 of the size, the
+    nodes sliding up to 1.5% of it), where the polygon projection made chamfers."""
+    from preshape_cli import optimize
+
+    path = DATA / "gmsh_t4.msh"
+    dim_tags = read_mesh(path).point_data["gmsh:dim_tags"]
+    result = optimize(path, target="1+3*exp(-((x-0.05)**2+(y-0.05)**2)/0.0005)")
+    x0, x = result.prepared.problem.points0, result.points
+    size = float(np.linalg.norm(np.ptp(x0, axis=0)))
+    arcs, worst, moved = 0, 0.0, 0.0
+    for tag in np.unique(dim_tags[dim_tags[:, 0] == 1, 1]):
+        nodes = np.flatnonzero((dim_tags[:, 0] == 1) & (dim_tags[:, 1] == tag))
+        if len(nodes) < 4:
+            continue
+        px, py = x0[nodes].T  # the circle x^2 + y^2 = a x + b y + c through them
+        a, b, c = np.linalg.lstsq(np.column_stack([px, py, np.ones_like(px)]),
+                                  px * px + py * py, rcond=None)[0]
+        centre = np.array([a, b]) / 2
+        radius = np.sqrt(c + centre @ centre)
+        if radius > 10 * size or np.abs(np.linalg.norm(x0[nodes] - centre, axis=1)
+                                        - radius).max() > 1e-9 * size:
+            continue  # a straight side
+        arcs += 1
+        worst = max(worst, np.abs(np.linalg.norm(x[nodes] - centre, axis=1) - radius).max())
+        moved = max(moved, np.linalg.norm(x[nodes] - x0[nodes], axis=1).max())
+    assert arcs == 7
+    assert worst <= 1e-5 * size
+    assert moved >= 0.005 * size  # they did slide along the arcs
