@@ -278,9 +278,10 @@ def annulus(tmp_path_factory):
 def test_annulus_boundary_stays_on_the_true_circles(annulus):
     """Defaults (boundary slide, smooth): measured 2.7e-11 off the circles; the area of
     the curved domain changes by about 1e-10. With projection="polygon" the nodes end
-    6.4e-4 inside. The mesh's own (polygonal) area changes by 4.3e-5 either way: nodes on
-    the exact circles, redistributed, change the chord-arc segments (predicted from the
-    node angles to 4 digits)."""
+    6.4e-4 inside. The mesh's own (polygonal) area changes by 4.6e-5 (2.5e-5 with
+    polygon, whose corner cutting offsets part of it): nodes on the exact circles,
+    redistributed, change the chord-arc segments (predicted from the node angles to 4
+    digits)."""
     from preshape_cli import optimize
 
     result = optimize(annulus, target=ANNULUS_TARGET)
