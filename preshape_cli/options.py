@@ -197,9 +197,9 @@ class Problem(Validated):
                            **POSITIVE)
     mu_min: float = option(5.0, "Hold-all: Lamé parameter on the outer boundary.", **POSITIVE)
     boundary: str = option(
-        "slide", "Volume meshes: let boundary nodes slide along the boundary"
-                          " (corners and feature edges stay fixed), or keep them all fixed"
-                          " (the paper).", choices=BOUNDARY_MODES)
+        "slide", "Volume meshes: let boundary nodes slide along the boundary (in 3D"
+                 " along feature lines too; corners stay), or keep them all fixed (the"
+                 " paper).", choices=BOUNDARY_MODES)
     feature_angle: float = option(
         30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
               " feature that stays fixed.", low=0.0, high=180.0)
