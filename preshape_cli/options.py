@@ -202,7 +202,8 @@ class Problem(Validated):
                  " paper).", choices=BOUNDARY_MODES)
     feature_angle: float = option(
         30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
-              " feature that stays fixed.", low=0.0, high=180.0)
+              " feature: a corner that stays (2D), a feature line its nodes slide along"
+              " (3D).", low=0.0, high=180.0)
     geometry_tolerance: float = option(
         5e-4, "With --projection smooth: curved boundary and interface facets whose smooth"
               " reconstruction leaves the facet by more than FRACTION of the mesh's"
