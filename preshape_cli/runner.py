@@ -212,6 +212,28 @@ def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
             " size): the mesh is treated as planar and OUT keeps the input's z")
 
 
+#: Without a target, a note warns when the input's cell size ratio against the default
+#: uniform density spreads by more than this between its 1st and 99th percentiles (gmsh
+#: t4 11.6, NACA0012 7e3, gmsh t5 8e5; an unrefined gmsh mesh about 2.5).
+GRADED_SPREAD = 10.0
+
+
+def graded_note(problem: Problem, prepared: Prepared) -> str | None:
+    """A note when no target was given (so it is uniform) and the input is graded: the
+    run would undo the grading the mesh was made with."""
+    if any(getattr(problem, name) is not None
+           for name in ("target", "size", "target_field", "target_mesh")):
+        return None
+    tracking = prepared.problem
+    low, high = np.percentile(tracking.cell_size_ratio(tracking.points0), [1, 99])
+    if high <= GRADED_SPREAD * low:
+        return None
+    return (f"note: IN is graded (cell size ratio against a uniform density p1..p99"
+            f" {low:.3g}..{high:.4g}) and without --target the target is uniform: the run"
+            " undoes that grading; to keep it and refine on top give a relative target,"
+            " e.g. --target 'g*(1+3*exp(-(x**2+y**2)/0.05))' or --size 'h*...'")
+
+
 def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
                   problem: Problem = Problem(), options: Options = Options(), *,
                   log: str | os.PathLike | None = None,
@@ -247,7 +269,7 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
         notify(text)
     prepared = prepare(mesh, problem)
     notes = [surface_note(mesh) if problem.surface is None else None,
-             planar_note(mesh, prepared)]
+             planar_note(mesh, prepared), graded_note(problem, prepared)]
     for note in notes:
         if note is not None and notify is not None:
             notify(note)

@@ -20,7 +20,7 @@ from preshape_cli.floor import (
 )
 from preshape_cli.geometry import cell_angles, radius_ratio
 from preshape_cli.mesh_io import read_mesh
-from preshape_cli.options import Options
+from preshape_cli.options import Options, Problem
 from preshape_cli.runner import summarize
 
 SQUARE = SAMPLES / "distorted_square.msh"
@@ -249,3 +249,25 @@ def test_converged_needs_the_sliding_nodes_on_their_geometry(monkeypatch, tmp_pa
     assert result.exit_code == StopReason.OFF_GEOMETRY.exit_code != 0
     assert summary["shape_deviation"] >= 9e-6 and not summary["converged"]
     assert "left their input geometry" in result.stderr.splitlines()[-1]
+
+
+@pytest.mark.parametrize("name,target,warned", [
+    ("gmsh_t4.msh", None, True),  # refined around its holes: spread 11.6
+    ("naca0012_5deg_6814.su2", None, True),  # a boundary-layer grading: spread 7e3
+    ("naca0012_5deg_6814.su2", "g*(1+x**2)", False),  # a target was given
+    ("mmg_multimat2d.mesh", None, False),  # about uniform: spread 1.6
+])
+def test_a_graded_input_without_a_target_gets_a_note(name, target, warned, tmp_path):
+    """Defaults on a real, graded mesh: the uniform default target would undo its
+    grading (NACA0012 after 30 iterations: the worst radius ratio halved to the floor
+    while the density ratio still spans 0.40..1347), so the run says so before it
+    starts and names the relative targets that keep the grading."""
+    from preshape_cli.runner import optimize_file
+
+    notes = []
+    optimize_file(DATA / name, tmp_path / "out.vtu", Problem(target=target),
+                  Options(max_iter=0), notify=notes.append)
+    graded = [n for n in notes if "IN is graded" in n]
+    assert bool(graded) == warned
+    if warned:
+        assert "--target 'g*" in graded[0] and len(graded[0].splitlines()) == 1
