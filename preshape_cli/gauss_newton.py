@@ -38,7 +38,7 @@ import numpy as np
 
 from .assembly import MetricAssembler
 from .geometry import barycentric_gradients, row_blocks
-from .solvers import choose_solver, factor_direct, rigid_motions
+from .solvers import choose_solver, rigid_motions
 
 #: Initial damping: lambda = DAMPING * tr(H) / tr(A).
 DAMPING = 1e-2
@@ -49,25 +49,12 @@ GROW, SHRINK = 4.0, 1.0 / 3.0
 #: factors (the sphere in the cube: 20 iterations in 74 s direct, 23 s AMG-CG, 24 s
 #: Jacobi-CG, on a busy machine).
 GN_AUTO_3D = "amg"
-#: ``auto`` in 2D: COLAMD factors up to this many unknowns, Jacobi-CG beyond (the disk
+#: ``auto`` in 2D: direct factors up to this many unknowns, Jacobi-CG beyond (the disk
 #: at 9.6e4 triangles, 1.9e5 unknowns: 10 iterations in 50 s direct, 30 s AMG-CG,
 #: 28 s Jacobi-CG, on a busy machine).
 GN_DIRECT_2D = 50_000
 #: A step is poor below this ratio of actual to predicted decrease, good above the other.
 POOR, GOOD = 0.25, 0.75
-
-
-def factor_colamd(matrix, near_null=None):
-    """Sparse LU factors of the SPD ``matrix`` with COLAMD; returns ``solve(rhs, guess)``.
-
-    On ``H + lambda A`` of the graded square (4092 unknowns) COLAMD fills 5.5e5
-    nonzeros and factors 40% faster than the metric's minimum degree on A^T + A
-    (7.7e5), which does better on A alone (:func:`~preshape_cli.solvers.factor_direct`).
-    """
-    import scipy.sparse.linalg as spla
-
-    factors = spla.splu(matrix.tocsc(), permc_spec="COLAMD")
-    return lambda rhs, guess=None: factors.solve(rhs)
 
 
 def density_jacobian(term, points: np.ndarray, block: slice) -> np.ndarray:
@@ -177,8 +164,6 @@ class LevenbergMarquardt:
         if solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D):
             solver = GN_AUTO_3D if d == 3 else "cg"
         self.factor = choose_solver(solver, n_free, d)
-        if self.factor is factor_direct:
-            self.factor = factor_colamd
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
         self.density_weight = objective.terms[0][0]
         self.damping = DAMPING

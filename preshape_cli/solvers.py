@@ -32,6 +32,9 @@ def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
 
     Minimum degree on A^T + A with symmetric pivoting: on the sphere's hold-all metric
     (12057 unknowns) it factors in 1.1 s with 6.2e6 nonzeros, COLAMD in 2.3 s with 1.1e7.
+    The same holds for the Gauss-Newton systems ``H + lambda A``: on the graded square's
+    (4414 unknowns) L has 1.6e5 nonzeros against COLAMD's 2.4e5, and a whole
+    ``--method gauss-newton`` run on SU2's NACA0012 takes 1.6 s against 1.8 s.
     """
     import scipy.sparse.linalg as spla
 
