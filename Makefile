@@ -82,7 +82,7 @@ test-mpi: $(MPI_STAMP) ## Run the MPI tests (tests/mpi) on 1, 2 and 3 ranks
 	    -p no:cacheprovider \
 	    -o addopts="" || exit 1; \
 	done
-	$(MPI_BIN)/python -m pytest tests/mpi/test_cli.py -q -p no:cacheprovider -o addopts=""
+	$(MPI_BIN)/python -m pytest tests/mpi/test_cli.py tests/mpi/test_repeat.py -q -p no:cacheprovider -o addopts=""
 
 $(COMPARE_STAMP): $(STAMP) pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev,compare]'

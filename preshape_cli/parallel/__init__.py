@@ -58,6 +58,10 @@ def load():
     modules = os.path.join(os.environ.get("PETSC_DIR", ""), "lib", "python3", "dist-packages")
     if os.path.isdir(modules) and modules not in sys.path:
         sys.path.append(modules)
+    # PT-Scotch 7 partitions with threads, and then differently from run to run (so two
+    # runs of one mesh differed at the linear tolerance); one thread makes it
+    # deterministic. Read when the library loads, hence here.
+    os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
     try:
         import petsc4py
 

@@ -6,7 +6,8 @@ so few nodes are shared between ranks. Debian's PETSc 3.18 has PT-Scotch and no
 ParMETIS, Chaco or Party (checked with ``MatPartitioningSetType``). A node belongs to
 the lowest rank among the ranks of its metric cells; PETSc's rows are the free nodes
 ordered by owner, then by node number, d dofs each, so every rank owns one contiguous
-block of rows.
+block of rows. PT-Scotch runs with one thread (``load`` sets ``SCOTCH_PTHREAD_NUMBER``),
+which makes the partition the same from run to run.
 """
 
 from __future__ import annotations
