@@ -494,7 +494,8 @@ def main(argv=None) -> int:
                         help="run only the cases whose name starts with PREFIX (repeatable,"
                              " e.g. --only tri --only sphere; --only methods: the methods"
                              " benchmark, bench/methods.py; --only front: the density/angle"
-                             " front, bench/front.py); skips the CLI timings and"
+                             " front, bench/front.py; --only graded: the graded metric,"
+                             " bench/graded.py); skips the CLI timings and"
                              " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
@@ -566,8 +567,14 @@ def main(argv=None) -> int:
         from front import front_section  # bench/front.py
 
         density_front = front_section(say, format_table, quick=args.quick)
+    graded = []
+    if args.only is None or any("graded".startswith(p) for p in args.only):
+        from graded import graded_section  # bench/graded.py
+
+        graded = graded_section(say, format_table)
     if args.only is not None:
         report = {"methods": methods, "density_angle_front": density_front,
+                  "graded_metric": graded,
                   "date": datetime.datetime.now().isoformat(timespec="seconds"),
                   "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
                   "target_cost": target_cost}
@@ -629,7 +636,7 @@ def main(argv=None) -> int:
         "shape_front": front,
         "strong_front": strong,
         "methods": methods,
-        "density_angle_front": density_front,
+        "density_angle_front": density_front, "graded_metric": graded,
         "growth_exponent": exponents,
         "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,

@@ -355,6 +355,7 @@ def derivative(mesh_or_path: MeshFile | str | os.PathLike, **keywords
     """
     from dataclasses import replace
 
+    from .graded_metric import metric_weights
     from .solvers import MetricSystem
     from .surface import node_normals, split_component
 
@@ -366,7 +367,8 @@ def derivative(mesh_or_path: MeshFile | str | os.PathLike, **keywords
     n, d = points.shape
     _, full = tracking.density.value_and_gradient(points)
     metric = MetricSystem(tracking.metric_cells, n, d, tracking.fixed, options.solver)
-    metric.assemble(points, tracking.mu, options.alpha_le, options.alpha_l2)
+    mu, mass_weight = metric_weights(tracking, options)
+    metric.assemble(points, mu, options.alpha_le, options.alpha_l2, mass_weight)
     fields = {"derivative_full": full}
     normals = (node_normals(points, tracking.tracked_cells) if tracking.is_surface
                else np.zeros_like(points))

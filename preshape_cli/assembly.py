@@ -109,17 +109,21 @@ class MetricAssembler:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
     def assemble(
-        self, points: np.ndarray, mu: np.ndarray, alpha_le: float, alpha_l2: float
+        self, points: np.ndarray, mu: np.ndarray, alpha_le: float, alpha_l2: float,
+        mass_weight: np.ndarray | None = None
     ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         """The reduced metric matrix A and mass matrix M on ``points`` (N, d).
 
-        ``mu`` is the Lamé parameter per cell (M,).
+        ``mu`` is the Lamé parameter per cell (M,), ``mass_weight`` (M,) or None a
+        factor of each cell's mass in A (the graded metric; M itself is unweighted).
         """
         volumes = cell_volumes(points, self.cells)
         grad_lambda = barycentric_gradients(points, self.cells)
         k1 = self.cells.shape[1]
         mass_local = element_mass(volumes, k1, self.dim)
-        local = alpha_le * element_stiffness(grad_lambda, volumes, mu) + alpha_l2 * mass_local
+        metric_mass = (mass_local if mass_weight is None
+                       else element_mass(volumes * mass_weight, k1, self.dim))
+        local = alpha_le * element_stiffness(grad_lambda, volumes, mu) + alpha_l2 * metric_mass
         return self.scatter(local), self.scatter(mass_local)
 
     def restrict(self, nodal: np.ndarray) -> np.ndarray:

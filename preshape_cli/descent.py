@@ -26,6 +26,7 @@ from .errors import ConvergenceError
 from .floor import quality_floor
 from .gauss_newton import LevenbergMarquardt
 from .geometry import frozen, map_rows, radius_ratio
+from .graded_metric import metric_weights
 from .lbfgs import LbfgsMemory
 from .linesearch import backtracking
 from .objective import build_objective
@@ -71,6 +72,8 @@ class Descent:
         #: The descent works in coordinates X / length (``TrackingProblem.length``): the
         #: metric is assembled there and gradients are d J / d(X / length).
         self.length = problem.length
+        #: mu and the mass weight of the metric cells (:mod:`preshape_cli.graded_metric`).
+        self.metric_mu, self.mass_weight = metric_weights(problem, options)
         self.metric = self.build_metric()
         self.memory = LbfgsMemory(options.memory)
         self.newton = (LevenbergMarquardt(problem, self.objective, options.solver)
@@ -114,8 +117,8 @@ class Descent:
         o = self.options
         t0 = t1 = time.perf_counter()
         if iteration == 0 or (o.metric_update and iteration % o.metric_update == 0):
-            self.metric.assemble(self.points / self.length, self.problem.mu, o.alpha_le,
-                                 o.alpha_l2)
+            self.metric.assemble(self.points / self.length, self.metric_mu, o.alpha_le,
+                                 o.alpha_l2, self.mass_weight)
             t1 = time.perf_counter()
         self.rhs = self.metric.restrict(self.gradient)
         self.u = self.guess = self.metric.solve(self.rhs, self.guess)

@@ -15,6 +15,7 @@ import os
 from dataclasses import MISSING, dataclass, field, fields
 
 from .errors import OptionError
+from .graded_metric import GRADED_SPREAD
 
 STEP_RULES = ("adaptive", "paper")
 METHODS = ("lbfgs", "gradient", "gauss-newton")
@@ -30,6 +31,7 @@ BOUNDARY_MODES = ("fixed", "slide")
 #: ``lower``: the angle threshold is lowered in steps while it holds the density back
 #: (:mod:`preshape_cli.angle_rule`).
 MIN_ANGLE_RULES = ("fixed", "lower")
+GRADED_METRIC = ("auto", "on", "off")
 #: ftol compares J with its value this many iterations back (per-iteration average).
 FTOL_WINDOW = 5
 #: Threshold (degrees) of the angle term when ``min_angle`` is None, by cell dimension k:
@@ -275,6 +277,12 @@ class Options(Validated):
         0, "Re-assemble the metric on the current mesh every N iterations (1: every"
            " iteration, as in the paper; 0: the input mesh's metric, factorised once).",
         **NON_NEGATIVE)
+    graded_metric: str = option(
+        "auto", "Weight the metric per cell by the input's node density (stiffness g,"
+                " mass g^(1+2/k)), so that graded meshes descend as uniform ones do; auto:"
+                f" when the input's cell sizes spread by more than {GRADED_SPREAD:g} between"
+                " their 1st and 99th percentiles (summary key graded_metric).",
+        choices=GRADED_METRIC)
     shape_weight: float = option(
         100.0, "Weight beta of the angle term added to J: it pushes up angles below"
                " --min-angle (0: the paper's J, density only).", **NON_NEGATIVE)

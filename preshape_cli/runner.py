@@ -24,6 +24,7 @@ from .descent import LOG_FIELDS, IterationRecord, OptimizeResult, StopReason
 from .errors import InputError
 from .files import same_file
 from .floor import smallest_angle
+from .graded_metric import GRADED_SPREAD, uses_graded_metric
 from .mesh_io import MeshFile, read_mesh
 from .mesh_write import check_output_path
 from .options import Options, Problem
@@ -86,6 +87,8 @@ class RunSummary:
     #: of tetrahedra (None for curves).
     min_angle_before: float | None = None
     min_angle_after: float | None = None
+    #: Whether the metric was weighted for a graded input (``--graded-metric``).
+    graded_metric: bool = False
     #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
     ranks: int | None = None
     result: OptimizeResult | None = field(default=None, repr=False)
@@ -183,7 +186,9 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         **result.problem.constraint_counts(), seconds=seconds,
         exit_code=result.stop_reason.exit_code, series=series, target_met=met,
         tolerance=tolerance, held_back_by=held_back_by(result, met),
-        min_angle_before=angles[0], min_angle_after=angles[1], result=result)
+        min_angle_before=angles[0], min_angle_after=angles[1],
+        graded_metric=uses_graded_metric(result.problem, result.options or Options()),
+        result=result)
 
 
 def surface_note(mesh: MeshFile) -> str | None:
@@ -210,12 +215,6 @@ def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
         return None
     return (f"note: z varies by {spread:.3g} ({spread / np.ptp(points[:, :2]):.1e} of the"
             " size): the mesh is treated as planar and OUT keeps the input's z")
-
-
-#: Without a target, a note warns when the input's cell size ratio against the default
-#: uniform density spreads by more than this between its 1st and 99th percentiles (gmsh
-#: t4 11.6, NACA0012 7e3, gmsh t5 8e5; an unrefined gmsh mesh about 2.5).
-GRADED_SPREAD = 10.0
 
 
 def graded_note(problem: Problem, prepared: Prepared) -> str | None:

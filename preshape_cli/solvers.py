@@ -143,10 +143,12 @@ class MetricSystem:
         self.mass = self.matrix = None
 
     def assemble(self, points: np.ndarray, mu: np.ndarray, alpha_le: float,
-                 alpha_l2: float) -> None:
+                 alpha_l2: float, mass_weight: np.ndarray | None = None) -> None:
         """Assemble the metric A at ``points`` (N, d) (kept as ``matrix``) and factorise it
-        (the rigid motions of the free dofs are the AMG near-null space)."""
-        matrix, self.mass = self.assembler.assemble(points, mu, alpha_le, alpha_l2)
+        (the rigid motions of the free dofs are the AMG near-null space); ``mu`` and
+        ``mass_weight`` per metric cell as in ``MetricAssembler.assemble``."""
+        matrix, self.mass = self.assembler.assemble(points, mu, alpha_le, alpha_l2,
+                                                    mass_weight)
         self.matrix = matrix
         self.solve_reduced = self.factor(matrix, rigid_motions(points,
                                                                self.assembler.free_dofs))

@@ -47,15 +47,19 @@ def node_graph_counts(cells: np.ndarray, petsc_node: np.ndarray, node_start: int
 
 
 def element_matrices(points: np.ndarray, cells: np.ndarray, mu: np.ndarray,
-                     alpha_le: float, alpha_l2: float) -> tuple[np.ndarray, np.ndarray]:
+                     alpha_le: float, alpha_l2: float, mass_weight: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """The element matrices of the metric ``alpha_LE K_mu + alpha_L2 M`` and of the mass
     ``M`` on ``cells`` (m, k1) at ``points`` (local nodes, d), each (m, k1 d, k1 d) with
     rows and columns node-major (node a, component i at a d + i), as PETSc's blocked
-    insertion takes them; the serial assembler's entries (``MetricAssembler.assemble``)."""
+    insertion takes them; the serial assembler's entries (``MetricAssembler.assemble``,
+    ``mass_weight`` (m,) or None as there)."""
     volumes = cell_volumes(points, cells)
-    mass = element_mass(volumes, cells.shape[1], points.shape[1])
+    k1, d = cells.shape[1], points.shape[1]
+    mass = element_mass(volumes, k1, d)
+    metric_mass = mass if mass_weight is None else element_mass(volumes * mass_weight, k1, d)
     metric = alpha_le * element_stiffness(barycentric_gradients(points, cells), volumes,
-                                          mu) + alpha_l2 * mass
+                                          mu) + alpha_l2 * metric_mass
     m, size = len(cells), cells.shape[1] * points.shape[1]
     # (d, d, m, k1, k1) [i, j, m, a, b] -> (m, a, i, b, j)
     return tuple(np.ascontiguousarray(blocks.transpose(2, 3, 0, 4, 1)).reshape(m, size, size)
@@ -89,7 +93,6 @@ class PetscMetric:
         cells = problem.metric_cells[layout.metric_rows]
         self.local_nodes, local_cells = np.unique(cells, return_inverse=True)
         self.local_cells = local_cells.reshape(cells.shape).astype(PETSc.IntType)
-        self.mu = problem.mu[layout.metric_rows]
         self.lgmap = PETSc.LGMap().create(
             layout.petsc_node[self.local_nodes].astype(PETSc.IntType), bsize=d,
             comm=session.comm)
@@ -128,18 +131,22 @@ class PetscMetric:
         return ksp
 
     def assemble(self, points: np.ndarray, mu: np.ndarray, alpha_le: float,
-                 alpha_l2: float) -> None:
+                 alpha_l2: float, mass_weight: np.ndarray | None = None) -> None:
         """Assemble the metric and mass matrices at ``points`` (N, d) from this rank's
         cells and set the rigid motions at ``points`` as GAMG's near-null space.
-        ``mu`` (all metric cells) is taken on this rank's cells."""
+        ``mu`` and ``mass_weight`` (all metric cells) are taken on this rank's cells."""
         PETSc = self.PETSc
         local_points = points[self.local_nodes]
+        rows = self.layout.metric_rows
+        mu = mu[rows]
+        mass_weight = None if mass_weight is None else mass_weight[rows]
         for target in self.matrices:
             target.zeroEntries()
         for block in row_blocks(len(self.local_cells)):
             cells = self.local_cells[block]
             for target, values in zip(self.matrices, element_matrices(
-                    local_points, cells, self.mu[block], alpha_le, alpha_l2)):
+                    local_points, cells, mu[block], alpha_le, alpha_l2,
+                    None if mass_weight is None else mass_weight[block])):
                 target.setValuesBlockedLocalRCV(cells, cells, values,
                                                 addv=PETSc.InsertMode.ADD_VALUES)
         for target in self.matrices:

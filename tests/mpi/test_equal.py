@@ -24,7 +24,8 @@ pytestmark = pytest.mark.skipif(not UNDER_MPI, reason="runs under mpiexec (make 
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 #: name: (mesh, options). The sample cube with preshape's defaults; the paper's graded
 #: square (its method: plain gradient descent, step c, fixed boundary, density only);
-#: the sphere in the cube, density only (with the angle terms, rounding differences
+#: the sphere in the cube and SU2's graded NACA0012 (the graded metric on), density only
+#: (with the angle terms, rounding differences
 #: of 1e-16 grow to 1e-6 of J over 90 iterations, serial against serial too: README).
 CASES = {
     "cube": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)"}),
@@ -33,6 +34,10 @@ CASES = {
                        "boundary": "fixed", "shape_weight": 0.0}),
     "sphere": ("sample_meshes/sphere_in_cube.msh",
                {"surface": "sphere", "shape_weight": 0.0, "holdall_shape_weight": 0.0}),
+    # graded (cell sizes spread 7e3): the graded metric is on, density only, 20 iterations
+    "graded_naca": ("tests/data/naca0012_5deg_6814.su2",
+                    {"target": "g*(1+3*exp(-((x-1.3)**2+y**2)/0.05))", "shape_weight": 0.0,
+                     "max_iter": 20}),
 }
 TIGHT = 1e-12
 
