@@ -282,7 +282,8 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     finally:
         for writer in writers:
             writer.close()
-    for text in write_result(output, result) if notify is not None else ():
+    notes = write_result(output, result)
+    for text in notes if notify is not None else ():
         notify(text)
     return summarize(result, inputs, output, time.perf_counter() - start,
                      str(series_writer.index_path) if series_writer is not None else None)

@@ -271,3 +271,14 @@ def test_a_graded_input_without_a_target_gets_a_note(name, target, warned, tmp_p
     assert bool(graded) == warned
     if warned:
         assert "--target 'g*" in graded[0] and len(graded[0].splitlines()) == 1
+
+
+def test_optimize_file_writes_out_without_a_notify_callback(tmp_path):
+    """The Python API's ``optimize_file`` with no ``notify`` wrote no OUT at all (the
+    write sat in the expression that fed the notes to ``notify``)."""
+    from preshape_cli.runner import optimize_file
+
+    out = tmp_path / "out.vtu"
+    summary = optimize_file(SAMPLES / "square.msh", out, Problem(), Options(max_iter=1))
+    assert out.exists()
+    assert read_mesh(out).points.shape[0] == summary.nodes
