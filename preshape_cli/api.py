@@ -339,8 +339,15 @@ def run_prepared(prepared: Prepared, options: Options, callback=None) -> Optimiz
 def write_result(path: str | os.PathLike, result: OptimizeResult) -> list[str]:
     """Write an ``optimize`` result (with its fields) to ``path`` atomically; returns
     the writer's notes (data the format cannot store)."""
-    points, point_data, cell_data = output_fields(result.prepared, result.points)
-    return write_mesh(path, result.prepared.mesh, points, point_data, cell_data)
+    return write_iterate(path, result.prepared, result.points)
+
+
+def write_iterate(path: str | os.PathLike, prepared: Prepared, points: np.ndarray
+                  ) -> list[str]:
+    """Write the iterate ``points`` (N, d) of ``prepared`` with its fields to ``path``
+    atomically (as :func:`write_result`, before the run has a result); returns the
+    writer's notes."""
+    return write_mesh(path, prepared.mesh, *output_fields(prepared, points))
 
 
 def derivative(mesh_or_path: MeshFile | str | os.PathLike, **keywords
