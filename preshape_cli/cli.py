@@ -23,13 +23,15 @@ import signal
 import sys
 from contextlib import contextmanager
 from dataclasses import fields
+from functools import partial
 from pathlib import Path
+from typing import NoReturn
 
 import click
 
 from . import __version__
 from .cli_display import Display, error_text, internal_error
-from .errors import InputError, PreshapeError
+from .errors import EXIT_INTERRUPTED, InputError, Interrupted, PreshapeError
 from .options import Options, Problem, field_type, flag_name, split_keywords
 
 
@@ -44,13 +46,20 @@ def fail(error: BaseException, debug: bool) -> None:
 
 
 @contextmanager
-def stop_on_signals():
-    """While active, SIGINT/SIGTERM set a flag instead of killing the process."""
+def stop_on_signals(last=None):
+    """While active, SIGINT/SIGTERM set a flag instead of killing the process: the
+    descent stops after the current iteration. With ``last`` (a ``--backend petsc``
+    run's :class:`~preshape_cli.parallel.runner.LastIterate`) a signal on rank 0 also
+    writes the last accepted iterate at once and raises
+    :class:`~preshape_cli.errors.Interrupted`: mpiexec kills the ranks too soon after
+    a signal to wait for the iteration's end."""
     flag = {"stop": False, "signal": None}
 
     def handler(signum, frame):
         flag["stop"] = True
         flag["signal"] = signal.Signals(signum).name
+        if last is not None:
+            last.interrupt()
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -234,31 +243,53 @@ def start_parallel(ctx, out_dir, jobs, debug: bool) -> None:
         fail(error, debug)
 
 
+INTERRUPTED = "preshape: interrupted, wrote the last accepted iterate"
+
+
 def optimize_one(inputs: Path, output: Path, *, problem, options, quiet: bool,
                  verbose: bool = False, announce: bool = True, **run):
     """Run :func:`~preshape_cli.runner.optimize_file` with the progress display, the
-    notes on stderr and SIGINT/SIGTERM stopping after the current iteration."""
+    notes on stderr and SIGINT/SIGTERM stopping after the current iteration (on rank 0
+    of ``--backend petsc``: writing OUT at once, :func:`stop_on_signals`)."""
     from .descent import StopReason
     from .runner import optimize_file
 
     display = Display(quiet, verbose)
+    last, run_file = None, optimize_file
+    if options.backend == "petsc":
+        from .parallel.runner import LastIterate, optimize_file_petsc
+
+        last = LastIterate()
+        run_file = partial(optimize_file_petsc, last=last)
 
     def notify(text: str) -> None:
         if not quiet:
             click.echo(text, err=True)
 
-    with stop_on_signals() as flag, display:
-        def callback(record):
-            display.update(record)
-            return flag["stop"]
+    try:
+        with stop_on_signals(last) as flag, display:
+            def callback(record):
+                display.update(record)
+                return flag["stop"]
 
-        summary = optimize_file(inputs, output, problem, options, callback=callback,
-                                notify=notify, **run)
+            summary = run_file(inputs, output, problem, options, callback=callback,
+                               notify=notify, **run)
+    except Interrupted:
+        end_interrupted()
     if not quiet and announce:
         click.echo(summary.message, err=True)
     if summary.stop_reason == StopReason.INTERRUPTED:
-        click.echo("preshape: interrupted, wrote the last accepted iterate", err=True)
+        click.echo(INTERRUPTED, err=True)
     return summary
+
+
+def end_interrupted() -> NoReturn:
+    """Rank 0 of ``--backend petsc`` after writing OUT on a signal: the serial line and
+    exit 130 at once, without MPI_Finalize (it would wait for the other ranks, which may
+    be blocked in a collective; mpiexec ends them when rank 0 exits)."""
+    click.echo(INTERRUPTED, err=True)
+    sys.stdout.flush()
+    os._exit(EXIT_INTERRUPTED)
 
 
 # registers info, quality, convert, plot, sample, derivative

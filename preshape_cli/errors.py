@@ -62,6 +62,14 @@ def batch_exit_code(codes) -> int:
     return next((code for code in BATCH_PRECEDENCE if code in codes), EXIT_OK)
 
 
+class Interrupted(BaseException):
+    """Rank 0 of a ``--backend petsc`` run wrote the last accepted iterate to OUT from its
+    signal handler and ends the run now, alone (see
+    :class:`~preshape_cli.parallel.runner.LastIterate`). Not an error and not an
+    Exception, so that no handler on the way takes it for a failure; the CLI prints the
+    serial "interrupted" line and exits with :data:`EXIT_INTERRUPTED`."""
+
+
 class PreshapeError(Exception):
     """Root of all errors raised by preshape on purpose."""
 

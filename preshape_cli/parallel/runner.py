@@ -8,7 +8,9 @@ Every rank returns the same :class:`~preshape_cli.runner.RunSummary` (the serial
 with ``ranks``). An error raised on every rank (bad input or options, a solver that
 does not converge, OUT that cannot be written) is raised on every rank, so that the CLI
 ends each with the serial exit code and only rank 0 prints; an error on one rank alone
-ends the run through :meth:`~.comm.Session.settle`.
+ends the run through :meth:`~.comm.Session.settle`. A signal to rank 0 during the
+descent makes it write OUT at once from the last recorded iterate
+(:class:`LastIterate`).
 """
 
 from __future__ import annotations
@@ -16,28 +18,93 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
-from ..errors import InputError, OutputError
+from ..errors import InputError, Interrupted, OutputError
 from .comm import session as current_session
 
 
+class LastIterate:
+    """Rank 0's last recorded iterate, and the write of it to OUT that a signal handler
+    calls (:meth:`interrupt`): at once, on rank 0 alone, without any collective call.
+
+    Why not stop after the current iteration, as serial does: OpenMPI's mpiexec (4.1),
+    sent SIGINT (Ctrl-C) or SIGTERM, never passes that signal on; it sends the ranks
+    SIGCONT, SIGTERM ``odls_base_sigkill_timeout`` seconds later (default 1) and SIGKILL
+    as long after that (README, "Large meshes"). Stopping together after the SIGTERM
+    needs every rank at the iteration's end, then the diagnosis and the summary before
+    OUT: on a large mesh longer than that. Rank 0 holds the whole node state and the
+    problem, so it writes OUT by itself; the other ranks may meanwhile wait in a
+    collective, until mpiexec ends them. Python runs the handler when rank 0's main
+    thread is back in Python code: after the PETSc call (a KSP solve keeps the
+    interpreter) or the collective it is in.
+    """
+
+    def __init__(self):
+        #: Writes OUT from the last recorded iterate; None before the first record and
+        #: once the run writes OUT itself.
+        self._write = None
+        #: While rank 0 writes a record (log, series frame), a signal waits for its end,
+        #: so that OUT is the iterate of the log's last record.
+        self._recording = False
+        self._pending = False
+
+    def recorder(self, recording, write):
+        """Rank 0's per-iteration callback ``recording`` (log record, series frame, the
+        caller's callback), keeping each recorded iterate for ``write(points)``."""
+        def record(record):
+            self._recording = True
+            try:
+                stop = recording(record)
+                self._write = partial(write, record.points)
+            finally:
+                self._recording = False
+            if self._pending:
+                self.interrupt()
+            return stop
+
+        return record
+
+    def release(self) -> None:
+        """The run writes OUT itself from now on: a signal only asks it to stop."""
+        self._write = None
+
+    def interrupt(self) -> None:
+        """For rank 0's signal handler: write OUT from the last recorded iterate and
+        raise :class:`~preshape_cli.errors.Interrupted`, at the end of the record being
+        written if there is one; nothing without an iterate to write (the run then
+        stops after the current iteration, on every rank, as serial)."""
+        if self._recording:
+            self._pending = True
+            return
+        write, self._write = self._write, None  # a second signal finds nothing to write
+        if write is not None:
+            write()
+            raise Interrupted
+
+
 def optimize_file_petsc(inputs, output, problem, options, *, log=None, series=None,
-                        every: int = 1, in_place: bool = False, callback=None, notify=None):
+                        every: int = 1, in_place: bool = False, callback=None, notify=None,
+                        last: LastIterate | None = None):
     """:func:`~preshape_cli.runner.optimize_file` with ``options.backend == "petsc"``,
-    called on every rank with the same arguments; returns the run's summary."""
+    called on every rank with the same arguments; returns the run's summary. ``last``
+    gets rank 0's recorded iterates (not with ``--parallel-output``, whose pieces need
+    every rank)."""
     session = current_session()
     try:
         return _optimize(session, Path(inputs), Path(output), problem, options, log=log,
                          series=series, every=every, in_place=in_place, callback=callback,
-                         notify=notify if session.root else None)
+                         notify=notify if session.root else None,
+                         last=last if session.root and not options.parallel_output
+                         else None)
     except Exception as error:
         session.settle(error, f"preshape: error: rank {session.rank}: {error}")
         raise
 
 
 def _optimize(session, inputs: Path, output: Path, problem, options, *, log, series,
-              every, in_place, callback, notify):
+              every, in_place, callback, notify, last):
     from ..api import prepare, run_prepared, write_result
     from ..descent import LOG_FIELDS
     from ..files import same_file
@@ -69,12 +136,16 @@ def _optimize(session, inputs: Path, output: Path, problem, options, *, log, ser
         lambda: open_series(series, mesh, every) if series is not None else None)
     recording = (_recording(prepared, log_writer, series_writer, callback) if session.root
                  else callback)
+    if last is not None:
+        recording = last.recorder(recording, partial(write_now, output, prepared, notify))
     try:
         result = run_prepared(prepared, options, recording)
     finally:
         for writer in (log_writer, series_writer) if session.root else ():
             if writer is not None:
                 writer.close()
+    if last is not None:
+        last.release()
     if options.parallel_output:
         from .pieces import write_pieces
 
@@ -86,6 +157,16 @@ def _optimize(session, inputs: Path, output: Path, problem, options, *, log, ser
     index = session.from_root(
         lambda: str(series_writer.index_path) if series_writer is not None else None)
     return _summary(session, result, inputs, output, start, index)
+
+
+def write_now(output: Path, prepared, notify, points) -> None:
+    """Rank 0: write the iterate ``points`` to OUT (:class:`LastIterate`), its notes
+    to ``notify``."""
+    from ..api import write_iterate
+
+    notes = write_iterate(output, prepared, points)
+    for text in notes if notify is not None else ():
+        notify(text)
 
 
 def _summary(session, result, inputs: Path, output: Path, start: float, index):
