@@ -45,3 +45,56 @@ def test_backend_and_flags_are_validated():
 def test_gauss_newton_is_serial_only():
     with pytest.raises(OptionError, match="--method gauss-newton runs in one process only"):
         Options(backend="petsc", method="gauss-newton")
+
+
+def test_last_iterate_writes_the_last_record_once():
+    """Rank 0's signal handler under --backend petsc (``LastIterate.interrupt``): nothing
+    to write before the first record; then the last recorded iterate, at once, and
+    Interrupted; a second signal writes nothing; once the run writes OUT itself, a
+    signal only asks it to stop."""
+    from types import SimpleNamespace
+
+    from preshape_cli.errors import Interrupted
+    from preshape_cli.parallel.runner import LastIterate
+
+    written = []
+    last = LastIterate()
+    record = last.recorder(lambda r: "stop?", written.append)
+    last.interrupt()
+    assert written == []
+    assert [record(SimpleNamespace(points=p)) for p in ("X0", "X1")] == ["stop?"] * 2
+    with pytest.raises(Interrupted):
+        last.interrupt()
+    last.interrupt()
+    assert written == ["X1"]
+    done = LastIterate()
+    done.recorder(lambda r: False, written.append)(SimpleNamespace(points="X2"))
+    done.release()
+    done.interrupt()
+    assert written == ["X1"]
+
+
+def test_signal_while_a_record_is_written_waits_for_its_end():
+    """A signal while rank 0 writes a record (log line, series frame) writes OUT at the
+    record's end, from that record's iterate: OUT is always the log's last record."""
+    import os
+    import signal
+    from types import SimpleNamespace
+
+    from preshape_cli.cli import stop_on_signals
+    from preshape_cli.errors import Interrupted
+    from preshape_cli.parallel.runner import LastIterate
+
+    log, written = [], []
+
+    def recording(record):
+        os.kill(os.getpid(), signal.SIGINT)  # its handler runs here, mid-record
+        log.append(record.points)
+        return False
+
+    last = LastIterate()
+    with stop_on_signals(last) as flag:
+        record = last.recorder(recording, written.append)
+        with pytest.raises(Interrupted):
+            record(SimpleNamespace(points="X0"))
+    assert flag["stop"] and log == written == ["X0"]

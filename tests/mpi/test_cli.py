@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 UNDER_MPI = "OMPI_COMM_WORLD_SIZE" in os.environ or "PMI_RANK" in os.environ
@@ -46,27 +47,99 @@ def test_exit_codes_and_one_error_line(args, code, tmp_path):
         assert lines[0].startswith("preshape: error: ")
 
 
-def test_sigint_writes_last_accepted_iterate(tmp_path):
-    out, log = tmp_path / "int.vtu", tmp_path / "int.jsonl"
-    proc = subprocess.Popen([*MPIEXEC, *PRESHAPE, "optimize", "sample_meshes/cube.msh",
-                             str(out), "--backend", "petsc", "--linear-rtol", "1e-12",
+INTERRUPTED = "preshape: interrupted, wrote the last accepted iterate"
+
+
+def start_long_run(out: Path, log: Path, *mpiexec_args: str) -> subprocess.Popen:
+    """A run on the sample cube that only a signal ends (no tolerance, no cap), logging
+    to ``log``; it is started and returns once ``log`` has its first record."""
+    proc = subprocess.Popen([*MPIEXEC, *mpiexec_args, *PRESHAPE, "optimize",
+                             "sample_meshes/cube.msh", str(out), "--backend", "petsc",
                              "--ftol", "0", "--gtol", "0", "--max-iter", "100000",
                              "--log", str(log), "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
-    while (not log.exists() or len(log.read_text().splitlines()) < 3) \
-            and time.monotonic() < deadline:
-        time.sleep(0.5)
-    ranks = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
-                           text=True).stdout.split()
-    for pid in ranks:  # the ranks (mpiexec itself would kill them after 1 s)
-        os.kill(int(pid), signal.SIGINT)
+    while not log.exists() or not log.read_text().splitlines():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no log record after 300 s"
+        time.sleep(0.2)
+    return proc
+
+
+def assert_last_iterate_written(out: Path, log: Path) -> None:
+    """OUT is complete (read by meshio, no temporary file left), has no inverted cell
+    and is the iterate of the log's last record: its smallest radius ratio and its
+    largest density error are that record's (they change at every iteration)."""
+    import meshio
+
+    from preshape_cli.geometry import signed_cell_volumes
+
+    written, source = meshio.read(out), meshio.read("sample_meshes/cube.msh")
+    assert not [p.name for p in out.parent.iterdir() if ".tmp" in p.name]
+    before, after = source.cells_dict["tetra"], written.cells_dict["tetra"]
+    assert np.array_equal(before, after)
+    inverted = (np.sign(signed_cell_volumes(written.points, after))
+                != np.sign(signed_cell_volumes(source.points, before)))
+    assert int(inverted.sum()) == 0
+    last = json.loads(log.read_text().splitlines()[-1])  # a complete record
+    assert last["inverted_cells"] == 0
+    block = [b.type for b in written.cells].index("tetra")
+    quality, density = (written.cell_data[name][block]
+                        for name in ("radius_ratio", "density_ratio"))
+    assert quality.min() == pytest.approx(last["min_quality"], rel=1e-12)
+    assert np.abs(density - 1).max() == pytest.approx(last["density_error_max"], rel=1e-12)
+
+
+#: mpiexec's odls_base_sigkill_timeout in the test below: the cube's OUT is written
+#: about 0.1 s after the ranks' SIGTERM (README, "Large meshes"), within OpenMPI's
+#: default of 1 s; 5 s keep a loaded machine from failing the test.
+SIGKILL_TIMEOUT = "5"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=lambda s: s.name)
+def test_signal_to_mpiexec_writes_last_accepted_iterate(signum, tmp_path):
+    """Ctrl-C at a terminal (which reaches mpiexec alone: every rank has its own
+    process group) or ``kill -INT``/``kill -TERM`` of mpiexec: OpenMPI sends the ranks
+    SIGTERM after the timeout and SIGKILL as long after; rank 0 writes OUT in between,
+    without waiting for the other ranks. mpiexec exits 1 then, whatever the ranks
+    return (OpenMPI 4.1's own code for a job it was told to end)."""
+    out, log = tmp_path / "int.vtu", tmp_path / "int.jsonl"
+    proc = start_long_run(out, log, "--mca", "odls_base_sigkill_timeout", SIGKILL_TIMEOUT)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1
+    assert err.splitlines() == [INTERRUPTED]
+    assert_last_iterate_written(out, log)
+
+
+def rank_pids(proc: subprocess.Popen) -> dict[int, int]:
+    """{rank: pid} of mpiexec ``proc``'s ranks (its children)."""
+    ranks = {}
+    for pid in subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                              text=True).stdout.split():
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        rank = next(e for e in environ if e.startswith(b"OMPI_COMM_WORLD_RANK="))
+        ranks[int(rank.split(b"=")[1])] = int(pid)
+    return ranks
+
+
+@pytest.mark.parametrize("which", ["all", "rank 1"])
+def test_sigint_to_ranks_writes_last_accepted_iterate(which, tmp_path):
+    """SIGINT to the ranks themselves (mpiexec is not ending the job, so their exit
+    code is its own): to all of them, rank 0 writes OUT at once and exits 130; to rank
+    1 alone, every rank stops after the current iteration (as serial) and rank 0
+    writes OUT."""
+    out, log = tmp_path / "int.vtu", tmp_path / "int.jsonl"
+    proc = start_long_run(out, log)
+    ranks = rank_pids(proc)
+    assert sorted(ranks) == [0, 1]
+    for rank, pid in ranks.items():
+        if which == "all" or rank == 1:
+            os.kill(pid, signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130
-    assert "interrupted, wrote the last accepted iterate" in err
-    assert out.exists()
-    last = json.loads(log.read_text().splitlines()[-1])
-    assert last["inverted_cells"] == 0
+    assert err.splitlines() == [INTERRUPTED]
+    assert_last_iterate_written(out, log)
 
 
 def test_parallel_output_pieces(tmp_path):
