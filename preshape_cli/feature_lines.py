@@ -26,8 +26,8 @@ import math
 import numpy as np
 
 from .cad import CAD_TOLERANCE
-from .geometry import bounding_box_diagonal
-from .reconstruct import reconstruction, unit
+from .geometry import bounding_box_diagonal, unit
+from .reconstruct import reconstruction
 from .surface import SurfaceProjector
 
 

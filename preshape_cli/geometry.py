@@ -90,6 +90,12 @@ def map_rows(function, *arrays: np.ndarray):
     return out
 
 
+def unit(v: np.ndarray) -> np.ndarray:
+    """Rows of v (..., d) scaled to unit length (zero rows stay zero)."""
+    length = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v), where=length > 0)
+
+
 def edge_vectors(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Edge vectors from vertex 0 of each cell: (M, d, k), column j = x_{j+1} - x_0."""
     corners = np.take(points, cells, axis=0)  # (M, k+1, d)

@@ -31,8 +31,8 @@ import math
 import numpy as np
 
 from .errors import MeshError
-from .geometry import paired_rows
-from .reconstruct import MAX_DEVIATION, NEWTON_STEPS, unit
+from .geometry import paired_rows, unit
+from .reconstruct import MAX_DEVIATION, NEWTON_STEPS
 from .surface import CellTree, triangle_candidates, triangle_planes
 
 SCHEMES = ("nagata", "pn")

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from .errors import MeshError
+from .geometry import unit
 from .surface import (
     CellTree,
     closest_points_on_segments,
@@ -46,11 +47,6 @@ NEWTON_STEPS = 3
 #: A patch leaving its flat cell by more than this times the cell's longest edge (true
 #: shapes: O(h^2 / R)) comes from meaningless tangents or normals: the cell stays flat.
 MAX_DEVIATION = 0.3
-
-def unit(v: np.ndarray) -> np.ndarray:
-    """Rows of v (..., d) scaled to unit length (zero rows stay zero)."""
-    length = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.divide(v, length, out=np.zeros_like(v), where=length > 0)
 
 
 # ----------------------------------------------------------------------------- curves
