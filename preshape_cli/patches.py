@@ -33,9 +33,12 @@ import numpy as np
 from .errors import MeshError
 from .geometry import paired_rows, unit
 from .reconstruct import MAX_DEVIATION, NEWTON_STEPS
-from .surface import CellTree, triangle_candidates, triangle_planes
+from .surface import CellTree, CellWalk, searched_from, triangle_candidates, triangle_planes
 
 SCHEMES = ("nagata", "pn")
+#: A Newton result with a barycentric coordinate at most this is on its patch's border:
+#: the closest point may be on a neighbour (the hand-over).
+BORDER = 1e-12
 NORMAL_WEIGHTS = ("fit", "max", "angle")
 
 #: Exponents (i, j, k) of (l0, l1, l2) = (1 - u - v, u, v) of the cubic Bernstein
@@ -326,6 +329,8 @@ class SmoothSurface:
         self.normals, self.scaled_normals, self.edge_normals = triangle_planes(self.corners)
         self.tree = CellTree(self.corners, self.deviation)
         self.candidates = min(candidates, len(triangles))
+        self.triangles = triangles
+        self._walk: CellWalk | None = None  # built at the first projection with hints
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def evaluate(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -418,7 +423,7 @@ class SmoothSurface:
         distance = np.full((n, k), np.inf)
         closest[rows, first] = point
         distance[rows, first] = best = np.linalg.norm(point - x, axis=1)
-        border = np.minimum(np.minimum(u, v), 1.0 - u - v) <= 1e-12
+        border = np.minimum(np.minimum(u, v), 1.0 - u - v) <= BORDER
         lower = flat_distance - slack
         lower[rows, first] = np.inf
         refine = border[:, None] & (lower <= best[:, None])
@@ -431,9 +436,38 @@ class SmoothSurface:
             distance[r, c] = np.linalg.norm(point - x[r], axis=1)
         return closest, distance
 
+    def walked(self, x: np.ndarray, hint: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The answers of :meth:`candidate_points` found on the hint cells (n,) alone:
+        ok (n,) where the hint's flat triangle is provably x's nearest
+        (:class:`~preshape_cli.surface.CellWalk`) and Newton on its patch ends inside it
+        (so the tree search would keep that very result), their closest points (ok, 3)
+        and distances (ok,)."""
+        if self._walk is None:
+            self._walk = CellWalk(self.corners, self.triangles, self.tree)
+        near = hint[:, None]
+        flat, flat_distance = triangle_candidates(
+            x, self.corners[near], self.normals[near], self.scaled_normals[near],
+            self.edge_normals[near], self.deviation[near])
+        ok = self._walk.certified(x, hint, flat_distance[:, 0])
+        co = self.corners[hint[ok]]
+        u, v = barycentric_uv(flat[ok, 0], co[:, 0], co[:, 1], co[:, 2])
+        point, u, v = self.closest_on(x[ok], hint[ok], u, v)
+        inside = np.minimum(np.minimum(u, v), 1.0 - u - v) > BORDER
+        ok[ok] = inside
+        return ok, point[inside], np.linalg.norm(point[inside] - x[ok], axis=1)
+
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points (n, 3) on the reconstruction and their distances (n,)."""
-        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        """Closest points (n, 3) on the reconstruction and their distances (n,).
+
+        When the last projection had as many points, each point starts from the cell
+        its namesake was put on (:meth:`walked`); the KD-tree search
+        (:meth:`CellTree.nearest`) answers the others, and every point the first time.
+        """
+        hint = (self._last[1] if self._last is not None and len(self._last[1]) == len(x)
+                else None)
+        closest, distance, cell = searched_from(x, hint, self.walked, self.tree,
+                                                self.candidates, self.candidate_points)
         self._last = (closest, cell)
         return closest, distance
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import MeshError
-from .geometry import cell_normals, cell_volumes, facets
+from .geometry import cell_normals, cell_volumes, facets, unit
 from .options import Problem, check_value
 
 
@@ -200,6 +200,8 @@ class CellTree:
         self.owner = np.concatenate(owners)
         self.tree = cKDTree(np.concatenate(samples))
         self.reach = float(piece[small].max())
+        #: The same bound for the flat cells (without ``extra``).
+        self.flat_reach = float((radius / level)[small].max())
         self.n_cells = m
 
     def nearest(self, x: np.ndarray, candidates: int, exact
@@ -261,6 +263,167 @@ class CellTree:
                 break
             k = min(4 * k, self.tree.n)
         return closest, distance, cell
+
+
+#: Nearest samples of each triangle's centroid whose owners :class:`CellWalk` keeps apart
+#: one by one; the triangles beyond them are kept apart by the sample bound.
+WALK_SAMPLES = 32
+#: A triangle sharing a node with more than this many others is never walked from (a
+#: high-valence fan, served by the KD-tree search): its planes stay (M, W) arrays.
+MAX_WALK_NEIGHBOURS = 32
+#: Times at most that :class:`CellWalk` searches 4 times as many samples for a cell.
+WALK_WIDENINGS = 2
+
+
+class CellWalk:
+    """Certificates that a point's nearest triangle is a given one, from its distance.
+
+    Nodes move little between two projections, so the triangle each was put on is
+    mostly its nearest again: proving that costs one triangle and a few planes, where
+    the KD-tree search evaluates ``candidates`` triangles. For triangle c (``corners``
+    (M, 3, 3), ``triangles`` (M, 3) node numbers, ``tree`` the :class:`CellTree` of
+    the same triangles):
+
+    - each triangle j sharing a node with c lies in the half-space (y - a_c) . w <= o
+      for any unit w (a_c c's first corner, o the largest (q - a_c) . w over j's
+      corners q), so dist(x, j) >= (x - a_c) . w - o. w is the bisector of the
+      directions from the shared node (across the shared edge) to the centroids of c
+      and j, so that the bound is large inside c. ``planes`` (M, W, 3), ``offsets``
+      (M, W); padding w = 0, o = -inf (no bound needed);
+    - each triangle sharing no node with c is at least ``separation[c]`` away from it:
+      for the owners of c's ``WALK_SAMPLES`` nearest samples and the ``big`` cells, the
+      distance of their bounding spheres about the centroids, or the gap between their
+      projections onto the line of the centroids when larger; for all other triangles,
+      whose samples are all farther from c's centroid than the last of those, that
+      distance minus the tree's flat reach and c's radius (searched again with 4 times
+      as many samples, ``WALK_WIDENINGS`` times at most, where that is below a quarter of
+      c's radius: on a graded mesh the reach is the largest piece's).
+
+    So x at distance d from c is farther than d from every other triangle when all the
+    plane bounds exceed d and 2 d < separation[c] (:meth:`certified`): c is x's nearest
+    triangle, the answer the KD-tree search gives.
+    """
+
+    def __init__(self, corners: np.ndarray, triangles: np.ndarray, tree: CellTree):
+        import scipy.sparse as sp
+
+        m = len(triangles)
+        incidence = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3),
+                                                    triangles.ravel())))
+        shared = (incidence @ incidence.T).tocsr()
+        shared.setdiag(0)
+        shared.eliminate_zeros()
+        shared.sort_indices()
+        counts = np.diff(shared.indptr)
+        rows, cols = np.repeat(np.arange(m), counts), shared.indices
+        centroids = corners.mean(axis=1)
+        self.origin = corners[:, 0]
+        self.radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+        # The shared node, or the ends of the shared edge (first and last shared corner
+        # of c); the directions to the centroids are taken across that edge.
+        common = (triangles[rows][:, :, None] == triangles[cols][:, None, :]).any(axis=2)
+        first = np.argmax(common, axis=1)
+        last = 2 - np.argmax(common[:, ::-1], axis=1)
+        start, end = corners[rows, first], corners[rows, last]
+        along = unit(end - start)
+        middle = (start + end) / 2.0
+
+        def away(g: np.ndarray) -> np.ndarray:
+            d = g - middle
+            return unit(d - np.einsum("pd,pd->p", d, along)[:, None] * along)
+
+        w = unit(away(centroids[rows]) - away(centroids[cols]))
+        offset = np.max([np.einsum("pd,pd->p", corners[cols, v] - self.origin[rows], w)
+                         for v in range(3)], axis=0)
+        width = min(int(counts.max(initial=0)), MAX_WALK_NEIGHBOURS)
+        #: Triangles with at most MAX_WALK_NEIGHBOURS neighbours, the ones walked from.
+        self.walkable = counts <= MAX_WALK_NEIGHBOURS
+        rank = np.arange(len(rows)) - shared.indptr[rows]
+        keep = self.walkable[rows]
+        self.planes = np.zeros((m, width, 3))
+        self.offsets = np.full((m, width), -np.inf)
+        self.planes[rows[keep], rank[keep]] = w[keep]
+        self.offsets[rows[keep], rank[keep]] = offset[keep]
+        # Triangles sharing no node with c: the owners of its nearest samples (and the
+        # big cells, which are no samples) one by one, all others by the distance of the
+        # last of those samples; 4 times as many samples where that bound is short.
+        keys = rows * m + cols  # sorted (CSR with sorted indices)
+        k = min(WALK_SAMPLES, tree.tree.n)
+        apart, beyond = self._far(corners, centroids, keys, tree, np.arange(m), k)
+        for _ in range(WALK_WIDENINGS):
+            short = np.flatnonzero(beyond < self.radius / 4)
+            if not len(short) or k == tree.tree.n:
+                break
+            k = min(4 * k, tree.tree.n)
+            apart[short], beyond[short] = self._far(corners, centroids, keys, tree, short, k)
+        self.separation = np.minimum(apart, beyond)
+
+    def _far(self, corners: np.ndarray, centroids: np.ndarray, neighbour_keys: np.ndarray,
+             tree: CellTree, cells: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Lower bounds (c,), (c,) of the distance from each of ``cells`` (c,) to the
+        triangles sharing no node with it (not in the sorted ``neighbour_keys`` i M + j):
+        to the owners of its k nearest samples and the big cells (inf if none), and to
+        all others. Blocks of at most ``MAX_PAIRS`` pairs."""
+        m = len(corners)
+        apart, beyond = np.empty(len(cells)), np.full(len(cells), np.inf)
+        for block in np.array_split(np.arange(len(cells)), max(1, -(-len(cells) * k
+                                                                   // MAX_PAIRS))):
+            own = cells[block]
+            sample_distance, samples = tree.tree.query(centroids[own], k=k)
+            if k < tree.tree.n:
+                beyond[block] = (sample_distance.reshape(len(own), k)[:, -1]
+                                 - tree.flat_reach - self.radius[own])
+            others = np.concatenate([tree.owner[samples.reshape(len(own), k)],
+                                     np.broadcast_to(tree.big, (len(own), len(tree.big)))],
+                                    axis=1)
+            key = own[:, None] * m + others
+            at = np.searchsorted(neighbour_keys, key)
+            found = at < len(neighbour_keys)
+            neighbour = np.zeros(key.shape, dtype=bool)
+            neighbour[found] = neighbour_keys[at[found]] == key[found]
+            # Their bounding spheres about the centroids, and where those come within
+            # c's radius the projections onto the line of the centroids (c's farthest
+            # corner along it against j's nearest).
+            between = centroids[others] - centroids[own][:, None]
+            length = np.sqrt(np.einsum("ckd,ckd->ck", between, between))
+            gap = np.where((others != own[:, None]) & ~neighbour,
+                           length - self.radius[others] - self.radius[own][:, None], np.inf)
+            r, i = np.nonzero(gap < self.radius[own][:, None])
+            w = between[r, i] / np.maximum(length[r, i], 1e-300)[:, None]
+            origin = centroids[own[r]][:, None]
+            far = np.einsum("pvd,pd->pv", corners[own[r]] - origin, w).max(axis=1)
+            near = np.einsum("pvd,pd->pv", corners[others[r, i]] - origin, w).min(axis=1)
+            gap[r, i] = np.maximum(gap[r, i], near - far)
+            apart[block] = gap.min(axis=1, initial=np.inf)
+        return apart, beyond
+
+    def certified(self, x: np.ndarray, cell: np.ndarray, distance: np.ndarray
+                  ) -> np.ndarray:
+        """(n,) True where triangle ``cell`` (n,), at ``distance`` (n,) from x (n, 3),
+        is provably nearer to x than every other triangle (by more than rounding)."""
+        rel = x - self.origin[cell]
+        margin = (np.einsum("nwd,nd->nw", self.planes[cell], rel)
+                  - self.offsets[cell]).min(axis=1, initial=np.inf)
+        slack = 1e-10 * self.radius[cell]
+        return (self.walkable[cell] & (margin > distance + slack)
+                & (2.0 * distance + slack < self.separation[cell]))
+
+
+def searched_from(x: np.ndarray, hint: np.ndarray | None, walked, tree: CellTree,
+                  candidates: int, exact) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points (n, d), distances (n,) and cells (n,) of x (n, d): ``walked(x,
+    hint)`` -> (ok (n,) bool, closest (ok, d), distance (ok,)) answers the points whose
+    answer it proves on their hint cells (n,) (None: none), :meth:`CellTree.nearest`
+    the others."""
+    n = len(x)
+    closest, distance, cell = np.empty_like(x), np.empty(n), np.full(n, -1)
+    if hint is not None:
+        ok, closest_ok, distance_ok = walked(x, hint)
+        closest[ok], distance[ok], cell[ok] = closest_ok, distance_ok, hint[ok]
+    rest = np.flatnonzero(cell < 0)
+    if len(rest):
+        closest[rest], distance[rest], cell[rest] = tree.nearest(x[rest], candidates, exact)
+    return closest, distance, cell
 
 
 def triangle_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -328,15 +491,19 @@ class SurfaceProjector:
     exact closest point over those cells is returned, so a node may slide across
     facets, and the search widens where a cell outside the candidates could still be
     closer (:meth:`CellTree.nearest`): large or sliver cells cannot hide the closest one.
+    On triangles, points whose previous cell is provably still the nearest
+    (:class:`CellWalk`) skip the search.
     """
 
     def __init__(self, points: np.ndarray, cells: np.ndarray, candidates: int = 10):
         self.corners = np.take(points, cells, axis=0)  # (M, k+1, d)
+        self.cells = np.asarray(cells)
         self.tree = CellTree(self.corners)
         self.candidates = min(candidates, len(cells))
         if self.corners.shape[1:] == (3, 3):  # triangles in 3D: what project() reuses
             self.normals, self.scaled_normals, self.edge_normals = triangle_planes(
                 self.corners)
+        self._walk: CellWalk | None = None  # built at the first projection with hints
         #: The last projection's closest points and the cell each lies on.
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -367,13 +534,27 @@ class SurfaceProjector:
                                    np.take(self.scaled_normals, near, axis=0),
                                    np.take(self.edge_normals, near, axis=0))
 
+    def walked(self, x: np.ndarray, hint: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ok (n,) where triangle ``hint`` (n,) is provably the nearest to x (n, 3)
+        (:class:`CellWalk`), and the closest points (ok, 3) and distances (ok,) on it."""
+        if self._walk is None:
+            self._walk = CellWalk(self.corners, self.cells, self.tree)
+        closest, distance = self.candidate_points(x, hint[:, None])
+        ok = self._walk.certified(x, hint, distance[:, 0])
+        return ok, closest[ok, 0], distance[ok, 0]
+
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, d) on the input surface and their distances (n,).
 
         The exact closest point over all cells (:meth:`CellTree.nearest`,
         :func:`triangle_candidates`); a point of the surface is returned unchanged (to
-        rounding).
+        rounding). On triangles, when the last projection had as many points, each
+        starts from the cell its namesake was put on (:meth:`walked`).
         """
-        closest, distance, cell = self.tree.nearest(x, self.candidates, self.candidate_points)
+        hint = (self._last[1] if self._last is not None and len(self._last[1]) == len(x)
+                and self.corners.shape[1:] == (3, 3) else None)
+        closest, distance, cell = searched_from(x, hint, self.walked, self.tree,
+                                                self.candidates, self.candidate_points)
         self._last = (closest, cell)
         return closest, distance

@@ -82,6 +82,40 @@ def test_projector_matches_brute_force_near_a_coarse_irregular_surface(seed):
                                rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("smooth", [False, True])
+def test_walk_from_the_previous_cells_gives_the_searched_answer(smooth):
+    """After a first projection each point starts from the cell its namesake was put on
+    and skips the KD-tree search where that cell is provably the nearest (CellWalk):
+    points inside t13's triangles moved in small steps, and points up to 2 % of its
+    size off it given random previous cells, get the answers of a projector that
+    searches every time. Of the small steps, most are walked (measured: 68 % on the
+    triangles, 60 % on the patches; t13 is coarse, its curvature keeps the 2-ring
+    triangles near)."""
+    from preshape_cli.patches import SmoothSurface
+
+    points, cells = triangles_of(DATA / "gmsh_t13_remeshed.msh")
+    make = SmoothSurface if smooth else SurfaceProjector
+    walking, searching = make(points, cells), make(points, cells)
+    scale = np.ptp(points, axis=0).max()
+    rng = np.random.default_rng(4)
+    inside = rng.integers(0, len(cells), 3000)
+    x = np.einsum("nv,nvd->nd", rng.dirichlet([2, 2, 2], len(inside)), points[cells[inside]])
+    walking.project(x)
+    for _ in range(3):
+        x = walking._last[0] + 1e-3 * rng.standard_normal(x.shape)  # edges: 3.8
+        assert walking.walked(x, walking._last[1])[0].mean() >= 0.5
+        closest, distance = walking.project(x)
+        searching._last = None
+        expected = searching.project(x)
+        np.testing.assert_allclose(closest, expected[0], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(distance, expected[1], rtol=0, atol=1e-12 * scale)
+    far = x + 2e-2 * scale * rng.standard_normal(x.shape)
+    walking._last = (x, rng.integers(0, len(cells), len(x)))
+    searching._last = None
+    np.testing.assert_allclose(walking.project(far)[0], searching.project(far)[0],
+                               rtol=0, atol=1e-12 * scale)
+
+
 # ----------------------------------------------------------------- exact shapes by gmsh
 
 
