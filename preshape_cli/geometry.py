@@ -407,6 +407,21 @@ def reference_orientation(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
 
 
+def orientation_ratio(points: np.ndarray, cells: np.ndarray,
+                      reference_volumes: np.ndarray) -> np.ndarray:
+    """(M,) what :func:`orientation_changed` compares with its floor: signed volume over
+    reference signed volume for full-dimensional cells; for a surface or curve cell the
+    measure-scaled normal projected onto the reference one over the reference measure
+    squared (NaN for a collapsed cell: 0/0 normal)."""
+    k = cells.shape[1] - 1
+    if k == points.shape[1]:
+        return signed_cell_volumes(points, cells) / reference_volumes
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normals = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
+        ref_measure = np.linalg.norm(reference_volumes, axis=1)
+        return np.einsum("md,md->m", normals, reference_volumes) / ref_measure**2
+
+
 def orientation_changed(
     points: np.ndarray, cells: np.ndarray, reference_volumes: np.ndarray, floor: float
 ) -> np.ndarray:
@@ -415,17 +430,10 @@ def orientation_changed(
     A full-dimensional cell is bad when ``signed_volume / reference_signed_volume``
     is <= ``floor``; a surface or curve cell when its normal turned by more than 90
     degrees or its measure ratio is <= ``floor`` (``reference_volumes`` then holds the
-    reference normals scaled by the reference measure, (M, d)).
+    reference normals scaled by the reference measure, (M, d)). NaN (a collapsed cell)
+    counts as bad, hence not (ratio > floor).
     """
-    k = cells.shape[1] - 1
-    if k == points.shape[1]:
-        return ~(signed_cell_volumes(points, cells) / reference_volumes > floor)
-    # A collapsed cell has a 0/0 normal: NaN must count as bad, hence not (a > floor).
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normals = cell_normals(points, cells) * cell_volumes(points, cells)[:, None]
-        ref_measure = np.linalg.norm(reference_volumes, axis=1)
-        alignment = np.einsum("md,md->m", normals, reference_volumes) / ref_measure**2
-        return ~(alignment > floor)
+    return ~(orientation_ratio(points, cells, reference_volumes) > floor)
 
 
 def quadrature_rule(k: int) -> tuple[np.ndarray, np.ndarray]:

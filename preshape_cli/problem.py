@@ -17,12 +17,13 @@ from .boundary import BoundarySlider
 from .density import Target, check_target_on_mesh, initial_density
 from .errors import MeshError, plural
 from .geometry import (
+    IterateCache,
     boundary_point_mask,
     bounding_box_diagonal,
     cell_volumes,
     folded_cells,
     map_rows,
-    orientation_changed,
+    orientation_ratio,
     reference_orientation,
     signed_cell_volumes,
 )
@@ -73,6 +74,9 @@ class TrackingProblem:
     #: orientations (the metric cells, plus the tracked cells of a surface in a hold-all).
     check_cells: list[np.ndarray] = field(init=False)
     references: list[np.ndarray] = field(init=False)
+    #: The orientation ratios of the check cells at the last frozen iterate: the line
+    #: search's check and the record of an accepted step ask for the same points.
+    orientations: IterateCache = field(init=False, repr=False, default_factory=IterateCache)
     #: Surfaces only (None otherwise): the tracked nodes, a projector onto the input
     #: triangulation, what shape deviation is measured against, whether the surface is
     #: closed and the measure it encloses at the input (NaN if open).
@@ -306,12 +310,14 @@ class TrackingProblem:
         }
 
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
-        """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure."""
-        def bad(cells: np.ndarray, references: np.ndarray) -> np.ndarray:
-            return orientation_changed(points, cells, references, floor)
-
-        return int(sum(map_rows(bad, c, r).sum()
-                       for c, r in zip(self.check_cells, self.references)))
+        """Cells inverted (surfaces: flipped) or shrunk to <= floor of their input measure
+        (:func:`~preshape_cli.geometry.orientation_changed`)."""
+        ratios = self.orientations.get(points)
+        if ratios is None:
+            ratios = self.orientations.put(points, [
+                map_rows(lambda c, r: orientation_ratio(points, c, r), cells, references)
+                for cells, references in zip(self.check_cells, self.references)])
+        return int(sum(np.count_nonzero(~(ratio > floor)) for ratio in ratios))
 
     def density_errors(self, points: np.ndarray) -> np.ndarray:
         """|carried density ratio - 1| per tracked cell."""
