@@ -102,6 +102,8 @@ def variants(kind: str, points: np.ndarray, cells: np.ndarray) -> dict:
         p2 = points[:, :2]
         return {"polygon": SurfaceProjector(p2, cells), "hermite": SmoothCurve(p2, cells)}
     return {"polygon": SurfaceProjector(points, cells),
+            "arc-fit": SmoothSurface(points, cells, "arc", "fit"),
+            "arc": SmoothSurface(points, cells, "arc", "max"),
             "nagata-fit": SmoothSurface(points, cells, "nagata", "fit"),
             "pn-fit": SmoothSurface(points, cells, "pn", "fit"),
             "nagata": SmoothSurface(points, cells, "nagata", "max"),

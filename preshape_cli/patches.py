@@ -2,6 +2,11 @@
 
 Surfaces (triangles in 3D): a cubic Bezier triangle per cell from the corner normals,
 
+- ``"arc"`` (default): PN triangles whose edge tangent vectors T_ij (the edge projected
+  onto the tangent plane at P_i, unit) get the length of a circular arc's, m = 2 L /
+  (1 + cos phi) (L the edge's length, phi its angle with T_ij: the rule of the curves
+  in :mod:`preshape_cli.reconstruct`), where PN's are 1/3 of the projection: an edge
+  between two nodes of a circle, with its normals, is then that circle to O(h^6);
 - ``"pn"``: PN triangles (Vlachos, Peters, Boyd, Mitchell 2001, "Curved PN triangles");
 - ``"nagata"``: Nagata's quadratic patch (Nagata 2005, "Simple local interpolation of
   surfaces using normal vectors"), x(l) = sum_i l_i P_i - sum_{i<j} l_i l_j c_ij with
@@ -14,10 +19,10 @@ triangles around it that are joined across smooth edges (normals turning by at m
 ``feature_angle``); ``"max"`` weights e1 x e2 / (|e1|^2 |e2|^2) (Max 1999, "Weights
 for computing vertex normals from facet normals": exact for vertices on a sphere),
 ``"angle"`` weights the corner angle, ``"fit"`` (default) refines Max's normal by a
-cubic height field fitted to the fan's 2-ring (:func:`fitted_normals`; the patch error
-on a torus at h = 0.025 falls from 4.5e-5 to 3.7e-6, what exact normals give). A
-feature edge (between two fans) is made a straight edge in both triangles, so the
-patches stay joined.
+quartic height field fitted to the fan's rings (:func:`fitted_normals`; the "arc"
+patches' error on a torus (1, 0.2) at h = 0.025 falls from 4.4e-5 to 1.8e-6, what
+exact normals give: 1.9e-6). A feature edge (between two fans) is made a straight
+edge in both triangles, so the patches stay joined.
 
 :class:`SmoothSurface` has the interface of :class:`~preshape_cli.surface.SurfaceProjector`
 (``project``, ``distance``); closest points as for curves
@@ -35,7 +40,7 @@ from .geometry import paired_rows, unit
 from .reconstruct import MAX_DEVIATION, NEWTON_STEPS
 from .surface import CellTree, CellWalk, searched_from, triangle_candidates, triangle_planes
 
-SCHEMES = ("nagata", "pn")
+SCHEMES = ("arc", "nagata", "pn")
 #: A Newton result with a barycentric coordinate at most this is on its patch's border:
 #: the closest point may be on a neighbour (the hand-over).
 BORDER = 1e-12
@@ -114,42 +119,85 @@ def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: flo
     return normals, feature.reshape(m, 3)
 
 
-FIT_TERMS = np.array([(1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2),
-                      (0, 3)])
+#: Exponents (i, j) of the height fields z = sum c_ij a^i b^j of :func:`fitted_normals`
+#: (no constant: through the node): quartic, and cubic for fans with fewer neighbours.
+QUARTIC_TERMS = np.array([(i, d - i) for d in range(1, 5) for i in range(d, -1, -1)])
+CUBIC_TERMS = QUARTIC_TERMS[:9]
+#: A fan's quartic fit reaches 3 rings of triangles when no chord from its node to
+#: those nodes leaves the first normal's tangent plane by more than this slope (a height
+#: field still describes the surface there), else 2 rings.
+WIDE_SLOPE = 0.5
 
 
 def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
-                   first: np.ndarray, min_neighbours: int = 12) -> np.ndarray:
-    """Fan normals (F, 3) from a cubic height field fitted to each fan's 2-ring.
+                   first: np.ndarray) -> np.ndarray:
+    """Fan normals (F, 3) from a polynomial height field fitted to each fan's rings.
 
     For fan f at node p with first normal n0 (``first``, (F, 3)) and a tangent frame
-    (t1, t2): the nodes q of the triangles that share a node with the fan's triangles
-    (never across a feature: fans only join through smooth edges) give (a, b, z) =
-    ((q - p).t1, (q - p).t2, (q - p).n0) / s (s: their RMS distance); the least-squares
-    z = sum c_ij a^i b^j over ``FIT_TERMS`` (no constant: through p) has slope (c_10,
-    c_01), the normal is unit(n0 - c_10 t1 - c_01 t2). A cubic fit to nodes on a smooth
-    surface has slope error O(h^3) (Max's normal: O(h^2)). Fans with fewer than
-    ``min_neighbours`` nodes or an ill-conditioned fit keep ``first``. ``fan`` (3 M,)
-    is the fan of each corner (row 3 m + i).
+    (t1, t2): the nodes q of its rings (the triangles of the fan, then those sharing a
+    node with them, ..., never across a feature: fans only join through smooth edges)
+    give (a, b, z) = ((q - p).t1, (q - p).t2, (q - p).n0) / s (s: their RMS distance);
+    the least-squares z = sum c_ij a^i b^j has slope (c_10, c_01), the normal is
+    unit(n0 - c_10 t1 - c_01 t2). A quartic on 3 rings (2 where the surface turns
+    too much for a height field over 3, ``WIDE_SLOPE``) where there are at least 20
+    nodes and the fit is well conditioned, else a cubic on 2 rings (at least 12 nodes),
+    else ``first``. On a torus (1, 0.2) at h = 0.05 and 0.025 (the meshes of
+    ``bench/reconstruct_accuracy.py``) the largest normal error falls from 5.6e-3 and
+    7.2e-4 rad (a cubic on 2 rings everywhere) to 2.3e-3 and 1.2e-4. ``fan`` (3 M,) is
+    the fan of each corner (row 3 m + i).
     """
     import scipy.sparse as sp
 
     m, n, f = len(triangles), len(points), len(first)
     corner_rows = np.arange(3 * m)
     fan_triangle = sp.csr_matrix((np.ones(3 * m), (fan, corner_rows // 3)), shape=(f, m))
-    reach = (fan_triangle @ fan_triangle.T @ fan_triangle).tocsr()  # fan -> 2-ring triangles
     triangle_node = sp.csr_matrix((np.ones(3 * m), (corner_rows // 3, triangles.ravel())),
                                   shape=(m, n))
-    ring = (reach @ triangle_node).tocoo()
     node_of_fan = np.empty(f, dtype=int)
     node_of_fan[fan] = triangles.ravel()
-    keep = ring.col != node_of_fan[ring.row]
-    rows, cols = ring.row[keep], ring.col[keep]
+    helper = np.where(np.abs(first[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = unit(np.cross(first, helper))
+    t2 = np.cross(first, t1)
+    step = (fan_triangle.T @ fan_triangle).tocsr()  # triangles sharing a fan
+    two = (fan_triangle @ step).tocsr()  # fan -> its 2 rings of triangles
+    three = two @ step
+
+    def ring(reach):
+        """(fan, node) pairs of the rings ``reach`` (F x M), without the fan's own node."""
+        nodes = (reach @ triangle_node).tocoo()
+        keep = nodes.col != node_of_fan[nodes.row]
+        return nodes.row[keep], nodes.col[keep]
+
+    rows2, cols2 = ring(two)
+    rows3, cols3 = ring(three)
+    rel = points[cols3] - points[node_of_fan[rows3]]
+    z = np.einsum("kd,kd->k", rel, first[rows3])
+    slope = np.abs(z) / np.maximum(np.linalg.norm(rel - z[:, None] * first[rows3], axis=1),
+                                   1e-300)
+    wide = np.bincount(rows3, weights=slope > WIDE_SLOPE, minlength=f) == 0
+    pick3, pick2 = wide[rows3], ~wide[rows2]
+    rows = np.concatenate([rows3[pick3], rows2[pick2]])
+    cols = np.concatenate([cols3[pick3], cols2[pick2]])
+    out = first.copy()
+    done = height_fit_normals(points, node_of_fan, first, t1, t2, rows, cols,
+                              QUARTIC_TERMS, 20, out)
+    rest = ~done[rows2]
+    height_fit_normals(points, node_of_fan, first, t1, t2, rows2[rest], cols2[rest],
+                       CUBIC_TERMS, 12, out)
+    return out
+
+
+def height_fit_normals(points: np.ndarray, node_of_fan: np.ndarray, n0: np.ndarray,
+                       t1: np.ndarray, t2: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                       terms: np.ndarray, min_neighbours: int, out: np.ndarray
+                       ) -> np.ndarray:
+    """The height-field normals of :func:`fitted_normals` for the fans f that have at
+    least ``min_neighbours`` pairs (rows == f, node cols) and a well-conditioned fit
+    (condition number below 1e10) over ``terms`` (T, 2), written into ``out`` (F, 3);
+    returns that mask (F,). The Gram matrices (F, T, T) are summed term pair by term
+    pair (bincount)."""
+    f, t = len(n0), len(terms)
     count = np.bincount(rows, minlength=f)
-    n0 = first
-    helper = np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    t1 = unit(np.cross(n0, helper))
-    t2 = np.cross(n0, t1)
     rel = points[cols] - points[node_of_fan[rows]]
     scale = np.sqrt(np.bincount(rows, weights=np.einsum("kd,kd->k", rel, rel), minlength=f)
                     / np.maximum(count, 1))
@@ -157,19 +205,25 @@ def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
     a = np.einsum("kd,kd->k", rel, t1[rows])
     b = np.einsum("kd,kd->k", rel, t2[rows])
     z = np.einsum("kd,kd->k", rel, n0[rows])
-    design = a[:, None] ** FIT_TERMS[:, 0] * b[:, None] ** FIT_TERMS[:, 1]  # (K, 9)
-    t = len(FIT_TERMS)
-    gram = np.zeros((f, t, t))
-    np.add.at(gram, rows, design[:, :, None] * design[:, None, :])
-    rhs = np.zeros((f, t))
-    np.add.at(rhs, rows, design * z[:, None])
+    powers_a, powers_b = [np.ones_like(a)], [np.ones_like(b)]
+    for _ in range(int(terms.max())):
+        powers_a.append(powers_a[-1] * a)
+        powers_b.append(powers_b[-1] * b)
+    design = np.stack([powers_a[i] * powers_b[j] for i, j in terms])  # (T, K): rows contiguous
+    gram = np.empty((f, t, t))
+    for i in range(t):
+        for j in range(i, t):
+            gram[:, i, j] = gram[:, j, i] = np.bincount(rows, weights=design[i] * design[j],
+                                                        minlength=f)
+    rhs = np.stack([np.bincount(rows, weights=design[i] * z, minlength=f)
+                    for i in range(t)], axis=1)
     ok = count >= min_neighbours
-    ok[ok] = np.linalg.cond(gram[ok]) < 1e10
-    out = first.copy()
+    eigenvalues = np.linalg.eigvalsh(gram[ok])  # ascending; the Gram matrix is symmetric
+    ok[ok] = eigenvalues[:, 0] > 1e-10 * eigenvalues[:, -1]
     if ok.any():
         coef = np.linalg.solve(gram[ok], rhs[ok][:, :, None])[:, :, 0]
         out[ok] = unit(n0[ok] - coef[:, :1] * t1[ok] - coef[:, 1:2] * t2[ok])
-    return out
+    return ok
 
 
 def nagata_coefficients(d: np.ndarray, n0: np.ndarray, n1: np.ndarray) -> np.ndarray:
@@ -195,10 +249,13 @@ def control_points(corners: np.ndarray, normals: np.ndarray, straight: np.ndarra
     """Cubic Bezier control points (M, 10, 3) in the order of ``EXPONENTS``.
 
     corners (M, 3, 3), corner normals (M, 3, 3), straight (M, 3): edge (i, i+1) is kept
-    straight (feature edges). PN (Vlachos 2001): b_{2 e_i + e_j} = (2 P_i + P_j - w_ij
-    N_i) / 3 with w_ij = (P_j - P_i) . N_i, b111 = E + (E - V) / 2 (E: mean of the six
-    edge points, V: of the corners). Nagata: quadratic edge points Q_ij = (P_i + P_j) /
-    2 - c_ij / 2, elevated: b_{2 e_i + e_j} = (P_i + 2 Q_ij) / 3, b111 = mean of the Q.
+    straight (feature edges). PN (Vlachos 2001): b_{2 e_i + e_j} = P_i + t_ij / 3 with
+    t_ij = d - (d . N_i) N_i, d = P_j - P_i, b111 = E + (E - V) / 2 (E: mean of the six
+    edge points, V: of the corners); arc: t_ij scaled to length 2 |d| / (1 + cos phi),
+    cos phi = t_ij . d / (|t_ij| |d|) clipped to [0.5, 1] (module docstring). Nagata:
+    quadratic edge points Q_ij = (P_i + P_j) / 2 - c_ij / 2, elevated: b_{2 e_i + e_j} =
+    (P_i + 2 Q_ij) / 3, b111 = mean of the Q. A straight edge's points are (2 P_i + P_j)
+    / 3.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {SCHEMES}, not {scheme!r}")
@@ -211,11 +268,19 @@ def control_points(corners: np.ndarray, normals: np.ndarray, straight: np.ndarra
     # Control point order after the corners: 210, 120, 021, 012, 102, 201 as (i, j):
     # the point near P_i on edge (i, j).
     near_pairs = [(0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2)]
-    if scheme == "pn":
+    if scheme in ("pn", "arc"):
         edge_points = []
         for i, j in near_pairs:
-            w = np.einsum("md,md->m", p[j] - p[i], nn[i])[:, None]
-            edge_points.append((2 * p[i] + p[j] - keep[edge_of[i, j]] * w * nn[i]) / 3.0)
+            d = p[j] - p[i]
+            tangent = d - np.einsum("md,md->m", d, nn[i])[:, None] * nn[i]  # PN: |.| / 3
+            if scheme == "arc":
+                length = np.linalg.norm(d, axis=1)
+                tangent = unit(tangent)
+                cos_phi = np.clip(np.einsum("md,md->m", tangent, d)
+                                  / np.maximum(length, 1e-300), 0.5, 1.0)
+                tangent *= (2.0 * length / (1.0 + cos_phi))[:, None]
+            edge_points.append(np.where(keep[edge_of[i, j]], p[i] + tangent / 3.0,
+                                        (2 * p[i] + p[j]) / 3.0))
         e = sum(edge_points) / 6.0
         v = (p[0] + p[1] + p[2]) / 3.0
         centre = e + (e - v) / 2.0
@@ -298,16 +363,18 @@ def barycentric_uv(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
 class SmoothSurface:
     """Cubic-patch reconstruction of a triangulated surface in 3D (module docstring).
 
-    points (N, 3); triangles (M, 3), consistently oriented; ``scheme`` ``pn`` (default)
-    or ``nagata``; ``weights`` of the corner normals ``fit`` (default), ``max`` or
-    ``angle``. ``bench/reconstruct_accuracy.py`` (largest distance of the patches from
-    the exact shape): PN with fitted normals 5.7e-7 on a unit sphere at h = 0.05 and
-    3.7e-6 on a torus (1, 0.2) at h = 0.025, order 3.6 to 4.3 (the triangulation:
-    7.1e-4 and 6.9e-4, order 2); Nagata is as good with exact normals, but its Gram
-    system blows up on a few edges of a torus (9.4e-5 there).
+    points (N, 3); triangles (M, 3), consistently oriented; ``scheme`` ``arc``
+    (default), ``pn`` or ``nagata``; ``weights`` of the corner normals ``fit``
+    (default), ``max`` or ``angle``. ``bench/reconstruct_accuracy.py`` (largest distance
+    of the patches from the exact shape): arc with fitted normals 1.3e-7 on a unit
+    sphere at h = 0.05, 2.1e-5 and 1.8e-6 on a torus (1, 0.2) at h = 0.05 and 0.025,
+    order 3.5 to 5.3 (the triangulation: 7.1e-4, 2.7e-3 and 6.9e-4, order 2); PN with
+    the same normals 7.4e-7, 4.5e-5 and 3.4e-6 (with exact normals no better: 5.6e-5
+    on the torus at h = 0.05, its edge tangents are too short); Nagata 2.5e-7, 1.6e-4
+    and 5.8e-6, its Gram system blows up on a few edges of a torus.
     """
 
-    def __init__(self, points: np.ndarray, triangles: np.ndarray, scheme: str = "pn",
+    def __init__(self, points: np.ndarray, triangles: np.ndarray, scheme: str = "arc",
                  weights: str = "fit", feature_angle: float = 40.0, candidates: int = 10):
         points = np.asarray(points, dtype=float)
         triangles = np.asarray(triangles)

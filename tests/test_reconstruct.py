@@ -218,11 +218,11 @@ def test_reconstruction_interpolates_the_nodes(kind, h, options):
 
 #: (kind, coarse h, fine h): the largest distance of the patches from the exact shape,
 #: measured (bench/reconstruct_accuracy.py): circle 9.8e-10 -> 1.7e-11 (order 5.9),
-#: sphere 1.4e-4 -> 1.1e-5 (3.7), torus (1, 0.2) 8.1e-4 -> 4.5e-5 (4.2); polygon 4.8e-3
+#: sphere 2.6e-5 -> 2.1e-6 (3.6), torus (1, 0.2) 8.5e-4 -> 2.1e-5 (5.3); polygon 4.8e-3
 #: -> 1.2e-3, 1.1e-2 -> 3.8e-3, 9.9e-3 -> 2.7e-3 (order 2 or less).
 ACCURACY = [("circle", 0.2, 0.1, 3e-11, 5.5, 1e-3),
-            ("sphere", 0.2, 0.1, 2e-5, 3.3, 3e-3),
-            ("torus", 0.1, 0.05, 7e-5, 3.5, 2e-3)]
+            ("sphere", 0.2, 0.1, 4e-6, 3.3, 3e-3),
+            ("torus", 0.1, 0.05, 3e-5, 3.5, 2e-3)]
 
 
 @pytest.mark.parametrize("kind,coarse,fine,bound,order,polygon", ACCURACY)
@@ -334,7 +334,7 @@ def test_annulus_boundary_stays_on_the_true_circles(annulus):
 
 
 def test_sphere_in_cube_surface_stays_on_the_true_sphere():
-    """Measured (max_iter 5): 1.8e-6 R off the sphere; projection="polygon": 9.8e-4 R
+    """Measured (max_iter 5): 3.9e-7 R off the sphere; projection="polygon": 9.8e-4 R
     after 10 iterations."""
     from preshape_cli import optimize
 
@@ -350,7 +350,7 @@ def test_sphere_in_cube_surface_stays_on_the_true_sphere():
 
 def test_stl_sphere_stays_on_the_true_sphere():
     """sample_meshes/sphere_surface.stl (R 0.3, float32 nodes 1.4e-7 R off): measured
-    1.0e-5 R off after the run, 3.3e-3 R with projection="polygon"."""
+    3.0e-6 R off after the run, 3.3e-3 R with projection="polygon"."""
     from preshape_cli import optimize
 
     target = "1+3*exp(-20*((x-0.5)**2+(y-0.5)**2))"
@@ -366,19 +366,22 @@ def test_stl_sphere_stays_on_the_true_sphere():
     assert offs["polygon"] >= 1e-3
 
 
-def test_stl_torus_stays_on_the_true_torus(tmp_path):
-    """A torus (1, 0.3) at h = 0.05, 10 iterations of a non-uniform target (nodes move
-    up to 0.18): measured 4.8e-5 r off the torus (projection="polygon": 4.3e-3 r)."""
+@pytest.mark.parametrize("minor", [0.3, 0.2])
+def test_stl_torus_stays_on_the_true_torus(tmp_path, minor):
+    """A torus (1, minor) at h = 0.05, 10 iterations of a non-uniform target (nodes move
+    up to 0.26 and 0.19): measured 3.3e-5 r off the torus for minor 0.3 and 7.3e-5 r for
+    minor 0.2, h / r = 0.25 (projection="polygon": 4.4e-3 r and 9.7e-3 r; PN patches
+    with cubic-fit normals: 5.4e-5 r and 1.6e-4 r)."""
     from preshape_cli import optimize
 
     path = tmp_path / "torus.stl"
-    gmsh_shape("torus", 0.05, path, minor=0.3)
+    gmsh_shape("torus", 0.05, path, minor=minor)
     result = optimize(path, target="1+3*exp(-4*((x-0.8)**2+y**2))", max_iter=10)
     problem = result.prepared.problem
     nodes = problem.surface_nodes
-    assert off_shape("torus", problem.points0[nodes], minor=0.3).max() <= 1e-12
+    assert off_shape("torus", problem.points0[nodes], minor=minor).max() <= 1e-12
     assert np.abs(result.points[nodes] - problem.points0[nodes]).max() >= 0.1
-    assert off_shape("torus", result.points[nodes], minor=0.3).max() / 0.3 <= 1e-4
+    assert off_shape("torus", result.points[nodes], minor=minor).max() / minor <= 1e-4
 
 
 def test_curved_boundary_projection_onto_the_true_arcs():
@@ -439,7 +442,7 @@ def test_curve_keeps_corners_and_ignores_segment_orientation():
 
 def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
     """A tetrahedral unit ball (gmsh, h = 0.15), 15 iterations: its boundary nodes slide
-    up to 0.19 and stay 3.4e-5 off the sphere (projection="polygon": 4.8e-3). The PN
+    up to 0.19 and stay 6.2e-6 off the sphere (projection="polygon": 4.8e-3). The
     patches leave the triangles by up to 5.5e-3 (1.6e-3 of the diagonal), so by default
     (geometry_tolerance 5e-4) the boundary is too coarse to slide on and stays."""
     import gmsh
@@ -476,7 +479,7 @@ def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
 @pytest.mark.parametrize("kind,h", [("circle", 0.2), ("sphere", 0.2)])
 def test_flat_offset_is_the_sagitta_of_the_patches(kind, h):
     """A circle's Hermite segments leave their chords by the sagitta L^2 / (8 R); the
-    sphere's PN patches leave their triangles by about the same (bounded by the
+    sphere's patches leave their triangles by about the same (bounded by the
     control-point deviation)."""
     points, cells, projector = build(kind, h)
     offset = projector.flat_offset()
