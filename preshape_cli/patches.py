@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from .errors import MeshError
-from .geometry import paired_rows, unit
+from .geometry import cross, paired_rows, unit
 from .reconstruct import MAX_DEVIATION, NEWTON_STEPS
 from .surface import CellTree, CellWalk, searched_from, triangle_candidates, triangle_planes
 
@@ -89,10 +89,10 @@ def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: flo
     corners = points[triangles]  # (M, 3, 3)
     e1 = np.roll(corners, -1, axis=1) - corners  # P_{i+1} - P_i
     e2 = np.roll(corners, -2, axis=1) - corners  # P_{i+2} - P_i
-    cross = np.cross(e1, e2)
-    facet = unit(cross[:, 0])
+    products = cross(e1, e2)
+    facet = unit(products[:, 0])
     if weights == "max":
-        w = cross / (np.einsum("mcd,mcd->mc", e1, e1)
+        w = products / (np.einsum("mcd,mcd->mc", e1, e1)
                      * np.einsum("mcd,mcd->mc", e2, e2))[:, :, None]
     else:
         cos = np.einsum("mcd,mcd->mc", unit(e1), unit(e2))
@@ -156,8 +156,8 @@ def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
     node_of_fan = np.empty(f, dtype=int)
     node_of_fan[fan] = triangles.ravel()
     helper = np.where(np.abs(first[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    t1 = unit(np.cross(first, helper))
-    t2 = np.cross(first, t1)
+    t1 = unit(cross(first, helper))
+    t2 = cross(first, t1)
     step = (fan_triangle.T @ fan_triangle).tocsr()  # triangles sharing a fan
     two = (fan_triangle @ step).tocsr()  # fan -> its 2 rings of triangles
     three = two @ step
@@ -422,7 +422,7 @@ class SmoothSurface:
         cell = np.tile(np.arange(m), len(samples))
         u, v = np.repeat(samples[:, 0], m), np.repeat(samples[:, 1], m)
         a, b, c = (self.corners[cell, i] for i in range(3))
-        normal = np.cross(b - a, c - a)
+        normal = cross(b - a, c - a)
         normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
         height = np.abs(np.einsum("nd,nd->n", self.evaluate(cell, u, v) - a, normal))
         return height.reshape(len(samples), m).max(axis=0)

@@ -60,6 +60,7 @@ from .errors import MeshError, OptionError
 from .geometry import (
     IterateCache,
     cell_volumes,
+    cross,
     determinants,
     edge_vectors,
     inverses,
@@ -312,7 +313,7 @@ class AngleShape:
             det = aa * bb - ab * ab
         elif j == 3 and e.shape[-1] == 3:
             a, b, c = e[..., 0, :], e[..., 1, :], e[..., 2, :]
-            bc, ca, ab_ = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+            bc, ca, ab_ = cross(b, c), cross(c, a), cross(a, b)
             vol = _dot(a, bc)
             det = vol * vol
         else:

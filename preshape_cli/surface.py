@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import MeshError
-from .geometry import cell_normals, cell_volumes, facets, unit
+from .geometry import cell_normals, cell_volumes, cross, facets, unit
 from .options import Problem, check_value
 
 
@@ -75,7 +75,7 @@ def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
     corners = np.take(points, cells, axis=0)
     if cells.shape[1] == 3:
         return float(np.einsum("md,md->m", corners[:, 0],
-                               np.cross(corners[:, 1], corners[:, 2])).sum() / 6.0)
+                               cross(corners[:, 1], corners[:, 2])).sum() / 6.0)
     return float(0.5 * np.sum(corners[:, 0, 0] * corners[:, 1, 1]
                               - corners[:, 0, 1] * corners[:, 1, 0]))
 
@@ -100,13 +100,13 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     The plane projection when it falls inside the triangle, otherwise the closest of
     the three edge projections (where the closest point must then lie).
     """
-    normal = np.cross(b - a, c - a)
+    normal = cross(b - a, c - a)
     normal2 = np.maximum(np.einsum("nd,nd->n", normal, normal), 1e-300)
     p = x - (np.einsum("nd,nd->n", x - a, normal) / normal2)[:, None] * normal
     # Barycentric signs from sub-triangle orientations.
-    wa = np.einsum("nd,nd->n", np.cross(c - b, p - b), normal)
-    wb = np.einsum("nd,nd->n", np.cross(a - c, p - c), normal)
-    wc = np.einsum("nd,nd->n", np.cross(b - a, p - a), normal)
+    wa = np.einsum("nd,nd->n", cross(c - b, p - b), normal)
+    wb = np.einsum("nd,nd->n", cross(a - c, p - c), normal)
+    wc = np.einsum("nd,nd->n", cross(b - a, p - a), normal)
     inside = (wa >= 0) & (wb >= 0) & (wc >= 0)
     candidates = np.stack([closest_points_on_segments(x, a, b),
                            closest_points_on_segments(x, b, c),
@@ -433,10 +433,10 @@ def triangle_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     (M, 3, 3): a point y of the plane is inside when (y - p) . e >= 0 on all three, and
     max(0, -min (y - p) . e) is a lower bound of its distance to the triangle."""
     a, b, c = np.swapaxes(corners, 0, 1)
-    normal = np.cross(b - a, c - a)
+    normal = cross(b - a, c - a)
     norm2 = np.einsum("md,md->m", normal, normal)
     scaled = normal / np.maximum(norm2, 1e-300)[:, None]
-    edges = np.stack([np.cross(normal, q - p) for p, q in ((a, b), (b, c), (c, a))], axis=1)
+    edges = np.stack([cross(normal, q - p) for p, q in ((a, b), (b, c), (c, a))], axis=1)
     length = np.linalg.norm(edges, axis=2, keepdims=True)
     edges = np.divide(edges, length, out=np.zeros_like(edges), where=length > 0)
     return normal, scaled, edges
