@@ -6,7 +6,8 @@ Surfaces (triangles in 3D): a cubic Bezier triangle per cell from the corner nor
   onto the tangent plane at P_i, unit) get the length of a circular arc's, m = 2 L /
   (1 + cos phi) (L the edge's length, phi its angle with T_ij: the rule of the curves
   in :mod:`preshape_cli.reconstruct`), where PN's are 1/3 of the projection: an edge
-  between two nodes of a circle, with its normals, is then that circle to O(h^6);
+  along a great circle of a sphere, with the sphere's normals, is then the curves'
+  Hermite segment of that circle;
 - ``"pn"``: PN triangles (Vlachos, Peters, Boyd, Mitchell 2001, "Curved PN triangles");
 - ``"nagata"``: Nagata's quadratic patch (Nagata 2005, "Simple local interpolation of
   surfaces using normal vectors"), x(l) = sum_i l_i P_i - sum_{i<j} l_i l_j c_ij with
@@ -272,7 +273,8 @@ def control_points(corners: np.ndarray, normals: np.ndarray, straight: np.ndarra
         edge_points = []
         for i, j in near_pairs:
             d = p[j] - p[i]
-            tangent = d - np.einsum("md,md->m", d, nn[i])[:, None] * nn[i]  # PN: |.| / 3
+            # The edge in the tangent plane at P_i: PN's edge point is P_i + tangent / 3.
+            tangent = d - np.einsum("md,md->m", d, nn[i])[:, None] * nn[i]
             if scheme == "arc":
                 length = np.linalg.norm(d, axis=1)
                 tangent = unit(tangent)
