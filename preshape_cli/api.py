@@ -246,7 +246,8 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
             tracking = TrackingProblem.surface(
                 selection.points, selection.cells, q, holdall=selection.holdall,
                 mu=problem.mu, mu_max=problem.mu_max, mu_min=problem.mu_min,
-                component=problem.component, projection=projection, projector=cad)
+                component=problem.component, projection=projection, projector=cad,
+                feature_angle=problem.feature_angle)
     except BaseException:
         if cad is not None:  # it holds the process-wide gmsh session
             cad.close()

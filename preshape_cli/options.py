@@ -205,7 +205,8 @@ class Problem(Validated):
     feature_angle: float = option(
         30.0, "With --boundary slide: boundary turning by more than this (degrees) is a"
               " feature: a corner that stays (2D), a feature line its nodes slide along"
-              " (3D).", low=0.0, high=180.0)
+              " (3D). A tracked surface or curve keeps the nodes of its creases (turning"
+              " by more) fixed.", low=0.0, high=180.0)
     geometry_tolerance: float = option(
         5e-4, "With --projection smooth: curved boundary and interface facets whose smooth"
               " reconstruction leaves the facet by more than FRACTION of the mesh's"

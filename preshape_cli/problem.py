@@ -85,6 +85,8 @@ class TrackingProblem:
     shape_reference: object | None = field(init=False, default=None)
     closed: bool = field(init=False, default=False)
     enclosed0: float = field(init=False, default=float("nan"))
+    #: Tracked surfaces and curves: the nodes held on their creases (:func:`crease_nodes`).
+    creases: np.ndarray | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         g = initial_density(self.points0, self.tracked_cells)
@@ -158,14 +160,15 @@ class TrackingProblem:
                 mu_max: float = Problem.default("mu_max"),
                 mu_min: float = Problem.default("mu_min"),
                 component: str = Problem.default("component"), projection: str = "mesh",
-                projector=None):
+                projector=None, feature_angle: float = Problem.default("feature_angle")):
         """A surface (triangles in 3D) or curve (segments in 2D) to track.
 
         With ``holdall`` volume cells the metric lives on them, U = 0 on their outer
         boundary and mu solves Laplace's equation with mu_max on the surface and mu_min
         on the outer boundary (paper, numerical section). Without, the metric lives on
         the surface itself with constant ``mu``. The surface's own boundary (of an open
-        surface) stays fixed. ``projection`` puts the tracked nodes back onto the input
+        surface) stays fixed, and so do its creases (:func:`crease_nodes` at
+        ``feature_angle``). ``projection`` puts the tracked nodes back onto the input
         triangulation (``polygon``, alias ``mesh``), its smooth reconstruction
         (``smooth``), onto ``projector`` (``cad``) or nowhere (``none``).
         """
@@ -175,6 +178,8 @@ class TrackingProblem:
         check_surface(cells)
         check_target_on_mesh(target, points0, cells)
         fixed = boundary_point_mask(len(points0), cells)
+        creases = crease_nodes(points0, cells, feature_angle)
+        fixed[creases] = True
         if holdall is None:
             metric, mu_cells = cells, np.full(len(cells), float(mu))
             fixed |= ~np.isin(np.arange(len(points0)), cells)
@@ -187,6 +192,7 @@ class TrackingProblem:
                                   mu_max, mu_min)
             mu_cells = mu_nodes[holdall].mean(axis=1)
         problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
+        problem.creases = creases
         if projection in ("mesh", "polygon"):
             problem.projector = problem.input_surface
         elif projection == "smooth":
@@ -302,7 +308,7 @@ class TrackingProblem:
             "interface_facets": (regions.n_interface_facets + regions.n_embedded_facets
                                  if regions is not None else 0),
             "feature_nodes": int(len(self.slider.fixed_nodes)) if self.slider is not None
-            else 0,
+            else int(len(self.creases)) if self.creases is not None else 0,
             "coarse_boundary_nodes": int(self.slider.coarse_mask.sum())
             if self.slider is not None else 0,
             "feature_line_nodes": int(len(self.slider.line_nodes))
@@ -333,6 +339,32 @@ class TrackingProblem:
         own = DensityTracking(points, self.tracked_cells,
                               initial_density(points, self.tracked_cells), self.target)
         return own.cell_density_ratio(points)
+
+
+def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) -> np.ndarray:
+    """The nodes (n,) on the creases of a tracked surface (triangles in 3D: an edge whose
+    two facet normals turn by more than ``feature_angle`` degrees, or a non-manifold
+    edge) or curve (segments: a node where the curve turns by more). They stay fixed:
+    sliding, a node leaves its crease and the cells across it cut the corner (gmsh
+    t13's remeshed part lost 1.7% of its volume that way with a uniform target)."""
+    from .patches import corner_normals
+
+    if cells.shape[1] == 3 and points.shape[1] == 3:
+        _, feature = corner_normals(points, cells, feature_angle)
+        return np.unique(np.concatenate([cells[feature],
+                                         np.roll(cells, -1, axis=1)[feature]]))
+    if cells.shape[1] != 2:
+        return np.zeros(0, dtype=np.int64)
+    ends = cells.reshape(-1)
+    order = np.argsort(ends, kind="stable")
+    two = np.flatnonzero(np.bincount(ends, minlength=len(points)) == 2)
+    first = np.searchsorted(ends[order], two)
+    segments = order[np.stack([first, first + 1])] // 2  # (2, n): the two at each node
+    others = cells[segments].sum(axis=2) - two  # their other ends, either orientation
+    before, after = points[two] - points[others[0]], points[others[1]] - points[two]
+    cos_turn = np.einsum("nd,nd->n", before, after) / (
+        np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1))
+    return two[cos_turn < math.cos(math.radians(feature_angle))]
 
 
 def laplace_mu(points: np.ndarray, cells: np.ndarray, surface_nodes: np.ndarray,

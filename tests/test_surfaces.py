@@ -255,3 +255,31 @@ def test_projector_distance_without_a_new_search(name):
     again = SurfaceProjector(points, cells).project(closest)[1]
     np.testing.assert_allclose(on_surface, again, rtol=0, atol=1e-12)
     np.testing.assert_allclose(projector.distance(moved), distance, rtol=0, atol=1e-15)
+
+
+def test_crease_nodes_of_a_polyline_either_orientation():
+    """The corners of a square polyline whose segments point either way."""
+    from preshape_cli.problem import crease_nodes
+
+    points = np.array([[0, 0], [.5, 0], [1, 0], [1, .5], [1, 1], [.5, 1], [0, 1], [0, .5]],
+                      dtype=float)
+    cells = np.array([[0, 1], [2, 1], [2, 3], [3, 4], [5, 4], [5, 6], [6, 7], [7, 0]])
+    assert crease_nodes(points, cells, 30.0).tolist() == [0, 2, 4, 6]
+    assert crease_nodes(points, cells, 95.0).tolist() == []
+
+
+def test_creases_of_a_tracked_surface_stay():
+    """gmsh t13's remeshed part, uniform target: its nodes slid across the part's creases
+    and the cells across them cut the corners (enclosed volume -1.7%); held (1001 crease
+    nodes at --feature-angle 30) the volume changes by 4.9e-4."""
+    from preshape_cli.api import optimize
+
+    path = Path(__file__).parent / "data" / "gmsh_t13_remeshed.msh"
+    result = optimize(path)
+    creases = result.problem.creases
+    assert len(creases) > 500
+    np.testing.assert_array_equal(result.points[creases], result.problem.points0[creases])
+    assert abs(result.history[-1].volume_change) <= 1e-3
+    assert result.J0 / result.J >= 50
+    sphere = prepare(read_mesh(SAMPLES / "sphere_in_cube.msh"), surface="sphere").problem
+    assert len(sphere.creases) == 0
