@@ -347,7 +347,7 @@ def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) ->
     edge) or curve (segments: a node where the curve turns by more). They stay fixed:
     sliding, a node leaves its crease and the cells across it cut the corner (gmsh
     t13's remeshed part lost 1.7% of its volume that way with a uniform target)."""
-    from .patches import corner_normals
+    from .vertex_normals import corner_normals
 
     if cells.shape[1] == 3 and points.shape[1] == 3:
         _, feature = corner_normals(points, cells, feature_angle)

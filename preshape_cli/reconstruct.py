@@ -26,7 +26,7 @@ within the patch's deviation bound (``deviation``: max distance of a Bezier cont
 point from the flat one, which bounds |patch(l) - flat(l)|) of the best (surfaces: of
 the first patch's distance, and only when that first result is on its cell's border);
 the nearest wins, so a node is handed over to a neighbouring patch when it leaves its
-cell. The KD-tree search widens like :meth:`~preshape_cli.surface.CellTree.nearest`
+cell. The KD-tree search widens like :meth:`~preshape_cli.cell_search.CellTree.nearest`
 with the deviation added to the reach.
 """
 
@@ -36,12 +36,10 @@ import math
 
 import numpy as np
 
+from .cell_search import CellTree
 from .errors import MeshError
 from .geometry import unit
-from .surface import (
-    CellTree,
-    closest_points_on_segments,
-)
+from .surface import closest_points_on_segments
 
 NEWTON_STEPS = 3
 #: A patch leaving its flat cell by more than this times the cell's longest edge (true
