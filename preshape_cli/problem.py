@@ -87,6 +87,9 @@ class TrackingProblem:
     enclosed0: float = field(init=False, default=float("nan"))
     #: Tracked surfaces and curves: the nodes held on their creases (:func:`crease_nodes`).
     creases: np.ndarray | None = field(init=False, default=None)
+    #: Tracked surfaces: the :class:`~preshape_cli.feature_lines.FeatureLines` of their
+    #: creases, whose nodes slide along them (None: none).
+    crease_lines: object | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         g = initial_density(self.points0, self.tracked_cells)
@@ -178,7 +181,11 @@ class TrackingProblem:
         check_surface(cells)
         check_target_on_mesh(target, points0, cells)
         fixed = boundary_point_mask(len(points0), cells)
+        lines = (crease_lines(points0, cells, feature_angle, fixed)
+                 if projection in ("smooth", "mesh", "polygon") else None)
         creases = crease_nodes(points0, cells, feature_angle)
+        if lines is not None:
+            creases = np.setdiff1d(creases, lines.nodes)
         fixed[creases] = True
         if holdall is None:
             metric, mu_cells = cells, np.full(len(cells), float(mu))
@@ -192,11 +199,12 @@ class TrackingProblem:
                                   mu_max, mu_min)
             mu_cells = mu_nodes[holdall].mean(axis=1)
         problem = cls(points0, cells, metric, fixed, mu_cells, target, component)
-        problem.creases = creases
+        problem.creases, problem.crease_lines = creases, lines
         if projection in ("mesh", "polygon"):
             problem.projector = problem.input_surface
         elif projection == "smooth":
-            problem.projector = problem.shape_reference = reconstruction(points0, cells)
+            problem.projector = problem.shape_reference = reconstruction(points0, cells,
+                                                                         feature_angle)
         elif projection == "cad":
             problem.projector = problem.shape_reference = projector
         return problem
@@ -208,14 +216,20 @@ class TrackingProblem:
             return self.slider.tangential(gradient, points)
         if not self.is_surface or self.component == "full":
             return gradient
-        return split_component(gradient, node_normals(points, self.tracked_cells),
-                               self.component)
+        out = split_component(gradient, node_normals(points, self.tracked_cells),
+                              self.component)
+        return self.constrain(out, points)
 
     def constrain(self, direction: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """A step direction made admissible: tangential at sliding boundary nodes."""
-        if self.slider is None:
+        """A step direction made admissible: tangential at sliding boundary nodes, along
+        the line at the crease nodes of a tracked surface."""
+        if self.slider is not None:
+            return self.slider.tangential(direction, points)
+        if self.crease_lines is None:
             return direction
-        return self.slider.tangential(direction, points)
+        out = direction.copy()
+        self.crease_lines.tangential(out, points)
+        return out
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Put the tracked nodes back onto the shape and sliding boundary nodes back onto
@@ -226,6 +240,8 @@ class TrackingProblem:
             return points
         projected = points.copy()
         projected[self.surface_nodes] = self.projector.project(points[self.surface_nodes])[0]
+        if self.crease_lines is not None:
+            self.crease_lines.project(projected)
         projected[self.fixed] = self.points0[self.fixed]
         return projected
 
@@ -312,7 +328,8 @@ class TrackingProblem:
             "coarse_boundary_nodes": int(self.slider.coarse_mask.sum())
             if self.slider is not None else 0,
             "feature_line_nodes": int(len(self.slider.line_nodes))
-            if self.slider is not None else 0,
+            if self.slider is not None else int(len(self.crease_lines.nodes))
+            if self.crease_lines is not None else 0,
         }
 
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
@@ -341,12 +358,32 @@ class TrackingProblem:
         return own.cell_density_ratio(points)
 
 
+def crease_lines(points: np.ndarray, cells: np.ndarray, feature_angle: float,
+                 held: np.ndarray):
+    """The crease lines of a tracked surface (triangles in 3D) whose nodes slide along
+    them, as a :class:`~preshape_cli.feature_lines.FeatureLines` on the crease edges
+    (straight: the smooth patches make a crease a straight edge of both its triangles),
+    or None (no crease, or not a surface of triangles). ``held`` (N,) nodes stay."""
+    from .feature_lines import FeatureLines
+    from .vertex_normals import corner_normals
+
+    if cells.shape[1] != 3 or points.shape[1] != 3:
+        return None
+    _, feature = corner_normals(points, cells, feature_angle)
+    if not feature.any():
+        return None
+    edges = np.stack([cells[feature], np.roll(cells, -1, axis=1)[feature]], axis=1)
+    lines = FeatureLines(points, edges, held, feature_angle, projection="polygon")
+    return lines if len(lines.nodes) else None
+
+
 def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) -> np.ndarray:
     """The nodes (n,) on the creases of a tracked surface (triangles in 3D: an edge whose
     two facet normals turn by more than ``feature_angle`` degrees, or a non-manifold
-    edge) or curve (segments: a node where the curve turns by more). They stay fixed:
-    sliding, a node leaves its crease and the cells across it cut the corner (gmsh
-    t13's remeshed part lost 1.7% of its volume that way with a uniform target)."""
+    edge) or curve (segments: a node where the curve turns by more). Those not inside a
+    crease line (:func:`crease_lines`) stay fixed: sliding freely, a node leaves its
+    crease and the cells across it cut the corner (gmsh t13's remeshed part lost 1.7%
+    of its volume that way with a uniform target)."""
     from .vertex_normals import corner_normals
 
     if cells.shape[1] == 3 and points.shape[1] == 3:

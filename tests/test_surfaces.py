@@ -270,16 +270,20 @@ def test_crease_nodes_of_a_polyline_either_orientation():
 
 def test_creases_of_a_tracked_surface_stay():
     """gmsh t13's remeshed part, uniform target: its nodes slid across the part's creases
-    and the cells across them cut the corners (enclosed volume -1.7%); held (1001 crease
-    nodes at --feature-angle 30) the volume changes by 4.9e-4."""
+    and the cells across them cut the corners (enclosed volume -1.7%). Now the 620 nodes
+    inside crease lines (--feature-angle 30) slide along them and the 381 at their ends
+    and corners stay: volume change -6.9e-4, J0/J 214 (all 1001 held: -4.9e-4, 178)."""
     from preshape_cli.api import optimize
 
     path = Path(__file__).parent / "data" / "gmsh_t13_remeshed.msh"
     result = optimize(path)
-    creases = result.problem.creases
-    assert len(creases) > 500
+    assert result.converged, result.stop_reason
+    creases, lines = result.problem.creases, result.problem.crease_lines
+    assert len(creases) > 200 and len(lines.nodes) > 500
     np.testing.assert_array_equal(result.points[creases], result.problem.points0[creases])
+    assert lines.distance(result.points).max() <= 1e-9 * result.problem.extent
+    assert np.abs(result.points[lines.nodes] - result.problem.points0[lines.nodes]).max() > 0
     assert abs(result.history[-1].volume_change) <= 1e-3
-    assert result.J0 / result.J >= 50
+    assert result.J0 / result.J >= 100
     sphere = prepare(read_mesh(SAMPLES / "sphere_in_cube.msh"), surface="sphere").problem
     assert len(sphere.creases) == 0
