@@ -365,16 +365,23 @@ def crease_lines(points: np.ndarray, cells: np.ndarray, feature_angle: float,
     (straight: the smooth patches make a crease a straight edge of both its triangles),
     or None (no crease, or not a surface of triangles). ``held`` (N,) nodes stay."""
     from .feature_lines import FeatureLines
-    from .vertex_normals import corner_normals
 
     if cells.shape[1] != 3 or points.shape[1] != 3:
         return None
-    _, feature = corner_normals(points, cells, feature_angle)
-    if not feature.any():
+    edges = crease_edges(points, cells, feature_angle)
+    if not len(edges):
         return None
-    edges = np.stack([cells[feature], np.roll(cells, -1, axis=1)[feature]], axis=1)
     lines = FeatureLines(points, edges, held, feature_angle, projection="polygon")
     return lines if len(lines.nodes) else None
+
+
+def crease_edges(points: np.ndarray, cells: np.ndarray, feature_angle: float) -> np.ndarray:
+    """The edges (R, 2) of triangles ``cells`` (M, 3) in 3D whose two facet normals turn
+    by more than ``feature_angle`` degrees, or that more than two triangles share."""
+    from .vertex_normals import corner_normals
+
+    _, feature = corner_normals(points, cells, feature_angle)
+    return np.stack([cells[feature], np.roll(cells, -1, axis=1)[feature]], axis=1)
 
 
 def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) -> np.ndarray:
@@ -384,12 +391,8 @@ def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) ->
     crease line (:func:`crease_lines`) stay fixed: sliding freely, a node leaves its
     crease and the cells across it cut the corner (gmsh t13's remeshed part lost 1.7%
     of its volume that way with a uniform target)."""
-    from .vertex_normals import corner_normals
-
     if cells.shape[1] == 3 and points.shape[1] == 3:
-        _, feature = corner_normals(points, cells, feature_angle)
-        return np.unique(np.concatenate([cells[feature],
-                                         np.roll(cells, -1, axis=1)[feature]]))
+        return np.unique(crease_edges(points, cells, feature_angle))
     if cells.shape[1] != 2:
         return np.zeros(0, dtype=np.int64)
     ends = cells.reshape(-1)
