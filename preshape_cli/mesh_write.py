@@ -188,6 +188,9 @@ def _write_meshio(tmp: Path, path: Path, file_format: str, mesh: MeshFile,
                       for k, v in cells_data.items()}
         cells_data["gmsh:physical"][len(mesh.blocks):] = [
             np.full(len(rows), tag) for _, rows, tag in copies]
+    if file_format == "vtu" and points.shape[1] == 2:
+        # VTU stores 3D points: z = 0, as meshio would pad them, without its warning
+        points = np.column_stack([points, np.zeros(len(points))])
     out = meshio.Mesh(points, blocks, point_data=data, cell_data=cells_data,
                       field_data=mesh.field_data)
     with _captured(notes):

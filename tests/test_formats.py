@@ -667,3 +667,15 @@ def test_a_cell_repeated_in_one_group_is_not_merged(tmp_path):
                                                "gmsh:geometrical": [tags]}),
                  file_format="gmsh22", binary=False)
     assert read_mesh(given).cell_counts()["triangle"] == len(cells)
+
+
+def test_a_2d_mesh_to_vtu_prints_no_meshio_warning(tmp_path):
+    """A 2D mesh written as .vtu: the z = 0 padding is preshape's, not a note relayed
+    from meshio ("VTU requires 3D points, but 2D points given. Appending 0 third
+    component." on every 2D run before)."""
+    out = tmp_path / "out.vtu"
+    su2 = SAMPLES.parent / "tests" / "data" / "naca0012_5deg_6814.su2"  # 2D points
+    result = invoke("optimize", su2, out, "--max-iter", "1")
+    assert "VTU requires 3D points" not in result.stderr
+    points = meshio.read(out).points
+    assert points.shape[1] == 3 and not points[:, 2].any()
