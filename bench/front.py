@@ -2,8 +2,9 @@
 
 Issue 14 asks for a default that "gets the density first and angles as good as the
 density allows above the floor", chosen from a measured front. Per case this runs a
-grid of method (``lbfgs``, ``gauss-newton``) x angle threshold theta0 (``--min-angle``
-30, 25, 20, and ``lower``: ``--min-angle-rule lower`` from 30) x radius-ratio floor
+grid of method (``lbfgs``, ``gauss-newton``) x angle threshold theta0 (the default,
+``--min-angle`` 30, 25, 20 kept fixed, and ``lower``: ``--min-angle-rule lower`` from
+30) x radius-ratio floor
 (``--radius-ratio-floor`` 0.5, 0.25, 0), defaults otherwise, and reports per run: exit
 code, iterations, seconds, density ratio p1..p99, the smallest angle (triangle corners,
 tetrahedra dihedral), the 1st percentile of each cell's smallest angle, the smallest
@@ -38,9 +39,10 @@ NACA_TARGET = "g*(1+3*exp(-((x-1.3)**2+y**2)/0.05))"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
 METHODS = ("lbfgs", "gauss-newton")
-#: theta0 settings: a number is --min-angle; "lower" is --min-angle-rule lower; None the
-#: default (30 for triangles, no term on tetrahedra).
-THRESHOLDS_2D = (30.0, 25.0, 20.0, "lower")
+#: theta0 settings: a number is --min-angle (kept fixed); "lower" is --min-angle-rule
+#: lower; None the default (30 for triangles, lowered by the auto rule on planar
+#: meshes; no term on tetrahedra).
+THRESHOLDS_2D = (None, 30.0, 25.0, 20.0, "lower")
 FLOORS = (0.5, 0.25, 0.0)
 #: (case, mesh, target, methods, thresholds, radius-ratio floors)
 CASES = (

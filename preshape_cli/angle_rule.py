@@ -3,8 +3,9 @@ the density back (issue 14, "a threshold adapted per run").
 
 The descent starts with the usual threshold (``--min-angle``, 30 degrees for triangles).
 Every ``CHECK_EVERY`` iterations of a stage, and whenever a tolerance (ftol, gtol) is
-met, the rule looks at the iterate: if the target is not met (the carried density
-ratio's p1..p99 outside ``[1 - tolerance, 1 + tolerance]``) and the angle term holds
+met, the rule looks at the iterate: if the target is missed by more than half again
+its band (the carried density ratio's p1..p99 outside ``[1 - MISSED_BY tolerance,
+1 + MISSED_BY tolerance]``) and the angle term holds
 the density back (:func:`angle_term_holds`, the test behind the summary's
 ``held_back_by: angle_term``), theta0 is lowered by ``STEP`` degrees and the descent
 goes on from the same nodes with the new J (the L-BFGS pairs dropped, ftol's window
@@ -30,6 +31,11 @@ STEP = 5.0
 MARGIN = 3.0
 #: Iterations between two looks at the iterate within a stage.
 CHECK_EVERY = FTOL_WINDOW
+#: theta0 is lowered only while the target is missed by more than MISSED_BY times the
+#: tolerance band: 5 degrees of the worst angle buy a large gain in density, not the
+#: last few percent (the paper's graded square: 0.909..1.126 at a 1st-percentile angle
+#: of 28.8 degrees, where lowering to 20 gave 0.922..1.088 at 19.5).
+MISSED_BY = 1.5
 
 
 def angle_term_holds(diagnosis: dict) -> bool:
@@ -39,13 +45,13 @@ def angle_term_holds(diagnosis: dict) -> bool:
             and diagnosis.get("total_share_gradient", 1.0) <= CANCELLED)
 
 
-def target_met(descent) -> bool:
-    """Whether the carried density ratio's p1..p99 at the iterate lie within the
-    options' tolerance band."""
+def target_nearly_met(descent) -> bool:
+    """Whether the carried density ratio's p1..p99 at the iterate lie within
+    ``MISSED_BY`` times the options' tolerance band."""
     ratio = descent.problem.density.cell_density_ratio(descent.points)
     low, high = np.percentile(ratio, [1, 99])
-    tolerance = descent.options.tolerance
-    return bool(1.0 - tolerance <= low and high <= 1.0 + tolerance)
+    band = MISSED_BY * descent.options.tolerance
+    return bool(1.0 - band <= low and high <= 1.0 + band)
 
 
 class AngleRule:
@@ -80,7 +86,7 @@ class AngleRule:
         stage = len(history) - 1 - descent.stage_start
         if reason is None and (stage < CHECK_EVERY or stage % CHECK_EVERY):
             return False
-        return not target_met(descent) and angle_term_holds(descent.diagnose())
+        return not target_nearly_met(descent) and angle_term_holds(descent.diagnose())
 
     def lower(self, descent, history: list) -> None:
         """Start the next stage at the current iterate: the angle term with the next

@@ -76,8 +76,11 @@ class Descent:
         self.metric_mu, self.mass_weight = metric_weights(problem, options)
         self.metric = self.build_metric()
         self.memory = LbfgsMemory(options.memory)
+        #: The method that runs (``Options.method_for``: ``auto`` resolved).
+        self.method = options.method_for(problem.tracked_cells.shape[1],
+                                         len(problem.points0), problem.points0.shape[1])
         self.newton = (LevenbergMarquardt(problem, self.objective, options.solver)
-                       if options.method == "gauss-newton" else None)
+                       if self.method == "gauss-newton" else None)
         self.value, self.gradient = self.evaluate(self.points)
         self.step, self.trials, self.line_seconds = 0.0, 0, 0.0
         self.next_step = options.step
@@ -229,10 +232,9 @@ class Descent:
         """The reduced search direction and the line search's first trial step: the
         damped Gauss-Newton step (t = 1), the L-BFGS direction (t = 1 once it has
         pairs) or U."""
-        o = self.options
         if self.newton is not None:
             return self.newton.direction(self.points, self.rhs, self.metric), 1.0
-        if o.method == "lbfgs":
+        if self.method == "lbfgs":
             search = self.memory.direction(self.rhs, self.u)
             return search, 1.0 if self.memory.pairs else self.next_step
         return self.u, self.next_step
@@ -371,7 +373,8 @@ def run(
     from .angle_rule import AngleRule
 
     descent = Descent(problem, options) if descent is None else descent
-    rule = AngleRule(descent) if options.min_angle_rule == "lower" else None
+    rule = AngleRule(descent) if options.lowers_min_angle(
+        problem.tracked_cells.shape[1], problem.points0.shape[1]) else None
     history: list[IterationRecord] = []
     iteration = 0
     while True:

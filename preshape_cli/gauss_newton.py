@@ -23,7 +23,8 @@ The angle term ``sum_C w_C (1/n) sum_a x_a^q``, ``x_a = (sin theta0 / sin theta_
 is a function phi(L) = x^q of each corner's ``L_a = log sin theta_a``; its Gauss-Newton
 part keeps phi'' and drops the curvature of L:
 ``H_angle = sum_C sum_a w_C / n phi''(L_a) grad L_a grad L_a^T`` with
-``phi'' = q (q-1) x^(q-2) (x+1)^2 + q x^(q-1) (x+1) >= 0``.
+``phi'' = q (q-1) x^(q-2) (x+1)^2 + q x^(q-1) (x+1) >= 0``. The radius-ratio
+barrier is the same phi of ``L_C = log rr_C`` per cell, and gets the same part.
 
 The step solves ``(P H P + lambda A) U = b`` on the free dofs (A the metric
 ``alpha_LE K_mu + alpha_L2 M``, b the split derivative, P the per-node projection of
@@ -120,6 +121,18 @@ def angle_blocks(term, points: np.ndarray, weight: float) -> tuple[np.ndarray, n
     return rows, local
 
 
+def ratio_blocks(term, points: np.ndarray, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells below the barrier's start (rows (m,)) and their element Gauss-Newton
+    matrices (m, 3, d, 3, d) of ``weight`` times the radius-ratio barrier
+    (:class:`~preshape_cli.ratio_barrier.RadiusRatioBarrier`): ``w_C phi''(L) grad L
+    grad L^T`` with L = log rr, as for the angle term's corners."""
+    per_cell = term.cell_values(points)
+    rows = np.flatnonzero(np.isfinite(per_cell) & (per_cell > 0))
+    log_rr, _, grads = term.log_ratio(points, rows, gradient=True)
+    c = weight * term.weights[rows] * term.curvature(log_rr)
+    return rows, np.einsum("m,mai,mbj->maibj", c, grads, grads, optimize=True)
+
+
 def split_projection(problem, points: np.ndarray) -> np.ndarray | None:
     """The per-node linear map P (N, d, d) of ``problem.split`` at ``points`` (columns:
     the split of each unit field), or None where split is the identity."""
@@ -148,13 +161,15 @@ class LevenbergMarquardt:
     """The damped Gauss-Newton direction of a descent and its damping (module docstring).
 
     ``problem`` a :class:`~preshape_cli.problem.TrackingProblem`, ``objective`` its
-    :class:`~preshape_cli.objective.Objective` (the density term, and the angle term when
-    it is on, give Gauss-Newton parts; other terms none), ``solver`` a name of
+    :class:`~preshape_cli.objective.Objective` (the density term, and the angle term and
+    the radius-ratio barrier when they are on, give Gauss-Newton parts; other terms
+    none), ``solver`` a name of
     :data:`~preshape_cli.solvers.SOLVERS` or ``auto``. The matrices live on the free
     dofs of ``problem.fixed``, in the order of the metric's.
     """
 
     def __init__(self, problem, objective, solver: str = "auto"):
+        from .ratio_barrier import RadiusRatioBarrier
         from .shape import AngleShape
 
         self.problem = problem
@@ -165,19 +180,25 @@ class LevenbergMarquardt:
             solver = GN_AUTO_3D if d == 3 else "cg"
         self.factor = choose_solver(solver, n_free, d)
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
+        self.barrier = [(w, t) for w, t in objective.terms
+                        if isinstance(t, RadiusRatioBarrier)]
         self.density_weight = objective.terms[0][0]
         self.damping = DAMPING
         self.predicted = None
 
     def matrix(self, points: np.ndarray):
         """P H P (reduced CSR) at ``points``: the density term's Gauss-Newton matrix (with
-        its weight in J) plus that of the angle term, with respect to the descent's
-        scaled coordinates ``points / problem.length`` (a factor length^2)."""
+        its weight in J) plus those of the angle term and the radius-ratio barrier, with
+        respect to the descent's scaled coordinates ``points / problem.length`` (a factor
+        length^2)."""
         problem = self.problem
         cells = problem.tracked_cells
         local = self.density_weight * density_blocks(problem.density, points)
         for weight, term in self.angle:
             rows, part = angle_blocks(term, points, weight)
+            local[rows] += part
+        for weight, term in self.barrier:
+            rows, part = ratio_blocks(term, points, weight)
             local[rows] += part
         local = project_blocks(local, cells, split_projection(problem, points))
         local *= problem.length ** 2

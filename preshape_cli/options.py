@@ -16,9 +16,17 @@ from dataclasses import MISSING, dataclass, field, fields
 
 from .errors import OptionError
 from .graded_metric import GRADED_SPREAD
+from .ratio_barrier import RATIO_BARRIER_SHARE
 
 STEP_RULES = ("adaptive", "paper")
-METHODS = ("lbfgs", "gradient", "gauss-newton")
+#: ``auto``: :meth:`Options.method_for` picks one of the others per problem.
+METHODS = ("auto", "lbfgs", "gradient", "gauss-newton")
+#: ``auto`` takes Gauss-Newton on triangle meshes in the plane up to this many nodes
+#: (its direct factors; beyond, L-BFGS): with the shape terms on, on the disk with a
+#: hole, NACA0012, the paper's squares and mmg's dom2d it converges in 3 to 9 times
+#: fewer iterations than L-BFGS; on tetrahedra one run on the sample cube takes about
+#: 170 s against 10 s.
+AUTO_GAUSS_NEWTON_NODES = 25_000
 SOLVER_CHOICES = ("auto", "direct", "cg", "amg")
 #: ``petsc``: the same descent on PETSc over MPI (:mod:`preshape_cli.parallel`), run as
 #: ``mpiexec -n P preshape optimize ... --backend petsc``.
@@ -30,7 +38,7 @@ PROJECTIONS = ("smooth", "polygon", "mesh", "cad", "none")
 BOUNDARY_MODES = ("fixed", "slide")
 #: ``lower``: the angle threshold is lowered in steps while it holds the density back
 #: (:mod:`preshape_cli.angle_rule`).
-MIN_ANGLE_RULES = ("fixed", "lower")
+MIN_ANGLE_RULES = ("auto", "fixed", "lower")
 GRADED_METRIC = ("auto", "on", "off")
 #: ftol compares J with its value this many iterations back (per-iteration average).
 FTOL_WINDOW = 5
@@ -264,8 +272,11 @@ class Options(Validated):
         "adaptive", "adaptive: next trial is twice the last step; paper: always start at c.",
         choices=STEP_RULES)
     method: str = option(
-        "lbfgs", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it;"
-                 " gauss-newton: Gauss-Newton steps damped by the metric (Levenberg-Marquardt).",
+        "auto", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it;"
+                " gauss-newton: Gauss-Newton steps damped by the metric (Levenberg-Marquardt);"
+                " auto: gauss-newton for triangle meshes in the plane of up to"
+                f" {AUTO_GAUSS_NEWTON_NODES:,} nodes with --backend serial and"
+                " --shape-weight > 0, lbfgs otherwise (summary key method).",
         choices=METHODS)
     gtol: float = option(1e-3, "Stop when ||U||_L2 <= gtol * ||U_0||_L2.", **NON_NEGATIVE)
     ftol: float = option(
@@ -293,9 +304,11 @@ class Options(Validated):
               " unless given].", low=0.0, high=90.0, low_open=True, high_open=True,
         metavar="DEGREES")
     min_angle_rule: str = option(
-        "fixed", "fixed: the angle term keeps --min-angle; lower: start there and lower it"
-                 " by 5 degrees (never below the angle floor + 3) each time the angle term"
-                 " holds the density back with the target not met.",
+        "auto", "fixed: the angle term keeps --min-angle; lower: start there and lower it"
+                " by 5 degrees (never below the angle floor + 3) each time the angle term"
+                " holds the density back with the target missed by more than 1.5 x"
+                " --tolerance; auto: lower for triangle meshes in the plane with --backend"
+                " serial and no --min-angle given, fixed otherwise.",
         choices=MIN_ANGLE_RULES)
     angle_floor: float | None = option(
         None, "Quality floor: no step takes the smallest angle (triangle corners,"
@@ -307,6 +320,12 @@ class Options(Validated):
         None, "Quality floor: no step takes the smallest radius ratio below FRACTION"
               " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
               " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
+    radius_ratio_barrier: float = option(
+        0.7, "Triangles: a barrier in J pushes up radius ratios below FRACTION times the"
+             " input's smallest, so that the descent goes around the radius-ratio floor"
+             " instead of stopping at it (weight"
+             f" {RATIO_BARRIER_SHARE:g} x --shape-weight; 0: off).",
+        low=0.0, high=1.0, metavar="FRACTION")
     tolerance: float = option(
         0.10, "The target counts as met when the carried density ratio's 1st..99th"
               " percentiles"
@@ -342,9 +361,34 @@ class Options(Validated):
         if self.backend == "petsc" and self.method == "gauss-newton":
             raise OptionError("--method gauss-newton runs in one process only: use"
                               " --backend serial, or lbfgs/gradient with --backend petsc")
-        if self.backend == "petsc" and self.min_angle_rule != "fixed":
+        if self.backend == "petsc" and self.min_angle_rule == "lower":
             raise OptionError("--min-angle-rule lower runs in one process only: use"
                               " --backend serial")
+
+    def _planar_serial(self, cells: int, dim: int) -> bool:
+        """Whether ``auto`` takes the planar choice: a triangle mesh (``cells`` = 3
+        vertices) in the plane (``dim`` 2) with the serial backend."""
+        return self.backend == "serial" and cells == 3 and dim == 2
+
+    def method_for(self, cells: int, nodes: int, dim: int) -> str:
+        """The method a descent runs: ``method``, or for ``auto`` Gauss-Newton on a
+        planar triangle mesh of at most :data:`AUTO_GAUSS_NEWTON_NODES` ``nodes`` with
+        the serial backend and the shape terms on, else L-BFGS. (Density only, on the
+        disk whose quality floor stops both, L-BFGS gets further: J0/J 9.1 against
+        7.5.)"""
+        if self.method != "auto":
+            return self.method
+        return ("gauss-newton" if self._planar_serial(cells, dim) and self.shape_weight > 0
+                and nodes <= AUTO_GAUSS_NEWTON_NODES else "lbfgs")
+
+    def lowers_min_angle(self, cells: int, dim: int) -> bool:
+        """Whether the angle rule lowers the threshold: ``lower``, or ``auto`` with the
+        default threshold (no ``min_angle`` given) on a planar triangle mesh with the
+        serial backend (on tracked surfaces lowered angles let the triangles cut the
+        curved parts: gmsh t13's volume change went from -6.9e-4 to -1.3e-3)."""
+        return self.min_angle_rule == "lower" or (
+            self.min_angle_rule == "auto" and self.min_angle is None
+            and self._planar_serial(cells, dim))
 
     def angle_threshold(self, k: int) -> float | None:
         """theta0 in degrees of the angle term on k-simplices, or None: no angle term."""

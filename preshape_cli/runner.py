@@ -89,6 +89,8 @@ class RunSummary:
     min_angle_after: float | None = None
     #: Whether the metric was weighted for a graded input (``--graded-metric``).
     graded_metric: bool = False
+    #: The method that ran (``--method``, ``auto`` resolved).
+    method: str = ""
     #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
     ranks: int | None = None
     result: OptimizeResult | None = field(default=None, repr=False)
@@ -188,6 +190,8 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         tolerance=tolerance, held_back_by=held_back_by(result, met),
         min_angle_before=angles[0], min_angle_after=angles[1],
         graded_metric=uses_graded_metric(result.problem, result.options or Options()),
+        method=(result.options or Options()).method_for(
+            cells.shape[1], len(result.points), result.points.shape[1]),
         result=result)
 
 

@@ -25,7 +25,7 @@ def test_disk_lowers_the_threshold_and_gets_closer_to_the_density():
     rule lowers theta0 30 -> 25 -> 20 (not below the 15-degree floor + 3) and ends
     nearer the target than the fixed 30 degrees, with the angles above the floor."""
     keywords = dict(target=DISK_TARGET, method="gauss-newton", radius_ratio_floor=0.0)
-    fixed = optimize(SAMPLES / "disk_with_hole.msh", **keywords)
+    fixed = optimize(SAMPLES / "disk_with_hole.msh", min_angle_rule="fixed", **keywords)
     lowered = optimize(SAMPLES / "disk_with_hole.msh", min_angle_rule="lower", **keywords)
     thresholds = [theta for _, theta in lowered.diagnosis["min_angle_changes"]]
     assert thresholds[0] == 30.0 and len(thresholds) >= 2
@@ -53,8 +53,27 @@ def test_holds_needs_both_shares():
 
 
 def test_option_choices():
-    assert Options().min_angle_rule == "fixed"
+    """auto (the default) lowers the default threshold on planar triangle meshes run
+    serially, nothing else."""
+    assert Options().min_angle_rule == "auto"
     with pytest.raises(OptionError, match="min_angle_rule"):
-        Options(min_angle_rule="auto")
+        Options(min_angle_rule="sometimes")
     with pytest.raises(OptionError, match="one process"):
         Options(min_angle_rule="lower", backend="petsc")
+    assert Options().lowers_min_angle(3, 2)
+    assert not Options().lowers_min_angle(3, 3)  # tracked surfaces
+    assert not Options().lowers_min_angle(4, 3)
+    assert not Options(min_angle_rule="fixed").lowers_min_angle(3, 2)
+    assert Options(min_angle_rule="lower").lowers_min_angle(4, 3)
+    assert not Options(backend="petsc").lowers_min_angle(3, 2)
+    assert not Options(min_angle=30.0).lowers_min_angle(3, 2)  # the user's threshold
+
+
+def test_a_target_nearly_met_keeps_the_threshold():
+    """The paper's graded square misses the +-10% band narrowly at 30 degrees
+    (p99 1.126 < 1 + 1.5 x 0.10): the rule keeps theta0, and the angles."""
+    r = optimize(SAMPLES / "distorted_square.msh",
+                 target="2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))")
+    assert r.diagnosis["min_angle_changes"] == [(0, 30.0)]
+    low, high = band(r)
+    assert 1.10 < high <= 1.15

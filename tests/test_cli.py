@@ -487,7 +487,7 @@ def test_min_angle_and_shape_weight_options(tmp_path):
             boundary = np.unique(np.concatenate([b.data for b in given.cells
                                                  if b.type == "line"]))
             assert np.array_equal(mesh.points[boundary], given.points[boundary])
-    assert angles["paper"] < 15 < 28 < angles["default"] < 33 < angles["35"], angles
+    assert angles["paper"] < 15 < 28 < angles["default"] < 32.5 < angles["35"], angles
 
 
 def test_z_noise_planar_mesh_is_optimized_as_planar(tmp_path):

@@ -16,13 +16,15 @@ from preshape_cli.gauss_newton import (
     density_residuals,
     split_projection,
 )
-from preshape_cli.geometry import row_blocks
+from preshape_cli.geometry import cell_angles, row_blocks
 from preshape_cli.objective import Objective
+from preshape_cli.options import AUTO_GAUSS_NEWTON_NODES, Options
 from preshape_cli.problem import TrackingProblem
 from preshape_cli.shape import AngleShape
 
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+NACA = SAMPLES.parent / "tests" / "data" / "naca0012_5deg_6814.su2"
 
 
 def random_direction(points: np.ndarray, fixed: np.ndarray, cells: np.ndarray,
@@ -136,22 +138,43 @@ def test_split_projection_is_the_tangential_split():
                                                    boundary="fixed"), points) is None
 
 
-def test_square_graded_converges_in_fewer_iterations():
-    """Issue 14: the paper's graded square with Gauss-Newton meets issue 8's bounds in
-    fewer than 77 iterations."""
-    r = optimize(SAMPLES / "distorted_square.msh", target=GRADED, method="gauss-newton")
-    assert r.converged and r.iterations < 40
+@pytest.mark.parametrize(("target", "band", "today"), [
+    ("1", (0.93, 1.07), 63), (GRADED, (0.90, 1.15), 77)])
+def test_paper_squares_with_defaults(target, band, today):
+    """Issue 14: with defaults (Gauss-Newton by --method auto) the paper's squares meet
+    issue 8's bounds in fewer iterations than the 63 / 77 of before. Measured: 18 and
+    24 iterations, 0.959..1.039 / 0.909..1.126, smallest angle 28.6 / 27.7 degrees,
+    1st percentile 29.5 / 28.8."""
+    r = optimize(SAMPLES / "distorted_square.msh", target=target)
+    assert r.converged and r.iterations < today
     ratio = r.cell_fields()["density_ratio"]
-    assert 0.90 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.15
+    assert band[0] <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= band[1]
+    angles = cell_angles(r.points, r.problem.tracked_cells).min(axis=1)
+    assert angles.min() >= 20.0 and np.percentile(angles, 1) >= 28.0
 
 
-def test_disk_with_defaults_converges():
-    """Issue 14's strong-target disk with defaults (angle term and quality floor on):
-    Gauss-Newton stops on ftol after 55 iterations at J0/J 53, where L-BFGS reaches 36
-    at the iteration cap (measured; both held back by the quality floor). Without the
-    angle term (--shape-weight 0) the floor stops Gauss-Newton early (J0/J 7.5 after
-    40 iterations, L-BFGS 8.9): issue 14's 40-iteration bound is not met there."""
-    r = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET,
-                 method="gauss-newton")
-    assert r.converged and r.iterations <= 80
-    assert r.J0 / r.J >= 45
+def test_naca_relative_target_with_defaults():
+    """Issue 14: SU2's NACA0012 with the relative target and defaults: exit 0, J0/J >= 3,
+    smallest angle >= min(input, 15). Measured: 30 iterations, J0/J 25.7, 27.4 -> 15.0
+    degrees (L-BFGS: the iteration cap at J0/J 11.4)."""
+    r = optimize(NACA, target="g*(1+3*exp(-((x-1.3)**2+y**2)/0.05))")
+    assert r.converged and r.stop_reason.exit_code == 0
+    assert r.J0 / r.J >= 3
+    cells = r.problem.tracked_cells
+    before = cell_angles(r.problem.points0, cells).min()
+    assert cell_angles(r.points, cells).min() >= min(before, 15.0) - 1e-9
+
+
+def test_auto_method():
+    """--method auto: Gauss-Newton on planar triangle meshes of up to 25,000 nodes with
+    the shape terms on and the serial backend; L-BFGS otherwise."""
+    auto = Options()
+    assert auto.method == "auto"
+    assert auto.method_for(3, 2211, 2) == "gauss-newton"
+    assert auto.method_for(3, AUTO_GAUSS_NEWTON_NODES + 1, 2) == "lbfgs"
+    assert auto.method_for(3, 2211, 3) == "lbfgs"  # tracked surfaces
+    assert auto.method_for(4, 2211, 3) == "lbfgs"
+    assert auto.method_for(2, 2211, 2) == "lbfgs"  # curves
+    assert Options(shape_weight=0.0).method_for(3, 2211, 2) == "lbfgs"
+    assert Options(backend="petsc").method_for(3, 2211, 2) == "lbfgs"
+    assert Options(method="gradient").method_for(3, 2211, 2) == "gradient"

@@ -76,14 +76,15 @@ def test_a_mass_weight_scales_the_metric_mass_only(graded_square):
 
 @pytest.fixture(scope="module")
 def runs(graded_square):
-    return {mode: optimize(graded_square, target=RELATIVE, graded_metric=mode)
-            for mode in ("off", "auto")}
+    return {mode: optimize(graded_square, target=RELATIVE, graded_metric=mode,
+                           method="lbfgs") for mode in ("off", "auto")}
 
 
 def test_graded_metric_gets_further_on_a_graded_mesh(runs):
-    """Defaults, a relative target on the point-refined square: the paper's metric stops
+    """L-BFGS, a relative target on the point-refined square: the paper's metric stops
     at the iteration cap at J0/J 2.6, the graded one converges (measured: 98
-    iterations, J0/J 14.4; ``bench/graded.py``)."""
+    iterations, J0/J 14.4; ``bench/graded.py``). Gauss-Newton, the planar default,
+    carries its own curvature and gets J0/J 15 with either metric."""
     off, auto = runs["off"], runs["auto"]
     assert auto.converged, auto.stop_reason
     assert auto.J0 / auto.J >= 3.0 * (off.J0 / off.J)

@@ -112,7 +112,7 @@ def test_tutorial_runs_verbatim_and_prints_the_quoted_numbers(tmp_path):
                      r" iterations, J 3\.3635e-01 -> ", run)
     p99 = float(re.search(r"cell size error +p99 (\S+)", after).group(1))
     assert 0.35 <= p99 <= 0.45 and "PASS" in after  # "p99 about 0.4"
-    assert re.search(r"carried density ratio +min \S+ +p01 0\.9002 .* p99 1\.133 ", after)
-    assert "target not met: carried density ratio p1..p99 0.900..1.133 outside" in run
+    assert re.search(r"carried density ratio +min \S+ +p01 0\.9087 .* p99 1\.126 ", after)
+    assert "target not met: carried density ratio p1..p99 0.909..1.126 outside" in run
     assert (tmp_path / "out" / "graded.png").is_file()
     assert (tmp_path / "out" / "graded-log.png").is_file()

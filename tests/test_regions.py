@@ -337,9 +337,11 @@ def test_circular_inclusion(drawn):
     radius = np.linalg.norm(result.points[nodes] - 0.5, axis=1)
     assert np.abs(radius - 0.25).max() <= 1e-8  # 2.6e-10 measured
     assert moved > 0.01
-    # 1.2e-4 measured, the polygon's area change as its nodes move along the circle;
-    # 3.3e-3 with projection="polygon" (corner cutting, DESIGN 8)
-    assert change <= 3e-4
+    # The polygon's area change as its nodes move along the circle, measured: 1.4e-3 at
+    # J0/J 6.7 (Gauss-Newton, the planar default), 6.4e-3 with projection="polygon"
+    # (corner cutting, DESIGN 8); L-BFGS with a fixed threshold: 2.6e-4 and 3.1e-3 at
+    # J0/J 4.9, having moved the nodes less.
+    assert change <= 2e-3
     assert result.J0 / result.J >= 3
 
 

@@ -48,12 +48,20 @@ def comm():
     return MPI.COMM_WORLD
 
 
+def serial_options(options: Options) -> Options:
+    """``options`` for the serial reference: direct solves, and ``auto`` method and
+    angle rule resolved as the PETSc backend resolves them (lbfgs, fixed)."""
+    pinned = {"method": "lbfgs" if options.method == "auto" else options.method,
+              "min_angle_rule": ("fixed" if options.min_angle_rule == "auto"
+                                 else options.min_angle_rule)}
+    return Options(**{**vars(options), "solver": "direct", **pinned})
+
+
 def runs(name: str):
     """(serial result, PETSc result) of case ``name``."""
     path, keywords = CASES[name]
     problem, options = split_keywords(keywords)
-    serial = run_prepared(prepare(read_mesh(path), problem),
-                          Options(**{**vars(options), "solver": "direct"}))
+    serial = run_prepared(prepare(read_mesh(path), problem), serial_options(options))
     petsc = run_prepared(prepare(read_mesh(path), problem),
                          Options(**{**vars(options), "backend": "petsc",
                                     "linear_rtol": TIGHT}))
@@ -84,8 +92,7 @@ def test_scaled_mesh_same_iterates_and_diagnosis():
     mesh = read_mesh("sample_meshes/distorted_square.msh")
     mesh = replace(mesh, points=100.0 * mesh.points)
     problem, options = split_keywords({"target": "1+0.5*sin(2*pi*x/100)", "max_iter": 10})
-    serial = run_prepared(prepare(mesh, problem),
-                          Options(**{**vars(options), "solver": "direct"}))
+    serial = run_prepared(prepare(mesh, problem), serial_options(options))
     petsc = run_prepared(prepare(mesh, problem),
                          Options(**{**vars(options), "backend": "petsc",
                                     "linear_rtol": TIGHT}))
@@ -103,8 +110,7 @@ def test_cli_run_log_and_summary(tmp_path):
     folder = comm().bcast(str(tmp_path), root=0)
     path, keywords = CASES["cube"]
     problem, options = split_keywords(keywords)
-    serial = optimize_file(path, f"{folder}/s.vtu", problem,
-                           Options(**{**vars(options), "solver": "direct"}),
+    serial = optimize_file(path, f"{folder}/s.vtu", problem, serial_options(options),
                            log=f"{folder}/s{comm().rank}.jsonl")
     petsc = optimize_file(path, f"{folder}/p.vtu", problem,
                           Options(**{**vars(options), "backend": "petsc",

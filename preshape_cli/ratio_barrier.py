@@ -1,0 +1,159 @@
+"""A radius-ratio barrier on triangles: the shape term that keeps the worst cell away
+from the quality floor while the density is tracked (issue 14, "the barrier at the
+floor").
+
+The angle term (:class:`~preshape_cli.shape.AngleShape`) bounds the corner angles to
+[theta0, 180 - theta0]; a triangle of corners 20, 20 and 140 degrees passes a threshold
+of 20 with a radius ratio of 0.23. On a strong target the density then flattens cells
+in the transition zone until the radius-ratio floor (``--radius-ratio-floor``, a hard
+bound of the line search) stops the descent there: gmsh's disk with a 9:1 Gaussian
+target stalled at a density ratio of 0.75..1.33. A smooth barrier that starts above
+the floor lets the descent route around it instead:
+
+    J_rr(X) = sum_C w_C (rr_b / rr_C - 1)_+^q,   q = 3,   rr_b = phi_b min_C rr_C(X0),
+
+with ``rr_C = 16 A^2 / (a b c (a + b + c))`` the normalised radius ratio (1 for an
+equilateral triangle), ``phi_b`` = ``--radius-ratio-barrier`` and the weights
+``w_C = |C|(X0) / |Omega0|`` of the angle term. It is zero while every cell keeps
+``rr >= rr_b``, is invariant under translation, rotation and scaling of a cell, and
+is the same function ``phi(L) = (rr_b e^-L - 1)_+^q`` of ``L = log rr`` as the angle
+term is of ``log sin(theta)``, so Gauss-Newton takes its part the same way
+(:func:`~preshape_cli.gauss_newton.ratio_blocks`).
+
+Its derivative: with ``e1 = x1 - x0``, ``e2 = x2 - x0``, ``e12 = x2 - x1``, the Gram
+determinant ``G = |e1|^2 |e2|^2 - (e1.e2)^2 = 4 A^2`` and the perimeter P,
+
+    L = log 4 + log G - log|e1| - log|e2| - log|e12| - log P,
+    dL/de1 = 2 (|e2|^2 e1 - (e1.e2) e2) / G - (1/|e1| + 1/P) e1 / |e1|,
+
+(e2 alike, ``dL/de12 = -(1/|e12| + 1/P) e12 / |e12|``), valid in 2D and for surface
+triangles in 3D.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import IterateCache, radius_ratio, row_blocks, scatter_to_nodes, signed_cell_volumes
+from .shape import volume_weights
+
+#: Exponent q of the barrier.
+BARRIER_EXPONENT = 3
+#: The barrier's weight relative to the angle term's ``--shape-weight``.
+RATIO_BARRIER_SHARE = 0.3
+
+
+class RadiusRatioBarrier:
+    """J_rr of the module docstring on triangles (M, 3) of a 2D mesh or a surface in 3D.
+
+    Parameters
+    ----------
+    points0 : (N, d) the input mesh X0; fixes the weights, the orientation of 2D cells
+        and ``rr_b``.
+    cells : (M, 3) triangles.
+    fraction : phi_b, the barrier's start as a fraction of the input's smallest radius
+        ratio.
+    """
+
+    #: Like the angle term, it measures the cells rather than the tracking (the Term
+    #: protocol: gtol's reference ||U_0|| leaves it out).
+    counts_for_gtol = False
+
+    def __init__(self, points0: np.ndarray, cells: np.ndarray, fraction: float):
+        self.cells = cells
+        self.exponent = BARRIER_EXPONENT
+        self.weights = volume_weights(points0, cells)
+        self.volume = points0.shape[1] == 2
+        if self.volume:
+            self.sign0 = np.sign(signed_cell_volumes(points0, cells))
+        self.threshold = fraction * float(radius_ratio(points0, cells).min())
+        self.cache = IterateCache()
+
+    def _edges(self, points: np.ndarray, rows):
+        cells = self.cells[rows]
+        x0, x1, x2 = (np.take(points, cells[:, i], axis=0) for i in range(3))
+        return x1 - x0, x2 - x0, x2 - x1
+
+    def log_ratio(self, points: np.ndarray, rows=slice(None), gradient: bool = False):
+        """L = log rr per cell (m,) of ``self.cells[rows]``, the admissible mask (m,)
+        (positive area, same orientation as the input in 2D) and, with ``gradient``,
+        dL/dx (m, 3, d) (module docstring)."""
+        e1, e2, e12 = self._edges(points, rows)
+        l1, l2, l12 = (np.einsum("md,md->m", e, e) for e in (e1, e2, e12))
+        dot = np.einsum("md,md->m", e1, e2)
+        gram = l1 * l2 - dot * dot
+        ok = (gram > 0) & (l1 > 0) & (l2 > 0) & (l12 > 0)
+        if self.volume:
+            ok &= self.sign0[rows] * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0
+        gram = np.where(ok, gram, 1.0)
+        s1, s2, s12 = (np.sqrt(np.where(ok, v, 1.0)) for v in (l1, l2, l12))
+        perimeter = s1 + s2 + s12
+        log_rr = np.log(4.0 * gram / (s1 * s2 * s12 * perimeter))
+        if not gradient:
+            return log_rr, ok, None
+        inv_p = 1.0 / perimeter
+        d1 = (2.0 * (l2[:, None] * e1 - dot[:, None] * e2) / gram[:, None]
+              - ((1.0 / s1 + inv_p) / s1)[:, None] * e1)
+        d2 = (2.0 * (l1[:, None] * e2 - dot[:, None] * e1) / gram[:, None]
+              - ((1.0 / s2 + inv_p) / s2)[:, None] * e2)
+        d12 = -((1.0 / s12 + inv_p) / s12)[:, None] * e12
+        local = np.stack([-d1 - d2, d1 - d12, d2 + d12], axis=1)
+        return log_rr, ok, local
+
+    def excess(self, log_rr: np.ndarray) -> np.ndarray:
+        """x = (rr_b / rr - 1)_+ per cell."""
+        return np.maximum(self.threshold * np.exp(-log_rr) - 1.0, 0.0)
+
+    def cell_values(self, points: np.ndarray) -> np.ndarray:
+        """x^q per cell (M,), +inf for an inverted or degenerate cell; kept for a frozen
+        iterate, which the line search and the optimizer both ask for."""
+        cached = self.cache.get(points)
+        if cached is not None:
+            return cached
+        values = np.empty(len(self.cells))
+        for block in row_blocks(len(self.cells)):
+            log_rr, ok, _ = self.log_ratio(points, block)
+            values[block] = np.where(ok, self.excess(log_rr) ** self.exponent, np.inf)
+        return self.cache.put(points, values)
+
+    def value(self, points: np.ndarray) -> float:
+        """J_rr(X) for points (N, d); +inf if a cell is inverted or degenerate."""
+        values = self.cell_values(points)
+        return float(self.weights @ values) if np.isfinite(values).all() else float("inf")
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
+        """J_rr(X) and its exact nodal derivative (N, d); only the cells below rr_b
+        contribute. Raises ValueError at an inverted or degenerate iterate."""
+        values = self.cell_values(points)
+        if not np.isfinite(values).all():
+            raise ValueError("radius-ratio barrier gradient at an iterate with"
+                             f" {int((~np.isfinite(values)).sum())} inverted or"
+                             " degenerate cells")
+        active = np.flatnonzero(values > 0)
+        log_rr, _, local = self.log_ratio(points, active, gradient=True)
+        x = self.excess(log_rr)
+        q = self.exponent
+        slope = -self.weights[active] * q * x ** (q - 1.0) * (x + 1.0)  # dJ / dL
+        return (float(self.weights @ values),
+                scatter_to_nodes(self.cells[active], slope[:, None, None] * local,
+                                 len(points)))
+
+    def curvature(self, log_rr: np.ndarray) -> np.ndarray:
+        """phi''(L) >= 0 per cell, the Gauss-Newton weight of grad L grad L^T."""
+        x = self.excess(log_rr)
+        q = self.exponent
+        return np.where(x > 0, q * (q - 1.0) * x ** (q - 2.0) * (x + 1.0) ** 2
+                        + q * x ** (q - 1.0) * (x + 1.0), 0.0)
+
+
+def ratio_barrier_term(problem, options) -> tuple[float, RadiusRatioBarrier] | None:
+    """The weighted barrier on the tracked triangles, or None when it is off: no angle
+    term (``--shape-weight 0``), ``--radius-ratio-barrier 0``, or cells that are not
+    triangles (tetrahedra keep their floor only; curves have no radius ratio). Its
+    weight is ``shape_weight * RATIO_BARRIER_SHARE``."""
+    cells = problem.tracked_cells
+    if (cells.shape[1] != 3 or options.angle_threshold(2) is None
+            or options.radius_ratio_barrier <= 0):
+        return None
+    return (options.shape_weight * RATIO_BARRIER_SHARE,
+            RadiusRatioBarrier(problem.points0, cells, options.radius_ratio_barrier))
