@@ -39,7 +39,7 @@ import numpy as np
 
 from .assembly import MetricAssembler
 from .geometry import barycentric_gradients, row_blocks
-from .solvers import choose_solver, rigid_motions
+from .solvers import ReorderedDirect, choose_solver, factor_direct, rigid_motions
 
 #: Initial damping: lambda = DAMPING * tr(H) / tr(A).
 DAMPING = 1e-2
@@ -179,6 +179,8 @@ class LevenbergMarquardt:
         if solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D):
             solver = GN_AUTO_3D if d == 3 else "cg"
         self.factor = choose_solver(solver, n_free, d)
+        if self.factor is factor_direct:  # a new matrix of the same pattern each iteration
+            self.factor = ReorderedDirect()
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
         self.barrier = [(w, t) for w, t in objective.terms
                         if isinstance(t, RadiusRatioBarrier)]

@@ -178,3 +178,26 @@ def test_auto_method():
     assert Options(shape_weight=0.0).method_for(3, 2211, 2) == "lbfgs"
     assert Options(backend="petsc").method_for(3, 2211, 2) == "lbfgs"
     assert Options(method="gradient").method_for(3, 2211, 2) == "gradient"
+
+
+def test_reordered_direct_solves_as_factor_direct():
+    """ReorderedDirect (the Gauss-Newton systems' factorisation) reuses the first
+    matrix's ordering: on later matrices of the same pattern it solves as a fresh
+    factor_direct does."""
+    import scipy.sparse as sp
+
+    from preshape_cli.solvers import ReorderedDirect, factor_direct
+
+    points, cells = sample_mesh("disk_with_hole.msh")
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(DISK_TARGET))
+    newton = LevenbergMarquardt(problem, Objective([(1.0, problem.density)]))
+    assert isinstance(newton.factor, ReorderedDirect)
+    hessian = newton.matrix(points).tocsr()
+    rng = np.random.default_rng(0)
+    reordered = ReorderedDirect()
+    for damping in (1.0, 1e-3, 10.0):
+        system = (hessian + damping * sp.eye(hessian.shape[0], format="csr")).tocsr()
+        rhs = rng.standard_normal(system.shape[0])
+        expected = factor_direct(system)(rhs)
+        np.testing.assert_allclose(reordered(system)(rhs), expected, rtol=0,
+                                   atol=1e-10 * np.abs(expected).max())
