@@ -39,6 +39,7 @@ import numpy as np
 
 from .assembly import MetricAssembler
 from .geometry import barycentric_gradients, row_blocks
+from .ratio_barrier import RadiusRatioBarrier, barrier_curvature
 from .solvers import ReorderedDirect, choose_solver, factor_direct, rigid_motions
 
 #: Initial damping: lambda = DAMPING * tr(H) / tr(A).
@@ -114,9 +115,7 @@ def angle_blocks(term, points: np.ndarray, weight: float) -> tuple[np.ndarray, n
     for block in row_blocks(len(rows)):
         log_sin, grads = term.corner_gradients(points, rows[block])
         x = np.maximum(term.sin0 * np.exp(-log_sin) - 1.0, 0.0)
-        second = (q * (q - 1.0) * x ** (q - 2.0) * (x + 1.0) ** 2
-                  + q * x ** (q - 1.0) * (x + 1.0))
-        c = (weight / n) * term.weights[rows[block], None] * np.where(x > 0, second, 0.0)
+        c = (weight / n) * term.weights[rows[block], None] * barrier_curvature(x, q)
         local[block] = np.einsum("mn,mnai,mnbj->maibj", c, grads, grads, optimize=True)
     return rows, local
 
@@ -169,7 +168,6 @@ class LevenbergMarquardt:
     """
 
     def __init__(self, problem, objective, solver: str = "auto"):
-        from .ratio_barrier import RadiusRatioBarrier
         from .shape import AngleShape
 
         self.problem = problem

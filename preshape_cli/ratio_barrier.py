@@ -6,9 +6,10 @@ The angle term (:class:`~preshape_cli.shape.AngleShape`) bounds the corner angle
 [theta0, 180 - theta0]; a triangle of corners 20, 20 and 140 degrees passes a threshold
 of 20 with a radius ratio of 0.23. On a strong target the density then flattens cells
 in the transition zone until the radius-ratio floor (``--radius-ratio-floor``, a hard
-bound of the line search) stops the descent there: gmsh's disk with a 9:1 Gaussian
-target stalled at a density ratio of 0.75..1.33. A smooth barrier that starts above
-the floor lets the descent route around it instead:
+bound of the line search) stops the descent there: on gmsh's disk with a hole and a 9:1
+Gaussian target the density ratio stops at 0.869..1.129 with the worst cell at the
+floor. A smooth barrier that starts above the floor lets the descent route around it
+instead (0.933..1.098, worst radius ratio 0.461 against the floor's 0.346):
 
     J_rr(X) = sum_C w_C (rr_b / rr_C - 1)_+^q,   q = 3,   rr_b = phi_b min_C rr_C(X0),
 
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import MeshError
 from .geometry import IterateCache, radius_ratio, row_blocks, scatter_to_nodes, signed_cell_volumes
 from .shape import volume_weights
 
@@ -123,10 +125,10 @@ class RadiusRatioBarrier:
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J_rr(X) and its exact nodal derivative (N, d); only the cells below rr_b
-        contribute. Raises ValueError at an inverted or degenerate iterate."""
+        contribute. Raises MeshError at an inverted or degenerate iterate."""
         values = self.cell_values(points)
         if not np.isfinite(values).all():
-            raise ValueError("radius-ratio barrier gradient at an iterate with"
+            raise MeshError("radius-ratio barrier gradient at an iterate with"
                              f" {int((~np.isfinite(values)).sum())} inverted or"
                              " degenerate cells")
         active = np.flatnonzero(values > 0)
@@ -140,10 +142,15 @@ class RadiusRatioBarrier:
 
     def curvature(self, log_rr: np.ndarray) -> np.ndarray:
         """phi''(L) >= 0 per cell, the Gauss-Newton weight of grad L grad L^T."""
-        x = self.excess(log_rr)
-        q = self.exponent
-        return np.where(x > 0, q * (q - 1.0) * x ** (q - 2.0) * (x + 1.0) ** 2
-                        + q * x ** (q - 1.0) * (x + 1.0), 0.0)
+        return barrier_curvature(self.excess(log_rr), self.exponent)
+
+
+def barrier_curvature(x: np.ndarray, q: float) -> np.ndarray:
+    """phi''(L) of ``phi = x^q``, ``x = (c e^-L - 1)_+`` (the angle term per corner, the
+    radius-ratio barrier per cell): ``q (q-1) x^(q-2) (x+1)^2 + q x^(q-1) (x+1)``, 0
+    where x = 0."""
+    return np.where(x > 0, q * (q - 1.0) * x ** (q - 2.0) * (x + 1.0) ** 2
+                    + q * x ** (q - 1.0) * (x + 1.0), 0.0)
 
 
 def ratio_barrier_term(problem, options) -> tuple[float, RadiusRatioBarrier] | None:

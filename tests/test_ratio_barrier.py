@@ -141,3 +141,15 @@ def test_without_the_barrier_the_floor_stops_the_disk():
 def test_barrier_fraction_is_validated(bad):
     with pytest.raises(OptionError, match="radius_ratio_barrier"):
         Options(radius_ratio_barrier=bad)
+
+
+def test_gradient_at_an_inverted_iterate_is_a_mesh_error():
+    from preshape_cli.errors import MeshError
+
+    points, cells = sample_mesh("distorted_square.msh")
+    term = RadiusRatioBarrier(points, cells, 0.7)
+    flipped = points.copy()
+    a, b, c = cells[0]
+    flipped[a] = points[b] + points[c] - points[a]
+    with pytest.raises(MeshError, match="inverted"):
+        term.value_and_gradient(flipped)
