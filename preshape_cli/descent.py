@@ -43,10 +43,11 @@ from .problem import TrackingProblem
 from .shape import AngleShape
 from .solvers import MetricSystem
 
-#: A run counts as converged only when J fell at least by this fraction of J0 ...
+#: A run counts as converged only when the density term of J fell at least by this
+#: fraction of its value at X0 ...
 PROGRESS = 0.01
-#: ... or J0 was already at its floor: J0 <= FLOOR * (1/2 int f^2), a relative L2 error
-#: of the density of 1e-3 (``DensityTracking.target_scale``).
+#: ... or that value was already at its floor: <= FLOOR * (1/2 int f^2), a relative L2
+#: error of the density of 1e-3 (``DensityTracking.target_scale``).
 FLOOR = 1e-6
 #: A run is converged only if its sliding and tracked nodes, put back onto their
 #: geometry after every step, lie within this fraction of the mesh's extent of it.
@@ -185,13 +186,16 @@ class Descent:
         return self.metric.norm(self.metric.solve(rhs))
 
     def progressed(self, history: list[IterationRecord]) -> bool:
-        """Whether a met tolerance means convergence: J fell by at least ``PROGRESS``
-        J0, or J0 was at its floor (``J0 <= FLOOR * 1/2 int f^2`` at X0)."""
-        j0 = history[0].J
-        if j0 - self.value >= PROGRESS * j0:
+        """Whether a met tolerance means convergence: the density term of J fell by at
+        least ``PROGRESS`` of its value at X0, or that value was at its floor (``<= FLOOR
+        * 1/2 int f^2``). The density term, not the whole J: a mesh with poor angles can
+        see J fall by the angle term alone while its density gets worse (gmsh t13 with
+        a relative target: J 0.477 -> 0.0021, the density term 1.20e-7 -> 1.33e-7)."""
+        density = self.objective.terms[0][1]
+        start, now = density.value(self.problem.points0), density.value(self.points)
+        if start - now >= PROGRESS * start:
             return True
-        weight, density = self.objective.terms[0]
-        return j0 <= FLOOR * weight * density.target_scale(self.problem.points0)
+        return start <= FLOOR * density.target_scale(self.problem.points0)
 
     @property
     def density(self):

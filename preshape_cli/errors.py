@@ -35,7 +35,8 @@ EXIT_CODES = {
     EXIT_CONVERGENCE: "optimize: no descent step could be found (line search failed), or"
                       " nodes kept on a geometry left it",
     EXIT_OUTPUT: "output error: cannot write the output file",
-    EXIT_STALLED: "optimize: stalled, a tolerance was met but J fell by less than 1%",
+    EXIT_STALLED: "optimize: stalled, a tolerance was met but the density term of J fell"
+                  " by less than 1%",
     EXIT_INTERNAL: "internal error: a bug in preshape (rerun with --debug and report it)",
     EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM): last accepted iterate written",
 }

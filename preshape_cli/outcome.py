@@ -24,7 +24,8 @@ class StopReason(str, Enum):
     STATIONARY = ("stationary", EXIT_OK, "converged: the input is already stationary (U = 0)")
     MAX_ITER = ("max_iter", EXIT_MAX_ITER, "stopped: iteration cap reached before a tolerance")
     STALLED = ("stalled", EXIT_STALLED,
-               "stalled: a tolerance was met but J fell by less than 1%")
+               "stalled: a tolerance was met but the density term of J fell by less"
+               " than 1%")
     LINE_SEARCH = ("line_search_failed", EXIT_CONVERGENCE,
                    "stopped: no admissible descent step found")
     OFF_GEOMETRY = ("off_geometry", EXIT_CONVERGENCE,

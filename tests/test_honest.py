@@ -61,6 +61,18 @@ def test_converged_never_appears_without_progress(stalled):
     assert "target not met" in last and "outside [0.90, 1.10]" in last
 
 
+def test_progress_is_the_density_terms():
+    """gmsh t13's remeshed part (input radius ratio 0.039) with a relative target: J
+    falls 225 times by the angle term alone while the density term rises (1.20e-7 ->
+    1.33e-7, measured): stalled, not converged."""
+    target = "g*(1+3*exp(-((x-(-13.5))**2+(y-(4.0772))**2+(z-(-175.891))**2)/324))"
+    r = optimize(DATA / "gmsh_t13_remeshed.msh", target=target)
+    density = r.problem.density
+    assert r.J0 / r.J > 100
+    assert density.value(r.points) > density.value(r.problem.points0)
+    assert r.stop_reason == StopReason.STALLED and not r.converged
+
+
 @pytest.mark.parametrize("args", [
     (), ("--target", GRADED), NO_PROGRESS, ("--target", GRADED, *NO_PROGRESS),
     ("--max-iter", "3"), ("--ftol", "0.2"), ("--gtol", "0.99")])
