@@ -50,10 +50,14 @@ def backtracking(
     ``slope`` is DJ[direction] (> 0 for a descent direction). ``retract`` maps each
     trial back onto the shape (surfaces) before it is checked. Returns the first
     admissible trial with sufficient decrease, or ``accepted=False`` after
-    ``max_trials`` trials (a repaired trial counts as one).
+    ``max_trials`` halvings of t. Repairs have their own budget of ``max_trials``: when
+    they counted as trials, a long step that pushed new cells below the floor at every
+    repair used all 40 trials at t = 1 (a Gauss-Newton step on the disk at 1.9e4 nodes,
+    with the target met and J still falling 5% a step) and the search failed.
     """
-    step = initial_step
-    for trial in range(1, max_trials + 1):
+    step, halvings, repairs, trial = initial_step, 0, 0, 0
+    while halvings < max_trials:
+        trial += 1
         candidate = points - step * direction
         if retract is not None:
             candidate = retract(candidate)
@@ -62,10 +66,12 @@ def backtracking(
             new_value = objective(candidate)
             if np.isfinite(new_value) and new_value <= value - sigma * step * slope:
                 return StepResult(True, step, candidate, new_value, trial)
-        elif repair is not None:
+        elif repair is not None and repairs < max_trials:
             repaired = repair(candidate, direction)
             if repaired is not None:
                 direction, slope = repaired
+                repairs += 1
                 continue
         step *= shrink
-    return StepResult(False, 0.0, points, value, max_trials)
+        halvings += 1
+    return StepResult(False, 0.0, points, value, trial)
