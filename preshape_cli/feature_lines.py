@@ -85,6 +85,7 @@ class FeatureLines:
                            shape=(len(edges), len(edges)))
         self.n_lines, self.edge_line = connected_components(graph, directed=False)
         self._projectors: dict[int, object] = {}
+        self._constant: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.coarse = np.zeros(n, dtype=bool)
         if projection == "smooth":
             self._mark_coarse(tolerance)
@@ -127,10 +128,24 @@ class FeatureLines:
         out[self.nodes] = np.einsum("nd,nd->n", v, t)[:, None] * t
 
     def project(self, out: np.ndarray) -> None:
-        """Put the line nodes of ``out`` (N, 3) onto their lines, in place."""
+        """Put the line nodes of ``out`` (N, 3) onto their lines, in place. A coordinate
+        that all of a line's input nodes share (an axis-aligned edge of a box) is kept
+        exactly: the projection reproduces it only to rounding (0.7499999999999999 for
+        0.75), and a mesh's flat sides should stay where they are to the bit."""
         for line in np.unique(self.line):
             nodes = self.nodes[self.line == line]
             out[nodes] = self.projector(int(line)).project(out[nodes])[0]
+            axes, values = self.constant_coordinates(int(line))
+            out[np.ix_(nodes, axes)] = values
+
+    def constant_coordinates(self, line: int) -> tuple[np.ndarray, np.ndarray]:
+        """The axes (k,) on which all input nodes of ``line`` share one coordinate, and
+        those coordinates (k,) (kept lazily per line)."""
+        if line not in self._constant:
+            ends = self.points0[np.unique(self.edges[self.edge_line == line])]
+            axes = np.flatnonzero(np.all(ends == ends[0], axis=0))
+            self._constant[line] = (axes, ends[0, axes])
+        return self._constant[line]
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Distances (L,) of the line nodes from their lines."""

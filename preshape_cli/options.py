@@ -321,8 +321,9 @@ class Options(Validated):
               " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
               " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
     radius_ratio_barrier: float = option(
-        0.7, "Triangles: a barrier in J pushes up radius ratios below FRACTION times the"
-             " input's smallest, so that the descent goes around the radius-ratio floor"
+        0.7, "A barrier in J pushes up radius ratios (triangles, tetrahedra) below"
+             " FRACTION times the input's smallest, so that the descent goes around the"
+             " radius-ratio floor"
              " instead of stopping at it (weight"
              f" {RATIO_BARRIER_SHARE:g} x --shape-weight; 0: off).",
         low=0.0, high=1.0, metavar="FRACTION")

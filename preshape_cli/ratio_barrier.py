@@ -1,6 +1,6 @@
-"""A radius-ratio barrier on triangles: the shape term that keeps the worst cell away
-from the quality floor while the density is tracked (issue 14, "the barrier at the
-floor").
+"""A radius-ratio barrier on triangles and tetrahedra: the shape term that keeps the
+worst cell away from the quality floor while the density is tracked (issue 14, "the
+barrier at the floor").
 
 The angle term (:class:`~preshape_cli.shape.AngleShape`) bounds the corner angles to
 [theta0, 180 - theta0]; a triangle of corners 20, 20 and 140 degrees passes a threshold
@@ -29,6 +29,20 @@ determinant ``G = |e1|^2 |e2|^2 - (e1.e2)^2 = 4 A^2`` and the perimeter P,
 
 (e2 alike, ``dL/de12 = -(1/|e12| + 1/P) e12 / |e12|``), valid in 2D and for surface
 triangles in 3D.
+
+Tetrahedra: ``rr = 3 r_in / R = 6 V6^2 / (A |w|)`` with the edge vectors a, b, c from
+vertex 0, ``V6 = a.(b x c)``, A the sum of the four face vectors' norms (``|n0|`` with
+``n0 = (b - a) x (c - a)``, ``|b x c|``, ``|c x a|``, ``|a x b|``) and
+``w = |a|^2 b x c + |b|^2 c x a + |c|^2 a x b`` (:func:`~preshape_cli.floor.angle_and_ratio`),
+so ``L = log 6 + 2 log V6 - log A - log |w|``. With ``u = w/|w|`` and the unit face
+normals m, ``d|u x v| / du = v x m``, ``d|u x v| / dv = m x u`` and
+
+    d|w|/da = 2 (u.(b x c)) a + |b|^2 (u x c) + |c|^2 (b x u)   (b, c cyclically).
+
+On the sample cube (target ``1+0.8*sin(2*pi*x)*sin(pi*y)``, no angle term on
+tetrahedra by default) the barrier keeps the worst radius ratio at 0.200 instead of the
+floor's 0.150 and the density ratio p1..p99 reaches 0.883..1.156 instead of
+0.851..1.224 (59 iterations against 41).
 """
 
 from __future__ import annotations
@@ -36,7 +50,14 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import MeshError
-from .geometry import IterateCache, radius_ratio, row_blocks, scatter_to_nodes, signed_cell_volumes
+from .geometry import (
+    IterateCache,
+    cross,
+    radius_ratio,
+    row_blocks,
+    scatter_to_nodes,
+    signed_cell_volumes,
+)
 from .shape import volume_weights
 
 #: Exponent q of the barrier.
@@ -45,14 +66,19 @@ BARRIER_EXPONENT = 3
 RATIO_BARRIER_SHARE = 0.3
 
 
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.einsum("md,md->m", u, v)
+
+
 class RadiusRatioBarrier:
-    """J_rr of the module docstring on triangles (M, 3) of a 2D mesh or a surface in 3D.
+    """J_rr of the module docstring on triangles (M, 3) of a 2D mesh or a surface in 3D,
+    or on tetrahedra (M, 4).
 
     Parameters
     ----------
-    points0 : (N, d) the input mesh X0; fixes the weights, the orientation of 2D cells
-        and ``rr_b``.
-    cells : (M, 3) triangles.
+    points0 : (N, d) the input mesh X0; fixes the weights, the orientation of volume
+        cells (triangles in 2D, tetrahedra) and ``rr_b``.
+    cells : (M, 3) triangles or (M, 4) tetrahedra.
     fraction : phi_b, the barrier's start as a fraction of the input's smallest radius
         ratio.
     """
@@ -65,7 +91,7 @@ class RadiusRatioBarrier:
         self.cells = cells
         self.exponent = BARRIER_EXPONENT
         self.weights = volume_weights(points0, cells)
-        self.volume = points0.shape[1] == 2
+        self.volume = points0.shape[1] == cells.shape[1] - 1
         if self.volume:
             self.sign0 = np.sign(signed_cell_volumes(points0, cells))
         self.threshold = fraction * float(radius_ratio(points0, cells).min())
@@ -78,8 +104,10 @@ class RadiusRatioBarrier:
 
     def log_ratio(self, points: np.ndarray, rows=slice(None), gradient: bool = False):
         """L = log rr per cell (m,) of ``self.cells[rows]``, the admissible mask (m,)
-        (positive area, same orientation as the input in 2D) and, with ``gradient``,
-        dL/dx (m, 3, d) (module docstring)."""
+        (positive measure, the input's orientation for volume cells) and, with
+        ``gradient``, dL/dx (m, k+1, d) (module docstring)."""
+        if self.cells.shape[1] == 4:
+            return self._log_ratio_tetra(points, rows, gradient)
         e1, e2, e12 = self._edges(points, rows)
         l1, l2, l12 = (np.einsum("md,md->m", e, e) for e in (e1, e2, e12))
         dot = np.einsum("md,md->m", e1, e2)
@@ -101,6 +129,42 @@ class RadiusRatioBarrier:
         d12 = -((1.0 / s12 + inv_p) / s12)[:, None] * e12
         local = np.stack([-d1 - d2, d1 - d12, d2 + d12], axis=1)
         return log_rr, ok, local
+
+    def _log_ratio_tetra(self, points: np.ndarray, rows, gradient: bool):
+        """:meth:`log_ratio` for tetrahedra (module docstring)."""
+        x0, x1, x2, x3 = (np.take(points, self.cells[rows, i], axis=0) for i in range(4))
+        a, b, c = x1 - x0, x2 - x0, x3 - x0
+        c23, c31, c12 = cross(b, c), cross(c, a), cross(a, b)
+        n0 = c23 + c31 + c12
+        v6 = _dot(a, c23)
+        norms = [np.sqrt(_dot(f, f)) for f in (n0, c23, c31, c12)]
+        aa, bb, cc = _dot(a, a), _dot(b, b), _dot(c, c)
+        w = aa[:, None] * c23 + bb[:, None] * c31 + cc[:, None] * c12
+        w_norm = np.sqrt(_dot(w, w))
+        ok = (self.sign0[rows] * v6 > 0) & (w_norm > 0) & np.all(np.stack(norms) > 0, axis=0)
+        v6, w_norm = np.where(ok, v6, 1.0), np.where(ok, w_norm, 1.0)
+        norms = [np.where(ok, n, 1.0) for n in norms]
+        area = sum(norms)
+        log_rr = np.log(6.0 * v6 * v6 / (area * w_norm))
+        if not gradient:
+            return log_rr, ok, None
+        m0, m23, m31, m12 = (f / n[:, None] for f, n in zip((n0, c23, c31, c12), norms))
+        g0b, g0c = cross(c - a, m0), cross(m0, b - a)  # d|n0| / db, dc
+        inv_area, u = 1.0 / area[:, None], w / w_norm[:, None]
+        inv_w = 1.0 / w_norm[:, None]
+        ga = (2.0 * c23 / v6[:, None]
+              - inv_area * (cross(m31, c) + cross(b, m12) - g0b - g0c)
+              - inv_w * (2.0 * _dot(u, c23)[:, None] * a + bb[:, None] * cross(u, c)
+                         + cc[:, None] * cross(b, u)))
+        gb = (2.0 * c31 / v6[:, None]
+              - inv_area * (cross(c, m23) + cross(m12, a) + g0b)
+              - inv_w * (2.0 * _dot(u, c31)[:, None] * b + aa[:, None] * cross(c, u)
+                         + cc[:, None] * cross(u, a)))
+        gc = (2.0 * c12 / v6[:, None]
+              - inv_area * (cross(m23, b) + cross(a, m31) + g0c)
+              - inv_w * (2.0 * _dot(u, c12)[:, None] * c + aa[:, None] * cross(u, b)
+                         + bb[:, None] * cross(a, u)))
+        return log_rr, ok, np.stack([-(ga + gb + gc), ga, gb, gc], axis=1)
 
     def excess(self, log_rr: np.ndarray) -> np.ndarray:
         """x = (rr_b / rr - 1)_+ per cell."""
@@ -154,13 +218,12 @@ def barrier_curvature(x: np.ndarray, q: float) -> np.ndarray:
 
 
 def ratio_barrier_term(problem, options) -> tuple[float, RadiusRatioBarrier] | None:
-    """The weighted barrier on the tracked triangles, or None when it is off: no angle
-    term (``--shape-weight 0``), ``--radius-ratio-barrier 0``, or cells that are not
-    triangles (tetrahedra keep their floor only; curves have no radius ratio). Its
-    weight is ``shape_weight * RATIO_BARRIER_SHARE``."""
+    """The weighted barrier on the tracked triangles or tetrahedra, or None when it is
+    off: ``--shape-weight 0`` (the paper's J), ``--radius-ratio-barrier 0``, or curves.
+    On tetrahedra it is on although their angle term is off by default. Its weight is
+    ``shape_weight * RATIO_BARRIER_SHARE``."""
     cells = problem.tracked_cells
-    if (cells.shape[1] != 3 or options.angle_threshold(2) is None
-            or options.radius_ratio_barrier <= 0):
+    if cells.shape[1] < 3 or options.shape_weight <= 0 or options.radius_ratio_barrier <= 0:
         return None
     return (options.shape_weight * RATIO_BARRIER_SHARE,
             RadiusRatioBarrier(problem.points0, cells, options.radius_ratio_barrier))

@@ -355,3 +355,23 @@ def test_curved_feature_line_keeps_its_circle(tmp_path):
     assert np.abs(np.hypot(x[:, 0], x[:, 1]) - 1.0).max() <= 1e-7
     np.testing.assert_array_equal(x[:, 2], points[s.line_nodes, 2])
     assert np.abs(x - points[s.line_nodes]).max() > 0.01
+
+
+@pytest.mark.parametrize("projection", ["smooth", "polygon"])
+def test_feature_line_keeps_its_constant_coordinates_to_the_bit(projection):
+    """A straight edge at y = 0.75, z = 0.5 (a box's rim): its nodes slide along it and
+    keep y and z exactly (the projection alone gave 0.7499999999999999 once)."""
+    from preshape_cli.feature_lines import FeatureLines
+
+    x = np.linspace(0.25, 0.75, 11)
+    points0 = np.column_stack([x, np.full(11, 0.75), np.full(11, 0.5)])
+    edges = np.column_stack([np.arange(10), np.arange(1, 11)])
+    held = np.zeros(11, dtype=bool)
+    held[[0, 10]] = True
+    lines = FeatureLines(points0, edges, held, 30.0, projection=projection)
+    assert len(lines.nodes) == 9
+    rng = np.random.default_rng(0)
+    moved = points0 + 1e-3 * rng.standard_normal(points0.shape)
+    lines.project(moved)
+    assert np.all(moved[lines.nodes, 1] == 0.75) and np.all(moved[lines.nodes, 2] == 0.5)
+    assert np.abs(moved[lines.nodes, 0] - points0[lines.nodes, 0]).max() > 1e-4

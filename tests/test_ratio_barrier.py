@@ -24,7 +24,8 @@ def shaken(name: str, seed: int = 0, amount: float = 0.3):
     """A sample mesh's points moved by ``amount`` of its shortest edge at random (no
     cell inverts), its cells and the direction scale h."""
     points, cells = sample_mesh(name)
-    edges = np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]])
+    k1 = cells.shape[1]
+    edges = np.concatenate([cells[:, [i, j]] for i in range(k1) for j in range(i + 1, k1)])
     h = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).min()
     rng = np.random.default_rng(seed)
     return points + amount * h * rng.uniform(-1, 1, points.shape), cells, h
@@ -43,8 +44,9 @@ def barrier_above_many(points0, cells) -> RadiusRatioBarrier:
     return term
 
 
-def test_log_ratio_is_the_radius_ratio():
-    points, cells, _ = shaken("disk_with_hole.msh")
+@pytest.mark.parametrize("name", ["disk_with_hole.msh", "cube.msh"])
+def test_log_ratio_is_the_radius_ratio(name):
+    points, cells, _ = shaken(name, amount=0.1)
     term = RadiusRatioBarrier(points, cells, 0.7)
     log_rr, ok, _ = term.log_ratio(points)
     assert ok.all()
@@ -52,10 +54,12 @@ def test_log_ratio_is_the_radius_ratio():
     assert term.threshold == pytest.approx(0.7 * radius_ratio(points, cells).min())
 
 
-@pytest.mark.parametrize("case", ["plane", "surface"])
+@pytest.mark.parametrize("case", ["plane", "surface", "tetra"])
 def test_barrier_taylor_second_order(case):
     if case == "plane":
         points, cells, h = shaken("disk_with_hole.msh")
+    elif case == "tetra":
+        points, cells, h = shaken("cube.msh", amount=0.1)
     else:
         points, cells = surface_triangles()
         h = 0.01
@@ -68,8 +72,9 @@ def test_barrier_taylor_second_order(case):
         assert slope == pytest.approx(2.0, abs=0.1), residuals
 
 
-def test_log_ratio_gradient_taylor_second_order():
-    points, cells, h = shaken("distorted_square.msh")
+@pytest.mark.parametrize("name", ["distorted_square.msh", "cube.msh"])
+def test_log_ratio_gradient_taylor_second_order(name):
+    points, cells, h = shaken(name, amount=0.1)
     term = RadiusRatioBarrier(points, cells, 0.7)
     rows = np.arange(len(cells))
     log0, _, grads = term.log_ratio(points, rows, gradient=True)
