@@ -22,13 +22,19 @@ UNDER_MPI = "OMPI_COMM_WORLD_SIZE" in os.environ or "PMI_RANK" in os.environ
 pytestmark = pytest.mark.skipif(not UNDER_MPI, reason="runs under mpiexec (make test-mpi)")
 
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
-#: name: (mesh, options). The sample cube with preshape's defaults; the paper's graded
+#: name: (mesh, options). The sample cube with preshape's defaults but the radius-ratio
+#: barrier, and with it for 10 iterations; the paper's graded
 #: square (its method: plain gradient descent, step c, fixed boundary, density only);
 #: the sphere in the cube and SU2's graded NACA0012 (the graded metric on), density only
 #: (with the angle terms, rounding differences
 #: of 1e-16 grow to 1e-6 of J over 90 iterations, serial against serial too: README).
 CASES = {
-    "cube": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)"}),
+    "cube": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)",
+                                        "radius_ratio_barrier": 0.0}),
+    # the defaults, with the radius-ratio barrier: 10 iterations (over 20, rounding
+    # differences grow past 1e-8 of J, serial direct against PETSc CG on 1 rank too)
+    "cube_barrier": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)",
+                                                "max_iter": 10}),
     "graded_square": ("sample_meshes/distorted_square.msh",
                       {"target": GRADED, "method": "gradient", "step_rule": "paper",
                        "boundary": "fixed", "shape_weight": 0.0}),
