@@ -34,6 +34,7 @@ from .surface import (
     SurfaceProjector,
     check_surface,
     enclosed_measure,
+    facet_distance,
     is_closed,
     node_normals,
     split_component,
@@ -291,8 +292,8 @@ class TrackingProblem:
             nodes = np.concatenate([self.slider.sliding_nodes, self.slider.line_nodes])
             if not len(nodes):
                 return 0.0
-            return float(SurfaceProjector(self.points0, self.slider.facets)
-                         .distance(points[nodes]).max())
+            return float(facet_distance(self.points0, self.slider.facets,
+                                        points[nodes]).max())
         if not self.is_surface:
             return 0.0
         return float(self.input_surface.distance(points[self.surface_nodes]).max())

@@ -94,6 +94,33 @@ def closest_points_on_segments(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     return a + np.clip(t, 0.0, 1.0)[:, None] * ab
 
 
+#: :func:`facet_distance` compares every point with every cell up to this many pairs
+#: (and searches a KD-tree of cells beyond, whose scipy.spatial import alone costs a 2D
+#: run 0.09 s of its 1.4).
+ALL_PAIRS = 2_000_000
+
+
+def facet_distance(points: np.ndarray, cells: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Distances (n,) of x (n, d) from the union of the segments or triangles ``cells``
+    (M, 2 | 3) of ``points``: every pair for few of them (``ALL_PAIRS``), a
+    :class:`SurfaceProjector` search otherwise."""
+    m = len(cells)
+    if len(x) * m > ALL_PAIRS:
+        return SurfaceProjector(points, cells).distance(x)
+    corners = np.take(points, cells, axis=0)  # (M, k+1, d)
+    out = np.empty(len(x))
+    rows = max(1, ALL_PAIRS // (8 * max(m, 1)))
+    for start in range(0, len(x), rows):
+        block = x[start:start + rows]
+        xs = np.repeat(block, m, axis=0)
+        ends = [np.tile(corners[:, j], (len(block), 1)) for j in range(cells.shape[1])]
+        closest = (closest_points_on_segments(xs, *ends) if cells.shape[1] == 2
+                   else closest_points_on_triangles(xs, *ends))
+        out[start:start + rows] = np.linalg.norm(closest - xs, axis=1).reshape(
+            len(block), m).min(axis=1)
+    return out
+
+
 def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
                                 c: np.ndarray) -> np.ndarray:
     """Closest points (n, 3) on triangles (a, b, c) to x, each (n, 3).

@@ -8,7 +8,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from helpers import SAMPLES, invoke
+from helpers import SAMPLES, invoke, sample_mesh
 
 from preshape_cli.api import prepare
 from preshape_cli.geometry import cell_normals
@@ -287,3 +287,27 @@ def test_creases_of_a_tracked_surface_stay():
     assert result.J0 / result.J >= 100
     sphere = prepare(read_mesh(SAMPLES / "sphere_in_cube.msh"), surface="sphere").problem
     assert len(sphere.creases) == 0
+
+
+@pytest.mark.parametrize("name", ["disk_with_hole.msh", "sphere_surface.stl"])
+def test_facet_distance_all_pairs_is_the_projectors(name, monkeypatch):
+    """facet_distance compares all pairs for few points and cells (no KD-tree, no
+    scipy.spatial import) and gives the SurfaceProjector's distances."""
+    import meshio
+
+    import preshape_cli.surface as surface
+    from preshape_cli.geometry import boundary_facets
+    from preshape_cli.surface import SurfaceProjector, facet_distance
+
+    if name.endswith(".stl"):
+        mesh = meshio.read(SAMPLES / name)
+        points, cells = mesh.points.astype(float), mesh.cells_dict["triangle"]
+    else:
+        points, triangles = sample_mesh(name)
+        cells = boundary_facets(triangles)
+    rng = np.random.default_rng(0)
+    x = points[rng.choice(len(points), 200)] + 0.02 * rng.standard_normal((200, points.shape[1]))
+    expected = SurfaceProjector(points, cells).distance(x)
+    np.testing.assert_allclose(facet_distance(points, cells, x), expected, rtol=0, atol=1e-12)
+    monkeypatch.setattr(surface, "ALL_PAIRS", 10)  # the search beyond
+    np.testing.assert_allclose(facet_distance(points, cells, x), expected, rtol=0, atol=1e-12)
