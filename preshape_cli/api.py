@@ -47,7 +47,7 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None = None,
                 target_field: str | None = None, size: str | None = None,
                 target_mesh: str | os.PathLike | None = None) -> Target:
     """The target q on the tracked cells of ``selection``: an expression (default
-    uniform) that may use the input's ``g`` and ``h``, a target cell size ``size``
+    :func:`default_target`) that may use the input's ``g`` and ``h``, a target cell size ``size``
     (q = size^-k), a point or cell field ``target_field`` of the mesh, or the field of a
     background mesh file ``target_mesh`` (:func:`background_target`)."""
     points, cells = selection.points, selection.cells
@@ -60,7 +60,23 @@ def make_target(mesh: MeshFile, selection: Selection, target: str | None = None,
                            points, cells)
     if size is not None:
         return SizeTarget(expression_target(size, points, cells), cells.shape[1] - 1)
-    return expression_target(UNIFORM if target is None else target, points, cells)
+    return expression_target(default_target(points, cells) if target is None else target,
+                             points, cells)
+
+
+def default_target(points: np.ndarray, cells: np.ndarray) -> str:
+    """The target when none is given: uniform (``1``), or ``g``, the input's own density,
+    on a graded input (:func:`~preshape_cli.graded_metric.graded_cells`). A uniform
+    target would undo the grading the mesh was made with, which the user did not ask
+    for: on SU2's NACA0012, 30 iterations halved the worst radius ratio (0.566 ->
+    0.283) for a density ratio of 0.40..473; with ``g`` only the shape terms act."""
+    from .graded_metric import graded_cells
+
+    return GRADED_DEFAULT if graded_cells(points, cells) else UNIFORM
+
+
+#: The default target on a graded input: its own node density.
+GRADED_DEFAULT = "g"
 
 
 def python_target(target, points: np.ndarray, cells: np.ndarray) -> Target:

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .errors import ExpressionError
+from .errors import ExpressionError, MeshError
 from .expression import Expression
 from .geometry import barycentric_gradients, cell_volumes, facets, quadrature_rule, row_blocks
 
@@ -195,7 +195,12 @@ class P1Interpolant:
         self.values = values[:, None] if values.ndim == 1 else values  # (N, F)
         self.cells = np.asarray(cells)
         self.centroid = points[self.cells].mean(axis=1)  # (M, d)
-        self.grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
+        try:
+            self.grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
+        except np.linalg.LinAlgError as error:  # a damaged mesh (found by fuzzing)
+            raise MeshError("a field in space (the target's g or h, --target-field,"
+                            " --target-mesh) needs cells of nonzero measure: the mesh has"
+                            " degenerate cells") from error
         self.corner_values = self.values[self.cells]  # (M, k+1, F)
         self.cell_gradient = np.einsum("maf,mad->mfd", self.corner_values,
                                        self.grad_lambda)  # (M, F, d)

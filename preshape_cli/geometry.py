@@ -74,6 +74,17 @@ class IterateCache:
             self._points, self._value = points, value
         return value
 
+    def per_row(self, points: np.ndarray, n_rows: int, compute) -> np.ndarray:
+        """The cached (n_rows,) array at ``points``, or ``compute(block)`` (one value per
+        row of each block of :func:`row_blocks`) assembled and kept."""
+        cached = self.get(points)
+        if cached is not None:
+            return cached
+        out = np.empty(n_rows)
+        for block in row_blocks(n_rows):
+            out[block] = compute(block)
+        return self.put(points, out)
+
 
 def map_rows(function, *arrays: np.ndarray):
     """``function(*arrays)`` -> (M, ...) array, evaluated on blocks of at most ``CHUNK``

@@ -36,6 +36,20 @@ def cell_density(problem) -> np.ndarray:
     return problem.density.g[problem.metric_cells].mean(axis=1)
 
 
+def graded_cells(points: np.ndarray, cells: np.ndarray) -> bool:
+    """Whether the input ``points``, ``cells`` is graded: the mean of its node density
+    at each cell's vertices spreads by more than ``GRADED_SPREAD`` between its 1st and
+    99th percentiles. A mesh with degenerate cells (no finite density) is not: its
+    spread says nothing about a grading (a damaged file, found by fuzzing)."""
+    from .density import initial_density
+    from .geometry import cell_volumes
+
+    if not np.all(cell_volumes(points, cells) > 0):
+        return False
+    low, high = np.percentile(initial_density(points, cells)[cells].mean(axis=1), [1, 99])
+    return bool(high > GRADED_SPREAD * low)
+
+
 def is_graded(problem) -> bool:
     """Whether g_C spreads by more than ``GRADED_SPREAD`` between its 1st and 99th
     percentiles: the spread of the cell size ratio against a uniform density that

@@ -170,7 +170,9 @@ class Problem(Validated):
     """
 
     target: str | None = option(
-        None, "Target node density q, normalised on the mesh [default: 1]: an expression in"
+        None, "Target node density q, normalised on the mesh [default: 1, uniform; g, IN's"
+              " own density, when IN is graded: its cell sizes spread by more than"
+              f" {GRADED_SPREAD:g} between their 1st and 99th percentiles]: an expression in"
               " x, y, z and in IN's node density g and cell size h (relative targets, e.g."
               " g*(1+3*exp(-(x**2+y**2)/0.05)) refines by 4 near the origin).",
         metavar="EXPR", objects=True)

@@ -54,7 +54,6 @@ from .geometry import (
     IterateCache,
     cross,
     radius_ratio,
-    row_blocks,
     scatter_to_nodes,
     signed_cell_volumes,
 )
@@ -173,14 +172,11 @@ class RadiusRatioBarrier:
     def cell_values(self, points: np.ndarray) -> np.ndarray:
         """x^q per cell (M,), +inf for an inverted or degenerate cell; kept for a frozen
         iterate, which the line search and the optimizer both ask for."""
-        cached = self.cache.get(points)
-        if cached is not None:
-            return cached
-        values = np.empty(len(self.cells))
-        for block in row_blocks(len(self.cells)):
+        def block_values(block):
             log_rr, ok, _ = self.log_ratio(points, block)
-            values[block] = np.where(ok, self.excess(log_rr) ** self.exponent, np.inf)
-        return self.cache.put(points, values)
+            return np.where(ok, self.excess(log_rr) ** self.exponent, np.inf)
+
+        return self.cache.per_row(points, len(self.cells), block_values)
 
     def value(self, points: np.ndarray) -> float:
         """J_rr(X) for points (N, d); +inf if a cell is inverted or degenerate."""

@@ -24,7 +24,7 @@ from .descent import LOG_FIELDS, IterationRecord, OptimizeResult, StopReason
 from .errors import InputError
 from .files import same_file
 from .floor import smallest_angle
-from .graded_metric import GRADED_SPREAD, uses_graded_metric
+from .graded_metric import graded_cells, uses_graded_metric
 from .mesh_io import MeshFile, read_mesh
 from .mesh_write import check_output_path
 from .options import Options, Problem
@@ -222,19 +222,22 @@ def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
 
 
 def graded_note(problem: Problem, prepared: Prepared) -> str | None:
-    """A note when no target was given (so it is uniform) and the input is graded: the
-    run would undo the grading the mesh was made with."""
+    """A note when no target was given and the input is graded, so the default target
+    is ``g`` (:func:`~preshape_cli.api.default_target`): the run keeps the grading."""
     if any(getattr(problem, name) is not None
            for name in ("target", "size", "target_field", "target_mesh")):
         return None
     tracking = prepared.problem
-    low, high = np.percentile(tracking.cell_size_ratio(tracking.points0), [1, 99])
-    if high <= GRADED_SPREAD * low:
+    if not graded_cells(tracking.points0, tracking.tracked_cells):
         return None
-    return (f"note: IN is graded (cell size ratio against a uniform density p1..p99"
-            f" {low:.3g}..{high:.4g}) and without --target the target is uniform: the run"
-            " undoes that grading; to keep it and refine on top give a relative target,"
-            " e.g. --target 'g*(1+3*exp(-(x**2+y**2)/0.05))' or --size 'h*...'")
+    low, high = np.percentile(tracking.density.g[tracking.tracked_cells].mean(axis=1),
+                              [1, 99])
+    return (f"note: IN is graded (its node density spreads by {high / low:.3g} between the"
+            " 1st and 99th percentiles of its cells), so without --target the target is g,"
+            " IN's own"
+            " density: the run keeps the grading and only improves cells below the shape"
+            " thresholds; refine on top with a relative target, e.g. --target"
+            " 'g*(1+3*exp(-(x**2+y**2)/0.05))', or ask for a uniform mesh with --target 1")
 
 
 def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,

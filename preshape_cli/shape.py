@@ -412,15 +412,11 @@ class AngleShape:
 
         The last result is kept for a frozen iterate: the line search evaluates J at
         the iterate that the optimizer then asks DJ for (``geometry.IterateCache``)."""
-        cached = self.cache.get(points)
-        if cached is not None:
-            return cached
-        per_cell = np.empty(len(self.cells))
-        for block in row_blocks(len(self.cells)):
+        def block_values(block):
             log_sin, ok, _ = self._log_sines(points, block)
-            x = self._excess(log_sin)
-            per_cell[block] = np.where(ok, (x**self.exponent).mean(axis=1), np.inf)
-        return self.cache.put(points, per_cell)
+            return np.where(ok, (self._excess(log_sin) ** self.exponent).mean(axis=1), np.inf)
+
+        return self.cache.per_row(points, len(self.cells), block_values)
 
     def cell_values(self, points: np.ndarray) -> np.ndarray:
         """(1/n) sum_a x_a^q per cell (M,), +inf for an inverted or degenerate cell."""

@@ -882,7 +882,8 @@ def test_tetrahedra_with_a_tagged_surface_track_the_volume_and_say_which_surface
     """Mixed dimensions without --surface: the top dimension is tracked, and the tagged
     surfaces one could choose are named (a note, not an error)."""
     out = tmp_path / "out.vtu"
-    result = invoke_command("optimize", SAMPLES / "sphere_in_cube.msh", out, "--max-iter", "1")
+    result = invoke_command("optimize", SAMPLES / "sphere_in_cube.msh", out, "--max-iter", "1",
+                            "--target", "1")  # graded: without a target it keeps its density
     assert result.exit_code == 6  # one iteration does not converge
     assert result.stderr.splitlines()[0] == (
         "note: tracking the tetrahedra; tagged surfaces you can track with --surface:"

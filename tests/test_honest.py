@@ -270,10 +270,8 @@ def test_converged_needs_the_sliding_nodes_on_their_geometry(monkeypatch, tmp_pa
     ("mmg_multimat2d.mesh", None, False),  # about uniform: spread 1.6
 ])
 def test_a_graded_input_without_a_target_gets_a_note(name, target, warned, tmp_path):
-    """Defaults on a real, graded mesh: the uniform default target would undo its
-    grading (NACA0012 after 30 iterations: the worst radius ratio halved to the floor
-    while the density ratio still spans 0.40..1347), so the run says so before it
-    starts and names the relative targets that keep the grading."""
+    """Without a target a graded input keeps its grading (the default target is g) and
+    the run says so before it starts, naming the relative targets and --target 1."""
     from preshape_cli.runner import optimize_file
 
     notes = []
@@ -282,7 +280,32 @@ def test_a_graded_input_without_a_target_gets_a_note(name, target, warned, tmp_p
     graded = [n for n in notes if "IN is graded" in n]
     assert bool(graded) == warned
     if warned:
-        assert "--target 'g*" in graded[0] and len(graded[0].splitlines()) == 1
+        assert "--target 'g*" in graded[0] and "--target 1" in graded[0]
+        assert len(graded[0].splitlines()) == 1
+
+
+@pytest.mark.parametrize("name", ["gmsh_t4.msh", "naca0012_5deg_6814.su2"])
+def test_a_graded_input_without_a_target_is_not_harmed(name):
+    """Defaults, no target, on a graded real mesh. The uniform default used to undo the
+    grading: NACA0012 after 30 iterations halved its worst radius ratio (0.566 ->
+    0.283) for a density ratio of 0.40..473, exit 6; gmsh t4 0.706 -> 0.412, 0.46..2.12.
+    Now the target is g: t4 is stationary (0 iterations, nodes unchanged), NACA0012
+    converges with its density kept (0.999..1.001) and its worst angle raised by the
+    angle term (27.4 -> 28.6 degrees), the radius ratio unchanged (measured)."""
+    r = optimize(DATA / name, max_iter=30)
+    assert r.converged and r.stop_reason.exit_code == 0
+    assert r.problem.target.description == "g"
+    cells = r.problem.tracked_cells
+    assert radius_ratio(r.points, cells).min() >= radius_ratio(r.problem.points0,
+                                                               cells).min() - 1e-9
+    assert cell_angles(r.points, cells).min() >= cell_angles(r.problem.points0,
+                                                             cells).min() - 1e-9
+    ratio = r.cell_fields()["density_ratio"]
+    assert 0.99 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.01
+
+
+def test_an_ungraded_input_without_a_target_is_made_uniform():
+    assert optimize(SAMPLES / "distorted_square.msh", max_iter=0).problem.target.description == "1"
 
 
 def test_optimize_file_writes_out_without_a_notify_callback(tmp_path):

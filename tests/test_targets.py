@@ -532,3 +532,15 @@ def test_background_mesh_cli_run(tmp_path):
     assert result.exit_code in (0, 6), result.stderr
     summary = json.loads(result.stdout)
     assert summary["J"] < summary["J0"]
+
+
+def test_a_field_on_degenerate_cells_is_a_mesh_error():
+    """Regression (fuzzing, seed 3762): a damaged square whose default target became g
+    (the damage made it look graded) raised numpy's LinAlgError from the P1 field."""
+    from preshape_cli.density import P1Interpolant
+    from preshape_cli.errors import MeshError
+
+    points = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    cells = np.array([[0, 1, 2], [0, 1, 3]])  # the first is flat
+    with pytest.raises(MeshError, match="degenerate cells"):
+        P1Interpolant(points, cells, np.ones(4))
