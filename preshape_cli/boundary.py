@@ -160,8 +160,13 @@ class BoundarySlider:
         held = self._required_mask(fixed_nodes, boundary, interfaces)
         self._projectors: dict[int, SurfaceProjector] = {}
         unit, anchor = self._flat_patches(normals)
-        self.coarse_mask = (self._coarse_nodes(geometry_tolerance)
-                            if projection == "smooth" else np.zeros(len(points0), dtype=bool))
+        #: Nodes of curved facets that the input does not resolve: held with
+        #: ``smooth`` (``coarse_mask``), free on a CAD geometry but left out of the
+        #: measure term (:mod:`preshape_cli.measure_term`).
+        self.unresolved_mask = (self._coarse_nodes(geometry_tolerance)
+                                if projection != "polygon" else np.zeros(len(points0), bool))
+        self.coarse_mask = (self.unresolved_mask.copy() if projection == "smooth"
+                            else np.zeros(len(points0), dtype=bool))
         if projection == "cad":  # check now that the input lies on the geometry
             for patch in np.flatnonzero(~self.flat_patch):
                 self.projector(int(patch))
@@ -306,12 +311,15 @@ class BoundarySlider:
         bounding-box diagonal of the mesh (``flat_offset``: the sagitta of a circle's
         chord). There the input is too coarse to know its curve: a node sliding on the
         reconstruction would leave the input polygon by that much, one sliding on the
-        polygon would cut its corners; both change the domain, so these nodes stay."""
+        polygon would cut its corners; both change the domain, so with ``smooth``
+        these nodes stay."""
         coarse = np.zeros(len(self.points0), dtype=bool)
         limit = tolerance * self.extent
         for patch in np.flatnonzero(~self.flat_patch):
             rows = np.flatnonzero(self.patch == patch)
-            offset = self.projector(int(patch)).flat_offset()
+            curve = (self.projector(int(patch)) if self.projection == "smooth"
+                     else reconstruction(self.points0, self.facets[rows]))
+            offset = curve.flat_offset()
             coarse[self.facets[rows[offset > limit]].ravel()] = True
         return coarse
 
@@ -327,6 +335,17 @@ class BoundarySlider:
         patch_of = self.node_patch[self.flat_nodes]
         self.plane_point[self.flat_nodes] = anchor[patch_of]
         self.plane_normal[self.flat_nodes] = unit[patch_of]
+
+    @property
+    def curved_nodes(self) -> np.ndarray:
+        """The sliding nodes of curved patches and of curved feature lines (sorted):
+        the nodes whose sliding can change a region's measure
+        (:mod:`preshape_cli.measure_term`)."""
+        s = self.sliding_nodes
+        on_curves = s[~self.flat_patch[self.node_patch[s]]]
+        if self.lines is None:
+            return on_curves
+        return np.union1d(on_curves, self.lines.curved_nodes())
 
     def normals(self, points: np.ndarray) -> np.ndarray:
         """Unit outward nodal normals (N, d) of the boundary at ``points``; 0 off it."""

@@ -147,6 +147,16 @@ class FeatureLines:
             self._constant[line] = (axes, ends[0, axes])
         return self._constant[line]
 
+    def curved_nodes(self) -> np.ndarray:
+        """The line nodes (sorted) of lines whose input nodes are not on one straight
+        line (to 1e-12 of their extent): only there does sliding change a volume."""
+        curved = np.zeros(len(self.nodes), dtype=bool)
+        for line in np.unique(self.line):
+            ends = self.points0[np.unique(self.edges[self.edge_line == line])]
+            spread = np.linalg.svd(ends - ends.mean(axis=0), compute_uv=False)
+            curved[self.line == line] = spread[1] > 1e-12 * spread[0]
+        return self.nodes[curved]
+
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Distances (L,) of the line nodes from their lines."""
         out = np.zeros(len(self.nodes))

@@ -36,6 +36,7 @@ from .geometry import (
     row_blocks,
     scatter_to_nodes,
 )
+from .measure_term import measure_term
 from .ratio_barrier import ratio_barrier_term
 from .shape import angle_term, holdall_term
 
@@ -221,7 +222,7 @@ class DensityTracking:
 
 #: Builders of the optional terms, ``(problem, options) -> (weight, term) | None``, each
 #: defined beside its term; a new term adds its builder here.
-TERM_BUILDERS = (angle_term, ratio_barrier_term, holdall_term)
+TERM_BUILDERS = (angle_term, ratio_barrier_term, holdall_term, measure_term)
 
 
 class Term(Protocol):

@@ -329,6 +329,12 @@ class Options(Validated):
              " instead of stopping at it (weight"
              f" {RATIO_BARRIER_SHARE:g} x --shape-weight; 0: off).",
         low=0.0, high=1.0, metavar="FRACTION")
+    measure_weight: float = option(
+        1e5, "Weight w of the term 1/2 w sum_r (dV_r / V_r)^2 in J: it keeps each"
+             " region's area/volume (the whole domain's without regions) while nodes"
+             " slide on curved boundaries, interfaces and feature lines, where spacing"
+             " them anew changes the mesh's polygon (0: off).",
+        **NON_NEGATIVE)
     tolerance: float = option(
         0.10, "The target counts as met when the carried density ratio's 1st..99th"
               " percentiles"

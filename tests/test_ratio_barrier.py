@@ -119,8 +119,8 @@ def test_disk_meets_issue_14_with_defaults():
     """Issue 14's strong-target disk with defaults: exit 0 within the iteration cap,
     density ratio p1..p99 within [0.90, 1.12], smallest angle >= 18 degrees, and the
     radius ratio above its floor (half the input's) with room to spare. Measured:
-    Gauss-Newton (method auto), 66 iterations, 0.933..1.098, 23.2 degrees, radius
-    ratio 0.692 -> 0.461."""
+    Gauss-Newton (method auto), 49 iterations, 0.930..1.101, 23.1 degrees, radius
+    ratio 0.692 -> 0.460."""
     r = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET)
     assert r.converged and r.stop_reason.exit_code == 0
     assert r.iterations <= Options.default("max_iter")
@@ -134,8 +134,8 @@ def test_disk_meets_issue_14_with_defaults():
 
 def test_without_the_barrier_the_floor_stops_the_disk():
     """The same run with --radius-ratio-barrier 0: the descent runs into the floor and
-    the target is missed (measured 0.869..1.129, the radius ratio at its floor 0.346,
-    the smallest angle 17.8 degrees), which is what the barrier is for."""
+    the target is missed (measured 0.863..1.133, the radius ratio at its floor 0.346,
+    the smallest angle 17.6 degrees), which is what the barrier is for."""
     r = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET, radius_ratio_barrier=0)
     ratio = r.cell_fields()["density_ratio"]
     assert np.percentile(ratio, 1) < 0.90 or np.percentile(ratio, 99) > 1.12

@@ -497,7 +497,8 @@ def test_coarse_curved_boundary_stays_on_its_polygon():
     0.5): its reconstruction leaves the chords by 0.011, 7.8e-3 of the diagonal, so the
     15 outer nodes stay fixed by default (the 7 of the inner circle turn by 51 degrees:
     corners) and the polygon's area is kept; with geometry_tolerance=1 they slide on
-    the circle and the polygon's area changes (7e-4 after 20 iterations, 0.9% at the end)."""
+    the circle and the polygon's area changes: 2.4e-4 after 20 iterations, 7e-4 without
+    the measure term (0.9% at the end)."""
     from preshape_cli import optimize
 
     target = "1+3*exp(-(x**2+y**2)/0.05)"
@@ -511,7 +512,11 @@ def test_coarse_curved_boundary_stays_on_its_polygon():
                        geometry_tolerance=1.0)
     assert sliding.prepared.problem.constraint_counts()["coarse_boundary_nodes"] == 0
     assert np.abs(sliding.points[nodes] - problem.points0[nodes]).max() >= 1e-2
-    assert abs(sliding.prepared.problem.domain_change(sliding.points)) >= 5e-4
+    change = abs(sliding.prepared.problem.domain_change(sliding.points))
+    assert 1e-4 <= change <= 4e-4
+    free = optimize(DATA / "skfem_annulus.msh", target=target, max_iter=20,
+                    geometry_tolerance=1.0, measure_weight=0.0)
+    assert abs(free.prepared.problem.domain_change(free.points)) >= 2.5 * change
 
 
 @pytest.fixture(scope="module")
@@ -558,7 +563,21 @@ def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(cad_dis
         assert np.abs(np.linalg.norm(x[on] - centre, axis=1) - radius).max() <= 1e-10
         assert np.linalg.norm(x[on] - x0[on], axis=1).max() >= 0.01  # they slid
     assert result.history[-1].shape_deviation <= 1e-10
-    assert result.J0 / result.J >= 2  # 2.6 measured: the inclusion keeps its mass
+    assert result.J0 / result.J >= 8  # 12.3 measured
+
+
+def test_the_measure_term_leaves_unresolved_curves_alone(cad_disk):
+    """The inclusion's 20 nodes on the CAD circle are too coarse for the measure term
+    (its reconstruction leaves the chords by more than --geometry-tolerance): with
+    geometry_tolerance=1 it takes the inclusion and pins its nodes, measured J0/J 1.1
+    after 7 iterations (ftol) against 12.3 after 30 without (the test above), the
+    inclusion's area still changing by 1.4e-3."""
+    from preshape_cli import optimize
+
+    pinned = optimize(cad_disk / "disk.msh", geometry=cad_disk / "disk.brep",
+                      target="1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", max_iter=30,
+                      geometry_tolerance=1.0)
+    assert pinned.J0 / pinned.J < 2
 
 
 def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import IterateCache
+from ..measure_term import MeasureTerm
 from ..objective import DensityTracking, Objective, build_objective
 
 
@@ -47,6 +48,24 @@ class PartitionedTerm:
         return self.session.sum(self.term.value(points))
 
     def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
+        value, gradient = self.term.value_and_gradient(points)
+        return self.session.sum(value), gradient
+
+
+class RootTerm:
+    """A term of the whole mesh's boundaries (the measure term), evaluated on rank 0
+    only: the ranks' sums of value and gradient are then rank 0's, the serial ones."""
+
+    def __init__(self, term, session):
+        self.term, self.session = term, session
+        self.counts_for_gtol = term.counts_for_gtol
+
+    def value(self, points: np.ndarray) -> float:
+        return self.session.sum(self.term.value(points) if self.session.root else 0.0)
+
+    def value_and_gradient(self, points: np.ndarray) -> tuple[float, np.ndarray]:
+        if not self.session.root:
+            return self.session.sum(0.0), np.zeros_like(points)
         value, gradient = self.term.value_and_gradient(points)
         return self.session.sum(value), gradient
 
@@ -86,12 +105,16 @@ class ParallelObjective(Objective):
 def parallel_objective(session, problem, options, layout) -> ParallelObjective:
     """J of ``problem`` with ``options`` on this rank's cells (:class:`Layout`): the
     serial :func:`build_objective`'s terms, the density on the tracked cells of the rank,
-    the angle term on the same cells, the hold-all term on the rank's metric cells."""
+    the angle term on the same cells, the hold-all term on the rank's metric cells, the
+    measure term on rank 0."""
     serial = build_objective(problem, options)
     terms = [(serial.terms[0][0], PartitionedDensity(session, problem.points0,
                                       problem.tracked_cells[layout.tracked_rows],
                                       problem.density.g, problem.target))]
     for weight, term in serial.terms[1:]:
+        if isinstance(term, MeasureTerm):
+            terms.append((weight, RootTerm(term, session)))
+            continue
         rows = (layout.tracked_rows if term.cells is problem.tracked_cells
                 else layout.metric_rows)
         terms.append((weight, PartitionedTerm(restrict_term(term, rows), session)))

@@ -1,0 +1,130 @@
+"""The measure term: each region's area/volume from its boundary facets, its exact
+derivative, where it is built, and issue 13's disk with it (preshape_cli.measure_term)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import SAMPLES, TAYLOR_T, sample_mesh, taylor_slope
+
+from preshape_cli.api import optimize, prepare
+from preshape_cli.geometry import cell_volumes, signed_cell_volumes
+from preshape_cli.measure_term import MeasureTerm, measure_term
+from preshape_cli.mesh_io import read_mesh
+from preshape_cli.options import Options
+from preshape_cli.parallel.terms import RootTerm
+
+DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+#: The disk's circles: centre x, centre y, radius.
+CIRCLES = ((0.0, 0.0, 1.0), (0.35, 0.05, 0.3))
+
+
+def two_regions(name: str, seed: int = 0):
+    """The sample's cells split into two regions by the plane x = 0.45 through their
+    centroids (a jagged interface), and its nodes scaled by 1.01 (so that the measures
+    change by percents) and shaken by 0.2 of the smallest edge."""
+    points, cells = sample_mesh(name)
+    region = (points[cells].mean(axis=1)[:, 0] < 0.45).astype(np.int64)
+    edges = np.linalg.norm(points[cells[:, 1]] - points[cells[:, 0]], axis=1)
+    shaken = 1.01 * points + 0.2 * edges.min() * np.random.default_rng(seed).uniform(
+        -1, 1, points.shape)
+    return points, cells, region, shaken
+
+
+@pytest.mark.parametrize("name", ["disk_with_hole.msh", "cube.msh"])
+def test_measures_are_the_regions_cell_volumes(name):
+    """V_r from the boundary facets equals the sum of r's cell volumes at any nodes."""
+    points, cells, region, shaken = two_regions(name)
+    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
+    sign = np.sign(signed_cell_volumes(points, cells))
+    for x in (points, shaken):
+        expected = np.bincount(region, weights=sign * signed_cell_volumes(x, cells))
+        np.testing.assert_allclose(term.measures(x), expected, rtol=1e-12)
+    assert term.value(points) == 0.0
+
+
+@pytest.mark.parametrize("name", ["disk_with_hole.msh", "cube.msh"])
+def test_measure_term_taylor_second_order(name):
+    points, cells, region, shaken = two_regions(name)
+    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
+    assert np.abs(term.relative_change(shaken)).min() > 1e-3
+    h = 0.1 * np.ptp(points, axis=0).max()
+    for seed in (0, 1):
+        v = h * np.random.default_rng(seed).uniform(-1, 1, points.shape)
+        slope, residuals = taylor_slope(term.value, term.value_and_gradient, shaken, v,
+                                        TAYLOR_T[:5])
+        assert slope == pytest.approx(2.0, abs=0.1), residuals
+
+
+def test_regions_with_unresolved_curves_are_left_out():
+    """A region with a left-out node on its boundary has no part in the term."""
+    from preshape_cli.boundary import oriented_boundary_facets
+
+    points, cells, region, _ = two_regions("disk_with_hole.msh")
+    only_one = np.setdiff1d(oriented_boundary_facets(points, cells[region == 1]),
+                            cells[region == 0])
+    left_out = np.zeros(len(points), bool)
+    left_out[only_one[0]] = True
+    term = MeasureTerm.from_regions(points, cells, region, left_out)
+    np.testing.assert_allclose(term.measures0, [cell_volumes(points, cells[region == 0]).sum()],
+                               rtol=1e-12)
+    left_out[:] = True
+    assert MeasureTerm.from_regions(points, cells, region, left_out) is None
+
+
+@pytest.mark.parametrize("name,keywords,built", [
+    ("disk_with_hole.msh", {}, True),
+    ("disk_with_hole.msh", {"projection": "polygon"}, False),
+    ("disk_with_hole.msh", {"measure_weight": 0.0}, False),
+    ("disk_with_hole.msh", {"boundary": "fixed"}, False),
+    ("distorted_square.msh", {}, False),  # straight sides keep the area
+    ("cube.msh", {}, False),  # planar faces and straight edges keep the volume
+])
+def test_the_term_is_built_only_where_a_measure_can_change(name, keywords, built):
+    weight = keywords.pop("measure_weight", Options.default("measure_weight"))
+    problem = prepare(read_mesh(SAMPLES / name), **keywords).problem
+    assert (measure_term(problem, Options(measure_weight=weight)) is not None) == built
+
+
+def circle_distance(points: np.ndarray) -> np.ndarray:
+    return np.min([np.abs(np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r)
+                   for cx, cy, r in CIRCLES], axis=0)
+
+
+def test_disk_keeps_its_area_and_its_circles():
+    """Issue 13's disk with defaults: boundary nodes within 1e-5 of the true circles and
+    the polygon's area within 2e-5. Measured: 9.7e-6 (2.2e-5 with --measure-weight 0,
+    which the term halves at J0/J 211 instead of 220; the density bounds of issue 14
+    hold either way, tests/test_ratio_barrier.py)."""
+    result = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET)
+    problem = result.prepared.problem
+    nodes = problem.slider.boundary_nodes
+    assert circle_distance(problem.points0[nodes]).max() <= 1e-9
+    assert circle_distance(result.points[nodes]).max() <= 1e-5
+    assert np.linalg.norm(result.points[nodes] - problem.points0[nodes], axis=1).max() > 0.05
+    assert abs(problem.domain_change(result.points)) <= 2e-5
+    free = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET, measure_weight=0.0)
+    assert abs(problem.domain_change(free.points)) > 1.5 * abs(
+        problem.domain_change(result.points))
+
+
+class OneRank:
+    """The session of one rank of a run on several: sums are the caller's own."""
+
+    def __init__(self, root: bool):
+        self.root = root
+
+    def sum(self, value):
+        return value
+
+
+def test_root_term_counts_once_over_the_ranks():
+    points, cells, region, shaken = two_regions("disk_with_hole.msh")
+    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
+    value, gradient = term.value_and_gradient(shaken)
+    root, other = RootTerm(term, OneRank(True)), RootTerm(term, OneRank(False))
+    root_value, root_gradient = root.value_and_gradient(shaken)
+    other_value, other_gradient = other.value_and_gradient(shaken)
+    assert root_value + other_value == value
+    np.testing.assert_array_equal(root_gradient + other_gradient, gradient)
+    assert root.value(shaken) + other.value(shaken) == value
