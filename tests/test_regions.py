@@ -337,10 +337,10 @@ def test_circular_inclusion(drawn):
     radius = np.linalg.norm(result.points[nodes] - 0.5, axis=1)
     assert np.abs(radius - 0.25).max() <= 1e-8  # 2.6e-10 measured
     assert moved > 0.01
-    # The polygon's area change as its nodes move along the circle, measured: 1.4e-3 at
-    # J0/J 6.7 (Gauss-Newton, the planar default), 6.4e-3 with projection="polygon"
-    # (corner cutting, DESIGN 8); L-BFGS with a fixed threshold: 2.6e-4 and 3.1e-3 at
-    # J0/J 4.9, having moved the nodes less.
+    # The polygon's area change as its nodes move along the circle, measured: 3.4e-4 at
+    # J0/J 4.6 (geometry_tolerance=1 puts the coarse circle under the measure term),
+    # 1.4e-3 at J0/J 6.7 with measure_weight=0, 6.4e-3 at 6.8 with projection="polygon"
+    # (corner cutting, DESIGN 8).
     assert change <= 2e-3
     assert result.J0 / result.J >= 3
 
@@ -393,6 +393,31 @@ def test_multimat_without_regions_loses_them():
     assert interface_distance(selection.points, result.points, found.interface_facets) > 1e-3
     assert region_measure_change(selection.points, result.points, selection.cells,
                                  found.cell_region) > 1e-3
+
+
+def test_sphere_in_cube_keeps_its_sphere_as_an_interface():
+    """sphere_in_cube.msh without --surface: the sphere is the interface between its two
+    volume regions, so its nodes slide on the sphere's reconstruction (issue 13: they
+    went from radius 0.300 to 0.339-0.458 before). Measured after 15 iterations: nodes
+    slid by up to 0.058 and stay 1.6e-7 off the true sphere, the regions' volumes change
+    by 3.0e-4 (the polyhedron's change as its nodes redistribute on the sphere), J0/J
+    1.97."""
+    path = SAMPLES / "sphere_in_cube.msh"
+    result = run(str(path), gaussian((0.3, 0.5, 0.5)), max_iter=15)
+    problem = result.problem
+    assert problem.regions.n_regions == 2
+    nodes = problem.slider.interface_nodes
+    radius0 = np.linalg.norm(problem.points0[nodes] - 0.5, axis=1)
+    radius = np.linalg.norm(result.points[nodes] - 0.5, axis=1)
+    assert np.abs(radius0 - 0.3).max() <= 1e-12
+    assert np.abs(radius - 0.3).max() <= 1e-5 * 0.3
+    assert result.history[-1].shape_deviation <= 1e-12
+    assert np.linalg.norm(result.points[nodes] - problem.points0[nodes], axis=1).max() > 0.01
+    cells = problem.tracked_cells
+    assert np.all(signed_cell_volumes(result.points, cells)
+                  * signed_cell_volumes(problem.points0, cells) > 0)
+    assert problem.region_change(result.points) <= 1e-3
+    assert result.J0 / result.J >= 1.5
 
 
 @pytest.mark.parametrize("path, centre", [(INTERFACE, (0.1, 0.4)),
