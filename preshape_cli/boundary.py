@@ -72,16 +72,26 @@ def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarra
     belong to one cell); a row's last two vertices are swapped where the
     :func:`geometry.cell_normals` normal points towards the opposite vertex of its cell.
     """
+    return outward_facets(points, cells)[0]
+
+
+def outward_facets(points: np.ndarray, cells: np.ndarray, groups: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`oriented_boundary_facets` (F, d) and the cell (F,) each facet bounds. With
+    ``groups`` (M,) (e.g. regions), the boundary of each group's cells, sorted by group:
+    a facet between two groups is a boundary facet of both, once with each cell."""
     k1 = cells.shape[1]
     all_facets = facets(cells)  # (M*k1, k1-1); row m*k1 + i is opposite local vertex i
-    _, first, counts = np.unique(all_facets, axis=0, return_index=True, return_counts=True)
+    keys = all_facets if groups is None else np.column_stack(
+        [np.repeat(np.asarray(groups), k1), all_facets])
+    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
     rows = first[counts == 1]
     oriented = all_facets[rows].copy()
     opposite = cells[rows // k1, rows % k1]
     normal = cell_normals(points, oriented)
     inward = np.einsum("fd,fd->f", points[opposite] - points[oriented[:, 0]], normal) > 0
     oriented[inward, -2:] = oriented[inward][:, [-1, -2]]
-    return oriented
+    return oriented, rows // k1
 
 
 class BoundarySlider:

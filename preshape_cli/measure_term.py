@@ -53,8 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .boundary import oriented_boundary_facets
-from .geometry import cross
+from .boundary import outward_facets
+from .geometry import cross, determinants
 
 
 @dataclass
@@ -79,26 +79,24 @@ class MeasureTerm:
         """The term for the volume cells (M, d+1) with a region (M,) each, on the
         regions whose boundary has none of the ``left_out`` (N,) bool nodes; None when
         that leaves no region."""
-        parts = [oriented_boundary_facets(points0, cells[region == r])
-                 for r in range(int(region.max()) + 1)]
-        parts = [p for p in parts if not left_out[p].any()]
-        if not parts:
+        facets, cell = outward_facets(points0, cells, region)
+        facet_region = region[cell]
+        dropped = np.zeros(int(region.max()) + 1, dtype=bool)
+        np.logical_or.at(dropped, facet_region, left_out[facets].any(axis=1))
+        kept = ~dropped[facet_region]
+        if not kept.any():
             return None
-        facets = np.concatenate(parts)
-        facet_region = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
-        term = cls(facets, facet_region, points0.mean(axis=0), np.zeros(len(parts)))
+        used, facet_region = np.unique(facet_region[kept], return_inverse=True)
+        facets = facets[kept]
+        term = cls(facets, facet_region, points0.mean(axis=0), np.zeros(len(used)))
         term.measures0 = term.measures(points0)
         return term
 
     def measures(self, points: np.ndarray) -> np.ndarray:
         """V_r (R,) at ``points`` (N, d)."""
-        vectors = points[self.facets] - self.origin  # (K, d, d)
+        vectors = points[self.facets] - self.origin  # (K, d, d), det(E^T) = det(E)
         d = vectors.shape[1]
-        if d == 2:
-            dets = vectors[:, 0, 0] * vectors[:, 1, 1] - vectors[:, 0, 1] * vectors[:, 1, 0]
-        else:
-            dets = np.einsum("ki,ki->k", vectors[:, 0], cross(vectors[:, 1], vectors[:, 2]))
-        return np.bincount(self.facet_region, weights=dets / math.factorial(d),
+        return np.bincount(self.facet_region, weights=determinants(vectors) / math.factorial(d),
                            minlength=len(self.measures0))
 
     def relative_change(self, points: np.ndarray) -> np.ndarray:
