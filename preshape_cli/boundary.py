@@ -29,9 +29,10 @@ own patch, so a node never crosses a feature edge or corner: on the smooth
 reconstruction through the patch's input nodes (``projection = "smooth"``, default:
 curved boundaries keep their shape), on its INPUT facets (``"polygon"``) or on the
 CAD curves/surfaces the patch lies on (``"cad"``, a
-:class:`~preshape_cli.cad.CadProjector`). With ``smooth``, the nodes of curved facets
-whose reconstruction leaves them by more than ``geometry_tolerance`` of the mesh's
-extent stay fixed: there the input is too coarse to know its curve.
+:class:`~preshape_cli.cad.CadProjector`). With ``smooth`` and ``cad``, the nodes of
+curved facets whose reconstruction leaves them by more than ``geometry_tolerance`` of
+the mesh's extent stay fixed: there the input is too coarse to know its curve, and
+moving its few nodes along even the exact curve changes the polygon's measure much.
 
 *Interfaces* (:mod:`preshape_cli.regions`) are internal boundaries: facets shared by
 two cells of different regions, and tagged lower-dimensional cells inside the domain,
@@ -72,26 +73,16 @@ def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarra
     belong to one cell); a row's last two vertices are swapped where the
     :func:`geometry.cell_normals` normal points towards the opposite vertex of its cell.
     """
-    return outward_facets(points, cells)[0]
-
-
-def outward_facets(points: np.ndarray, cells: np.ndarray, groups: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`oriented_boundary_facets` (F, d) and the cell (F,) each facet bounds. With
-    ``groups`` (M,) (e.g. regions), the boundary of each group's cells, sorted by group:
-    a facet between two groups is a boundary facet of both, once with each cell."""
     k1 = cells.shape[1]
     all_facets = facets(cells)  # (M*k1, k1-1); row m*k1 + i is opposite local vertex i
-    keys = all_facets if groups is None else np.column_stack(
-        [np.repeat(np.asarray(groups), k1), all_facets])
-    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    _, first, counts = np.unique(all_facets, axis=0, return_index=True, return_counts=True)
     rows = first[counts == 1]
     oriented = all_facets[rows].copy()
     opposite = cells[rows // k1, rows % k1]
     normal = cell_normals(points, oriented)
     inward = np.einsum("fd,fd->f", points[opposite] - points[oriented[:, 0]], normal) > 0
     oriented[inward, -2:] = oriented[inward][:, [-1, -2]]
-    return oriented, rows // k1
+    return oriented
 
 
 class BoundarySlider:
@@ -170,12 +161,7 @@ class BoundarySlider:
         held = self._required_mask(fixed_nodes, boundary, interfaces)
         self._projectors: dict[int, SurfaceProjector] = {}
         unit, anchor = self._flat_patches(normals)
-        #: Nodes of curved facets that the input does not resolve: held with
-        #: ``smooth`` (``coarse_mask``), free on a CAD geometry but left out of the
-        #: measure term (:mod:`preshape_cli.measure_term`).
-        self.unresolved_mask = (self._coarse_nodes(geometry_tolerance)
-                                if projection != "polygon" else np.zeros(len(points0), bool))
-        self.coarse_mask = (self.unresolved_mask.copy() if projection == "smooth"
+        self.coarse_mask = (self._coarse_nodes(geometry_tolerance) if projection != "polygon"
                             else np.zeros(len(points0), dtype=bool))
         if projection == "cad":  # check now that the input lies on the geometry
             for patch in np.flatnonzero(~self.flat_patch):
@@ -321,8 +307,10 @@ class BoundarySlider:
         bounding-box diagonal of the mesh (``flat_offset``: the sagitta of a circle's
         chord). There the input is too coarse to know its curve: a node sliding on the
         reconstruction would leave the input polygon by that much, one sliding on the
-        polygon would cut its corners; both change the domain, so with ``smooth``
-        these nodes stay."""
+        polygon would cut its corners; both change the domain, so these nodes stay. On
+        a CAD geometry too: there the curve is exact, but moving a coarse curve's few
+        nodes along it still changes its polygon by percents (a 20-node circle: 1.9e-2
+        of its region's area after 30 iterations, 1.9e-4 held)."""
         coarse = np.zeros(len(self.points0), dtype=bool)
         limit = tolerance * self.extent
         for patch in np.flatnonzero(~self.flat_patch):
@@ -349,8 +337,8 @@ class BoundarySlider:
     @property
     def curved_nodes(self) -> np.ndarray:
         """The sliding nodes of curved patches and of curved feature lines (sorted):
-        the nodes whose sliding can change a region's measure
-        (:mod:`preshape_cli.measure_term`)."""
+        the nodes whose sliding changes the measures of the cells' polygon or
+        polyhedron (:mod:`preshape_cli.measure_term`)."""
         s = self.sliding_nodes
         on_curves = s[~self.flat_patch[self.node_patch[s]]]
         if self.lines is None:

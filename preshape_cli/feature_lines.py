@@ -87,7 +87,7 @@ class FeatureLines:
         self._projectors: dict[int, object] = {}
         self._constant: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.coarse = np.zeros(n, dtype=bool)
-        if projection == "smooth":
+        if projection != "polygon":
             self._mark_coarse(tolerance)
             line_node &= ~self.coarse
         self.nodes = np.flatnonzero(line_node)
@@ -116,7 +116,9 @@ class FeatureLines:
         than ``tolerance`` times the bounding-box diagonal."""
         limit = tolerance * self.extent
         for line in range(self.n_lines):
-            offset = self.projector(line).flat_offset()
+            curve = (self.projector(line) if self.projection == "smooth" else
+                     reconstruction(self.points0, self.edges[self.edge_line == line]))
+            offset = curve.flat_offset()
             if offset.max(initial=0.0) > limit:
                 self.coarse[self.edges[self.edge_line == line].ravel()] = True
 

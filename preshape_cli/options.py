@@ -330,10 +330,9 @@ class Options(Validated):
              f" {RATIO_BARRIER_SHARE:g} x --shape-weight; 0: off).",
         low=0.0, high=1.0, metavar="FRACTION")
     measure_weight: float = option(
-        1e5, "Weight w of the term 1/2 w sum_r (dV_r / V_r)^2 in J: it keeps each"
-             " region's area/volume (the whole domain's without regions) while nodes"
-             " slide on curved boundaries, interfaces and feature lines, where spacing"
-             " them anew changes the mesh's polygon (0: off).",
+        1e5, "Weight w of the term 1/2 w (dV / V)^2 in J, V the domain's area/volume:"
+             " it keeps V while boundary nodes slide on curves, where spacing them anew"
+             " changes the mesh's polygon (0: off).",
         **NON_NEGATIVE)
     tolerance: float = option(
         0.10, "The target counts as met when the carried density ratio's 1st..99th"

@@ -1,4 +1,4 @@
-"""The measure term: each region's area/volume from its boundary facets, its exact
+"""The measure term: the domain's area/volume from its boundary facets, its exact
 derivative, where it is built, and issue 13's disk with it (preshape_cli.measure_term)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 from helpers import SAMPLES, TAYLOR_T, sample_mesh, taylor_slope
 
 from preshape_cli.api import optimize, prepare
-from preshape_cli.geometry import cell_volumes, signed_cell_volumes
+from preshape_cli.geometry import signed_cell_volumes
 from preshape_cli.measure_term import MeasureTerm, measure_term
 from preshape_cli.mesh_io import read_mesh
 from preshape_cli.options import Options
@@ -19,57 +19,40 @@ DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
 CIRCLES = ((0.0, 0.0, 1.0), (0.35, 0.05, 0.3))
 
 
-def two_regions(name: str, seed: int = 0):
-    """The sample's cells split into two regions by the plane x = 0.45 through their
-    centroids (a jagged interface), and its nodes scaled by 1.01 (so that the measures
-    change by percents) and shaken by 0.2 of the smallest edge."""
+def shaken(name: str, seed: int = 0):
+    """The sample's nodes and cells, and its nodes scaled by 1.01 (so that the measure
+    changes by percents) and shaken by 0.2 of the smallest edge."""
     points, cells = sample_mesh(name)
-    region = (points[cells].mean(axis=1)[:, 0] < 0.45).astype(np.int64)
     edges = np.linalg.norm(points[cells[:, 1]] - points[cells[:, 0]], axis=1)
-    shaken = 1.01 * points + 0.2 * edges.min() * np.random.default_rng(seed).uniform(
+    moved = 1.01 * points + 0.2 * edges.min() * np.random.default_rng(seed).uniform(
         -1, 1, points.shape)
-    return points, cells, region, shaken
+    return points, cells, moved
 
 
 @pytest.mark.parametrize("name", ["disk_with_hole.msh", "cube.msh"])
-def test_measures_are_the_regions_cell_volumes(name):
-    """V_r from the boundary facets equals the sum of r's cell volumes at any nodes."""
-    points, cells, region, shaken = two_regions(name)
-    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
+def test_measure_is_the_cells_volume(name):
+    """V from the boundary facets equals the sum of the cells' signed volumes at any
+    nodes."""
+    points, cells, moved = shaken(name)
+    term = MeasureTerm.of_domain(points, cells)
     sign = np.sign(signed_cell_volumes(points, cells))
-    for x in (points, shaken):
-        expected = np.bincount(region, weights=sign * signed_cell_volumes(x, cells))
-        np.testing.assert_allclose(term.measures(x), expected, rtol=1e-12)
+    for x in (points, moved):
+        assert term.measure(x) == pytest.approx(float(np.sum(sign * signed_cell_volumes(
+            x, cells))), rel=1e-12)
     assert term.value(points) == 0.0
 
 
 @pytest.mark.parametrize("name", ["disk_with_hole.msh", "cube.msh"])
 def test_measure_term_taylor_second_order(name):
-    points, cells, region, shaken = two_regions(name)
-    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
-    assert np.abs(term.relative_change(shaken)).min() > 1e-3
+    points, cells, moved = shaken(name)
+    term = MeasureTerm.of_domain(points, cells)
+    assert abs(term.relative_change(moved)) > 1e-3
     h = 0.1 * np.ptp(points, axis=0).max()
     for seed in (0, 1):
         v = h * np.random.default_rng(seed).uniform(-1, 1, points.shape)
-        slope, residuals = taylor_slope(term.value, term.value_and_gradient, shaken, v,
+        slope, residuals = taylor_slope(term.value, term.value_and_gradient, moved, v,
                                         TAYLOR_T[:5])
         assert slope == pytest.approx(2.0, abs=0.1), residuals
-
-
-def test_regions_with_unresolved_curves_are_left_out():
-    """A region with a left-out node on its boundary has no part in the term."""
-    from preshape_cli.boundary import oriented_boundary_facets
-
-    points, cells, region, _ = two_regions("disk_with_hole.msh")
-    only_one = np.setdiff1d(oriented_boundary_facets(points, cells[region == 1]),
-                            cells[region == 0])
-    left_out = np.zeros(len(points), bool)
-    left_out[only_one[0]] = True
-    term = MeasureTerm.from_regions(points, cells, region, left_out)
-    np.testing.assert_allclose(term.measures0, [cell_volumes(points, cells[region == 0]).sum()],
-                               rtol=1e-12)
-    left_out[:] = True
-    assert MeasureTerm.from_regions(points, cells, region, left_out) is None
 
 
 @pytest.mark.parametrize("name,keywords,built", [
@@ -93,9 +76,9 @@ def circle_distance(points: np.ndarray) -> np.ndarray:
 
 def test_disk_keeps_its_area_and_its_circles():
     """Issue 13's disk with defaults: boundary nodes within 1e-5 of the true circles and
-    the polygon's area within 2e-5. Measured: 9.7e-6 (2.2e-5 with --measure-weight 0,
-    which the term halves at J0/J 211 instead of 220; the density bounds of issue 14
-    hold either way, tests/test_ratio_barrier.py)."""
+    the polygon's area within 2e-5. Measured: 2.7e-11 and 9.7e-6 (2.2e-5 with
+    --measure-weight 0; the density bounds of issue 14 hold either way,
+    tests/test_ratio_barrier.py)."""
     result = optimize(SAMPLES / "disk_with_hole.msh", target=DISK_TARGET)
     problem = result.prepared.problem
     nodes = problem.slider.boundary_nodes
@@ -119,12 +102,12 @@ class OneRank:
 
 
 def test_root_term_counts_once_over_the_ranks():
-    points, cells, region, shaken = two_regions("disk_with_hole.msh")
-    term = MeasureTerm.from_regions(points, cells, region, np.zeros(len(points), bool))
-    value, gradient = term.value_and_gradient(shaken)
+    points, cells, moved = shaken("disk_with_hole.msh")
+    term = MeasureTerm.of_domain(points, cells)
+    value, gradient = term.value_and_gradient(moved)
     root, other = RootTerm(term, OneRank(True)), RootTerm(term, OneRank(False))
-    root_value, root_gradient = root.value_and_gradient(shaken)
-    other_value, other_gradient = other.value_and_gradient(shaken)
+    root_value, root_gradient = root.value_and_gradient(moved)
+    other_value, other_gradient = other.value_and_gradient(moved)
     assert root_value + other_value == value
     np.testing.assert_array_equal(root_gradient + other_gradient, gradient)
-    assert root.value(shaken) + other.value(shaken) == value
+    assert root.value(moved) + other.value(moved) == value

@@ -519,13 +519,12 @@ def test_coarse_curved_boundary_stays_on_its_polygon():
     assert abs(free.prepared.problem.domain_change(free.points)) >= 2.5 * change
 
 
-@pytest.fixture(scope="module")
-def cad_disk(tmp_path_factory):
+def draw_cad_disk(folder: Path, h: float) -> Path:
     """The disk with an off-centre hole and, fragmented into it, a circular inclusion
-    (OpenCASCADE): its .brep and a gmsh mesh (h = 0.08) with the inclusion as a region."""
+    (OpenCASCADE) into ``folder``: its .brep and a gmsh mesh of size h with the inclusion
+    as a region."""
     import gmsh
 
-    folder = tmp_path_factory.mktemp("cad")
     gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)
@@ -537,7 +536,7 @@ def cad_disk(tmp_path_factory):
         gmsh.write(str(folder / "disk.brep"))
         for _, tag in gmsh.model.getEntities(2):
             gmsh.model.addPhysicalGroup(2, [tag], tag)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.08)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.model.mesh.generate(2)
         gmsh.write(str(folder / "disk.msh"))
     finally:
@@ -545,12 +544,26 @@ def cad_disk(tmp_path_factory):
     return folder
 
 
-def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(cad_disk):
+@pytest.fixture(scope="module")
+def cad_disk(tmp_path_factory):
+    """h = 0.08: the hole's and the inclusion's circles are too coarse to slide on
+    (their arcs leave the chords by 2.7e-3 and 3.2e-3, over 5e-4 of the diagonal)."""
+    return draw_cad_disk(tmp_path_factory.mktemp("cad"), 0.08)
+
+
+@pytest.fixture(scope="module")
+def fine_cad_disk(tmp_path_factory):
+    """h = 0.04: every circle slides."""
+    return draw_cad_disk(tmp_path_factory.mktemp("cad_fine"), 0.04)
+
+
+def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(fine_cad_disk):
     """--geometry for a volume mesh: sliding boundary and interface nodes go onto the
     CAD curves they lie on (measured 1.1e-16 off the circles after 30 iterations; the
     smooth reconstruction alone 1e-11)."""
     from preshape_cli import optimize
 
+    cad_disk = fine_cad_disk
     result = optimize(cad_disk / "disk.msh", geometry=cad_disk / "disk.brep",
                       target="1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", max_iter=30)
     problem = result.prepared.problem
@@ -563,21 +576,23 @@ def test_geometry_puts_boundary_and_interface_nodes_on_the_exact_circles(cad_dis
         assert np.abs(np.linalg.norm(x[on] - centre, axis=1) - radius).max() <= 1e-10
         assert np.linalg.norm(x[on] - x0[on], axis=1).max() >= 0.01  # they slid
     assert result.history[-1].shape_deviation <= 1e-10
-    assert result.J0 / result.J >= 8  # 12.3 measured
+    # 11.1 measured; a measure penalty per region pinned the inclusion's nodes: 2.0
+    assert result.J0 / result.J >= 8
 
 
-def test_the_measure_term_leaves_unresolved_curves_alone(cad_disk):
-    """The inclusion's 20 nodes on the CAD circle are too coarse for the measure term
-    (its reconstruction leaves the chords by more than --geometry-tolerance): with
-    geometry_tolerance=1 it takes the inclusion and pins its nodes, measured J0/J 1.1
-    after 7 iterations (ftol) against 12.3 after 30 without (the test above), the
-    inclusion's area still changing by 1.4e-3."""
+def test_geometry_holds_coarse_curves_too(cad_disk):
+    """The exact curve does not make a coarse one safe to slide on: redistributing the
+    inclusion's 20 nodes along its CAD circle changed the inclusion's area by 1.9e-2
+    after 30 iterations. Held as with the smooth reconstruction, the regions change by
+    1.9e-4 (the outer circle's nodes slide), at J0/J 5.6."""
     from preshape_cli import optimize
 
-    pinned = optimize(cad_disk / "disk.msh", geometry=cad_disk / "disk.brep",
-                      target="1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", max_iter=30,
-                      geometry_tolerance=1.0)
-    assert pinned.J0 / pinned.J < 2
+    result = optimize(cad_disk / "disk.msh", geometry=cad_disk / "disk.brep",
+                      target="1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", max_iter=30)
+    problem = result.prepared.problem
+    assert problem.constraint_counts()["coarse_boundary_nodes"] > 0
+    assert problem.region_change(result.points) <= 1e-3
+    assert result.J0 / result.J >= 3
 
 
 def test_geometry_that_is_not_the_meshs_is_one_error(cad_disk, tmp_path):

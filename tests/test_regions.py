@@ -15,8 +15,10 @@ from preshape_cli.api import prepare
 from preshape_cli.boundary import BoundarySlider
 from preshape_cli.errors import InputError, MeshError
 from preshape_cli.geometry import boundary_point_mask, orient_consistently, signed_cell_volumes
+from preshape_cli.measure_term import measure_term
 from preshape_cli.medit import read_medit_features
 from preshape_cli.mesh_io import MeshFile
+from preshape_cli.options import Options
 from preshape_cli.regions import find_regions, region_measure_change
 from preshape_cli.selection import select_cells
 from preshape_cli.surface import SurfaceProjector
@@ -337,10 +339,10 @@ def test_circular_inclusion(drawn):
     radius = np.linalg.norm(result.points[nodes] - 0.5, axis=1)
     assert np.abs(radius - 0.25).max() <= 1e-8  # 2.6e-10 measured
     assert moved > 0.01
-    # The polygon's area change as its nodes move along the circle, measured: 3.4e-4 at
-    # J0/J 4.6 (geometry_tolerance=1 puts the coarse circle under the measure term),
-    # 1.4e-3 at J0/J 6.7 with measure_weight=0, 6.4e-3 at 6.8 with projection="polygon"
-    # (corner cutting, DESIGN 8).
+    # The polygon's area change as its nodes move along the circle, measured: 1.4e-3 at
+    # J0/J 6.7, 6.4e-3 at 6.8 with projection="polygon" (corner cutting, DESIGN 8). An
+    # interface does not change the domain's measure: no measure term here.
+    assert measure_term(result.problem, Options()) is None
     assert change <= 2e-3
     assert result.J0 / result.J >= 3
 
