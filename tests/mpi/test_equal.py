@@ -40,6 +40,11 @@ CASES = {
                        "boundary": "fixed", "shape_weight": 0.0}),
     "sphere": ("sample_meshes/sphere_in_cube.msh",
                {"surface": "sphere", "shape_weight": 0.0, "holdall_shape_weight": 0.0}),
+    # curved boundaries: sliding on the reconstructed circles, with the domain's measure
+    # term (on rank 0), density only, 20 iterations
+    "disk": ("sample_meshes/disk_with_hole.msh",
+             {"target": "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", "shape_weight": 0.0,
+              "max_iter": 20}),
     # graded (cell sizes spread 7e3): the graded metric is on, density only, 20 iterations
     "graded_naca": ("tests/data/naca0012_5deg_6814.su2",
                     {"target": "g*(1+3*exp(-((x-1.3)**2+y**2)/0.05))", "shape_weight": 0.0,
