@@ -10,7 +10,7 @@ tolerance). The design, and why:
   PETSc has no ParMETIS) and each rank evaluates the existing vectorised kernels (the
   density term, the angle and hold-all terms, the inversion, volume and quality-floor
   checks, the element matrices of the metric) on its own cells only; the measure term,
-  which lives on the region boundaries, is evaluated on rank 0. Scalars are summed
+  which lives on the domain's boundary, is evaluated on rank 0. Scalars are summed
   over the ranks, nodal gradients (N, d) are summed into one array that every rank
   holds. Node-level state (points, gradient, the L-BFGS pairs, the sliding and surface
   projections) is kept whole on every rank and updated identically there: the L-BFGS

@@ -53,7 +53,7 @@ class PartitionedTerm:
 
 
 class RootTerm:
-    """A term of the whole mesh's boundaries (the measure term), evaluated on rank 0
+    """A term on the whole mesh's boundary (the measure term), evaluated on rank 0
     only: the ranks' sums of value and gradient are then rank 0's, the serial ones."""
 
     def __init__(self, term, session):
