@@ -148,12 +148,18 @@ def split_projection(problem, points: np.ndarray) -> np.ndarray | None:
 
 def project_blocks(local: np.ndarray, cells: np.ndarray, projection: np.ndarray | None
                    ) -> np.ndarray:
-    """``P_a H_ab P_b^T`` per element (M, k+1, d, k+1, d) for the node maps P (N, d, d)."""
+    """``P_a H_ab P_b^T`` per element (M, k+1, d, k+1, d) for the node maps P (N, d, d),
+    in place: only the elements with a node whose P is not the identity (a sliding or
+    fixed boundary node) change, a few percent of them."""
     if projection is None:
         return local
-    p = projection[cells]  # (M, k+1, d, d)
-    local = np.einsum("maij,majbk->maibk", p, local, optimize=True)
-    return np.einsum("maibk,mblk->maibl", local, p, optimize=True)
+    d = projection.shape[1]
+    moved = ~np.all(projection == np.eye(d), axis=(1, 2))
+    rows = np.flatnonzero(moved[cells].any(axis=1))
+    p = projection[cells[rows]]  # (R, k+1, d, d)
+    part = np.einsum("maij,majbk->maibk", p, local[rows], optimize=True)
+    local[rows] = np.einsum("maibk,mblk->maibl", part, p, optimize=True)
+    return local
 
 
 class LevenbergMarquardt:
