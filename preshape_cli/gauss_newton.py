@@ -184,7 +184,7 @@ class LevenbergMarquardt:
             solver = GN_AUTO_3D if d == 3 else "cg"
         self.factor = choose_solver(solver, n_free, d)
         if self.factor is factor_direct:  # a new matrix of the same pattern each iteration
-            self.factor = ReorderedDirect()
+            self.factor = ReorderedDirect(planar=d == 2)
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
         self.barrier = [(w, t) for w, t in objective.terms
                         if isinstance(t, RadiusRatioBarrier)]

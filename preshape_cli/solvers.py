@@ -43,6 +43,11 @@ def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
     return lambda rhs, guess=None: factors.solve(rhs)
 
 
+#: SuperLU's supernode relaxation and panel size for :class:`ReorderedDirect` on planar
+#: triangle meshes (its defaults make larger supernodes, which pay off on 3D fill).
+PLANAR_SUPERNODES = {"relax": 2, "panel_size": 2}
+
+
 class ReorderedDirect:
     """:func:`factor_direct` for a sequence of SPD matrices of one sparsity pattern
     (the Gauss-Newton systems ``H + lambda A``, one per iteration): minimum degree on
@@ -51,10 +56,17 @@ class ReorderedDirect:
     factorisation would compute; on the graded square's (4414 unknowns) a factorisation
     takes 9.7 ms instead of 23 ms, with 1.5e5 nonzeros in L instead of 2.5e5.
 
+    With ``planar`` (systems of triangle meshes in the plane) the factorisations use
+    smaller supernodes (``PLANAR_SUPERNODES``): 25% faster on the graded square (6.4
+    against 8.0-9.3 ms), SU2's NACA0012 (10.6 against 13.9 ms) and a disk at 1.9e4 nodes
+    (204 against 272 ms); on tetrahedra SuperLU's defaults are faster (the sample cube:
+    0.78 s against 1.08 s).
+
     Call it as a factory: ``solve = reordered(matrix, near_null)``."""
 
-    def __init__(self) -> None:
+    def __init__(self, planar: bool = False) -> None:
         self.inverse: np.ndarray | None = None
+        self.supernodes = PLANAR_SUPERNODES if planar else {}
 
     def __call__(self, matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
                  rtol: float | None = None):
@@ -69,7 +81,8 @@ class ReorderedDirect:
             return lambda rhs, guess=None: first.solve(rhs)
         order = self.inverse
         factors = spla.splu(matrix[order][:, order].tocsc(), permc_spec="NATURAL",
-                            diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+                            diag_pivot_thresh=0.0, options={"SymmetricMode": True},
+                            **self.supernodes)
 
         def solve(rhs: np.ndarray, guess=None) -> np.ndarray:
             out = np.empty_like(rhs)

@@ -194,10 +194,11 @@ def test_reordered_direct_solves_as_factor_direct():
     assert isinstance(newton.factor, ReorderedDirect)
     hessian = newton.matrix(points).tocsr()
     rng = np.random.default_rng(0)
-    reordered = ReorderedDirect()
-    for damping in (1.0, 1e-3, 10.0):
-        system = (hessian + damping * sp.eye(hessian.shape[0], format="csr")).tocsr()
-        rhs = rng.standard_normal(system.shape[0])
-        expected = factor_direct(system)(rhs)
-        np.testing.assert_allclose(reordered(system)(rhs), expected, rtol=0,
-                                   atol=1e-10 * np.abs(expected).max())
+    assert newton.factor.supernodes  # planar: the small supernodes
+    for reordered in (ReorderedDirect(), ReorderedDirect(planar=True)):
+        for damping in (1.0, 1e-3, 10.0):
+            system = (hessian + damping * sp.eye(hessian.shape[0], format="csr")).tocsr()
+            rhs = rng.standard_normal(system.shape[0])
+            expected = factor_direct(system)(rhs)
+            np.testing.assert_allclose(reordered(system)(rhs), expected, rtol=0,
+                                       atol=1e-10 * np.abs(expected).max())
