@@ -497,8 +497,9 @@ def test_coarse_curved_boundary_stays_on_its_polygon():
     0.5): its reconstruction leaves the chords by 0.011, 7.8e-3 of the diagonal, so the
     15 outer nodes stay fixed by default (the 7 of the inner circle turn by 51 degrees:
     corners) and the polygon's area is kept; with geometry_tolerance=1 they slide on
-    the circle and the polygon's area changes: 2.4e-4 after 20 iterations, 7e-4 without
-    the measure term (0.9% at the end)."""
+    the circle and the polygon's area changes: by 2.4e-4, and by 2.5e-3 without the
+    measure term (ftol after 9 and 11 Gauss-Newton iterations, at a density J0/J of 6.7
+    and 8.7)."""
     from preshape_cli import optimize
 
     target = "1+3*exp(-(x**2+y**2)/0.05)"
