@@ -64,6 +64,7 @@ def test_measure_term_taylor_second_order(name):
     ("cube.msh", {}, False),  # planar faces and straight edges keep the volume
 ])
 def test_the_term_is_built_only_where_a_measure_can_change(name, keywords, built):
+    keywords = dict(keywords)
     weight = keywords.pop("measure_weight", Options.default("measure_weight"))
     problem = prepare(read_mesh(SAMPLES / name), **keywords).problem
     assert (measure_term(problem, Options(measure_weight=weight)) is not None) == built
