@@ -92,6 +92,33 @@ def test_disk_keeps_its_area_and_its_circles():
         problem.domain_change(result.points))
 
 
+def test_on_a_single_circle_the_term_costs_no_density(tmp_path):
+    """A plain disk (gmsh, h = 0.04) with a Gaussian by its boundary: one curve's polygon
+    cannot keep its area without pinning its nodes, and the term does not pin them
+    (its derivative is nearly normal to the circle). Measured: the density term's J0/J
+    555 with the term and 556 without, the area -8.4e-5 and -8.6e-5."""
+    import gmsh
+
+    path = tmp_path / "disk.msh"
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.04)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    target = "1+8*exp(-20*((x-0.8)**2+(y-0.1)**2))"
+    gains = []
+    for weight in (Options.default("measure_weight"), 0.0):
+        result = optimize(path, target=target, measure_weight=weight)
+        density, problem = result.prepared.problem.density, result.prepared.problem
+        gains.append(density.value(problem.points0) / density.value(result.points))
+    assert gains[0] >= 0.95 * gains[1]
+
+
 class OneRank:
     """The session of one rank of a run on several: sums are the caller's own."""
 
