@@ -268,6 +268,7 @@ def prepare(mesh: MeshFile, problem: Problem | None = None, **keywords) -> Prepa
         if cad is not None:  # it holds the process-wide gmsh session
             cad.close()
         raise
+    tracking.default_target = not problem.has_target
     return Prepared(mesh, selection, tracking)
 
 

@@ -10,10 +10,11 @@ with theta_a the corner angles of a triangle (2D meshes and surfaces) or the six
 dihedral angles of a tetrahedron, ``theta_cap`` = ``--angle-floor`` (default
 :data:`DEFAULT_ANGLE_FLOOR` by cell dimension) and rr the normalised radius ratio
 (:func:`~preshape_cli.geometry.radius_ratio`), phi = ``--radius-ratio-floor`` (default
-:data:`RADIUS_RATIO_FRACTION`). Since the input satisfies both with
-equality at worst and the checks are continuous in X, a small enough step from an
-admissible iterate is admissible again: the floor never makes a line search fail on
-its own, it shortens steps.
+:data:`RADIUS_RATIO_FRACTION`). Without a target the defaults keep the input's worst
+cell: theta_f = theta_min(X0) and phi = 1 (:data:`UNTARGETED_FRACTION`). Since the
+input satisfies both with equality at worst and the checks are continuous in X, a
+small enough step from an admissible iterate is admissible again: the floor never
+makes a line search fail on its own, it shortens steps.
 
 The angles are tested through cosines, with no arccos: a triangle's corner angle at
 vertex i with edges u, v is below theta_f when ``u.v > cos(theta_f) |u||v|``; the
@@ -34,6 +35,17 @@ from .geometry import radius_ratio, row_blocks
 DEFAULT_ANGLE_FLOOR = {2: 15.0, 3: 10.0}
 #: The radius-ratio floor as a fraction of the input's smallest radius ratio.
 RADIUS_RATIO_FRACTION = 0.5
+#: Without a target (the default one, uniform or g), nobody asked for a density, so no
+#: step may make the worst cell worse than the input's: the angle cap is above any
+#: smallest angle (so theta_f is the input's own) and the fraction is 1. Measured with
+#: defaults and 30 iterations, the density ratio p1..p99 with these floors and with the
+#: targeted ones (15 degrees, 0.5): mmg's multi-mat 0.970..1.080 against 0.972..1.078
+#: (worst radius ratio 0.627 kept, against 0.494), scikit-fem's ex28 0.954..1.094 against
+#: 0.958..1.075 (0.789 kept against 0.548, smallest angle 40.0 kept against 29.8),
+#: scikit-fem's interface.msh 0.968..1.031 against 0.978..1.025 (0.790 against 0.712);
+#: the tetrahedra of tetraMesh.vtk 0.829..1.153 against 0.899..1.117 (0.771 against
+#: 0.695).
+UNTARGETED_ANGLE_CAP, UNTARGETED_FRACTION = 90.0, 1.0
 #: Relative slack of the comparisons, so that cells that do not move (rounding only)
 #: stay admissible when the input sits exactly at the floor.
 SLACK = 1e-9
@@ -168,7 +180,9 @@ def quality_floor(problem, options) -> QualityFloor | None:
     """The floor of ``problem`` (a :class:`~preshape_cli.problem.TrackingProblem`) with
     ``options``, or None when it is off: ``angle_floor = radius_ratio_floor = 0``,
     curves (no angles), or the paper's problem (``shape_weight = 0`` with no sliding
-    node, i.e. ``--boundary fixed``) unless one of the two is given."""
+    node, i.e. ``--boundary fixed``) unless one of the two is given. Without a target
+    (``problem.default_target``) the defaults are the input's own worst cell
+    (``UNTARGETED_*``)."""
     k = problem.tracked_cells.shape[1] - 1
     cap, fraction = options.angle_floor, options.radius_ratio_floor
     if k < 2 or (cap == 0 and fraction == 0):
@@ -176,6 +190,9 @@ def quality_floor(problem, options) -> QualityFloor | None:
     if cap is None and fraction is None and options.shape_weight == 0 \
             and problem.slider is None:
         return None
-    cap = DEFAULT_ANGLE_FLOOR[k] if cap is None else cap
-    fraction = RADIUS_RATIO_FRACTION if fraction is None else fraction
+    untargeted = problem.default_target
+    if cap is None:
+        cap = UNTARGETED_ANGLE_CAP if untargeted else DEFAULT_ANGLE_FLOOR[k]
+    if fraction is None:
+        fraction = UNTARGETED_FRACTION if untargeted else RADIUS_RATIO_FRACTION
     return QualityFloor(problem.points0, problem.tracked_cells, cap, fraction)

@@ -245,6 +245,13 @@ class Problem(Validated):
                               " (.geo, .step, .brep, .msh)")
 
     @property
+    def has_target(self) -> bool:
+        """Whether a target was given (``target``, ``size``, ``target_field`` or
+        ``target_mesh``), rather than the default one."""
+        return any(getattr(self, name) is not None
+                   for name in ("target", "size", "target_field", "target_mesh"))
+
+    @property
     def resolved_projection(self) -> str:
         """Where sliding and tracked nodes are put back: ``projection`` (``mesh`` read
         as ``polygon``), by default ``cad`` with a geometry, else ``smooth``."""
@@ -315,13 +322,14 @@ class Options(Validated):
     angle_floor: float | None = option(
         None, "Quality floor: no step takes the smallest angle (triangle corners,"
               " dihedral angles of tetrahedra) below min(the input's smallest, DEGREES)"
-              " (0: off) [default: 15 for triangles, 10 for tetrahedra; off with"
-              " --shape-weight 0 --boundary fixed, the paper's problem].", low=0.0,
+              " (0: off) [default: 15 for triangles, 10 for tetrahedra; without a"
+              " target, the input's smallest itself; off with --shape-weight 0"
+              " --boundary fixed, the paper's problem].", low=0.0,
         high=90.0, high_open=True, metavar="DEGREES")
     radius_ratio_floor: float | None = option(
         None, "Quality floor: no step takes the smallest radius ratio below FRACTION"
-              " times the input's (0: off) [default: 0.5; off with --shape-weight 0"
-              " --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
+              " times the input's (0: off) [default: 0.5; 1 without a target; off with"
+              " --shape-weight 0 --boundary fixed].", low=0.0, high=1.0, metavar="FRACTION")
     radius_ratio_barrier: float = option(
         0.7, "A barrier in J pushes up radius ratios (triangles, tetrahedra) below"
              " FRACTION times the input's smallest, so that the descent goes around the"

@@ -69,6 +69,9 @@ class TrackingProblem:
     #: Volume meshes: the :class:`~preshape_cli.regions.Regions` of the tracked cells
     #: (None: one region).
     regions: object | None = None
+    #: Whether the target is the default one (no target given): then nobody asked for a
+    #: density, and the quality floor keeps the input's worst cell (:mod:`.floor`).
+    default_target: bool = False
     #: The density term on the tracked cells, with g from the input mesh.
     density: DensityTracking = field(init=False)
     #: Cells whose orientation and volume the line search guards, and their input

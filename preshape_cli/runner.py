@@ -224,8 +224,7 @@ def planar_note(mesh: MeshFile, prepared: Prepared) -> str | None:
 def graded_note(problem: Problem, prepared: Prepared) -> str | None:
     """A note when no target was given and the input is graded, so the default target
     is ``g`` (:func:`~preshape_cli.api.default_target`): the run keeps the grading."""
-    if any(getattr(problem, name) is not None
-           for name in ("target", "size", "target_field", "target_mesh")):
+    if problem.has_target:
         return None
     tracking = prepared.problem
     if not graded_cells(tracking.points0, tracking.tracked_cells):

@@ -304,6 +304,26 @@ def test_a_graded_input_without_a_target_is_not_harmed(name):
     assert 0.99 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.01
 
 
+@pytest.mark.parametrize("name", ["skfem_ex28.msh", "mmg_multimat2d.mesh"])
+def test_without_a_target_the_worst_cell_keeps_the_inputs(name):
+    """Defaults, no target, on an ungraded real mesh: the uniform default target, and
+    nobody asked for it, so no cell ends worse than the input's worst. Before, with the
+    floors of a given target (15 degrees, half the radius ratio), 30 iterations took
+    ex28's worst radius ratio 0.789 -> 0.548 and smallest angle 40.0 -> 29.8 degrees,
+    multi-mat's 0.627 -> 0.494, for nearly the same density (0.958..1.075 and
+    0.972..1.078; measured now 0.954..1.094 and 0.970..1.080). With a target the
+    trade is the user's: the targeted floors apply."""
+    r = optimize(DATA / name, max_iter=30)
+    assert r.converged and r.problem.target.description == "1"
+    cells, points0 = r.problem.tracked_cells, r.problem.points0
+    assert radius_ratio(r.points, cells).min() >= radius_ratio(points0, cells).min() * (1 - 1e-9)
+    assert cell_angles(r.points, cells).min() >= cell_angles(points0, cells).min() - 1e-9
+    ratio = r.cell_fields()["density_ratio"]
+    assert 0.90 <= np.percentile(ratio, 1) and np.percentile(ratio, 99) <= 1.10
+    targeted = optimize(DATA / name, target="1", max_iter=30)
+    assert radius_ratio(targeted.points, cells).min() < 0.9 * radius_ratio(points0, cells).min()
+
+
 def test_an_ungraded_input_without_a_target_is_made_uniform():
     assert optimize(SAMPLES / "distorted_square.msh", max_iter=0).problem.target.description == "1"
 
