@@ -79,3 +79,22 @@ def taylor_slope(value, gradient_fn, points, v, ts=TAYLOR_T) -> tuple[float, np.
     assert np.log10(ts[above].max() / ts[above].min()) >= 4 - 1e-9
     slope = np.polyfit(np.log(ts[above]), np.log(r[above]), 1)[0]
     return float(slope), r
+
+
+def gmsh_occ_mesh(path: Path, build, h: float, dim: int) -> Path:
+    """Mesh the OpenCASCADE model that ``build(gmsh.model.occ)`` adds with gmsh at size
+    ``h`` (dimension ``dim``) and write it to ``path``."""
+    import gmsh
+
+    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        build(gmsh.model.occ)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.mesh.generate(dim)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    return path

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import SAMPLES, TAYLOR_T, sample_mesh, taylor_slope
+from helpers import SAMPLES, TAYLOR_T, gmsh_occ_mesh, sample_mesh, taylor_slope
 
 from preshape_cli.api import optimize, prepare
 from preshape_cli.geometry import signed_cell_volumes
@@ -97,19 +97,8 @@ def test_on_a_single_circle_the_term_costs_no_density(tmp_path):
     cannot keep its area without pinning its nodes, and the term does not pin them
     (its derivative is nearly normal to the circle). Measured: the density term's J0/J
     555 with the term and 556 without, the area -8.4e-5 and -8.6e-5."""
-    import gmsh
-
-    path = tmp_path / "disk.msh"
-    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.occ.addDisk(0, 0, 0, 1, 1)
-        gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.04)
-        gmsh.model.mesh.generate(2)
-        gmsh.write(str(path))
-    finally:
-        gmsh.finalize()
+    path = gmsh_occ_mesh(tmp_path / "disk.msh", lambda occ: occ.addDisk(0, 0, 0, 1, 1),
+                         0.04, 2)
     target = "1+8*exp(-20*((x-0.8)**2+(y-0.1)**2))"
     gains = []
     for weight in (Options.default("measure_weight"), 0.0):

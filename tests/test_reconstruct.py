@@ -445,22 +445,12 @@ def test_ball_boundary_slides_on_the_true_sphere(tmp_path):
     up to 0.19 and stay 6.2e-6 off the sphere (projection="polygon": 4.8e-3). The
     patches leave the triangles by up to 5.5e-3 (1.6e-3 of the diagonal), so by default
     (geometry_tolerance 5e-4) the boundary is too coarse to slide on and stays."""
-    import gmsh
+    from helpers import gmsh_occ_mesh
 
     from preshape_cli import optimize
 
-    path = tmp_path / "ball.msh"
-    gmsh.initialize(argv=["test", "-v", "0"], readConfigFiles=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.occ.addSphere(0, 0, 0, 1.0)
-        gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.15)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.15)
-        gmsh.model.mesh.generate(3)
-        gmsh.write(str(path))
-    finally:
-        gmsh.finalize()
+    path = gmsh_occ_mesh(tmp_path / "ball.msh", lambda occ: occ.addSphere(0, 0, 0, 1.0),
+                         0.15, 3)
     target = "1+3*exp(-4*((x-0.5)**2+y**2+z**2))"
     held = optimize(path, target=target, max_iter=3).prepared.problem.slider
     assert held.coarse_mask[held.boundary_nodes].all()
