@@ -123,12 +123,13 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
     top, other = non_simplex_top(mesh)
     if simplex and other:
         # Never track lower-dimensional cells (boundary lines of a quad mesh) instead.
-        found = ", ".join(f"{t} ({n})" for t, n in other.items())
+        # What to do comes first: the line is cut in narrow terminals and tables.
+        found = ", ".join(f"{n} {t}" for t, n in other.items())
         higher = sorted(set(other) & HIGHER_ORDER_SIMPLICES)
-        what = ("quadratic cells: convert to linear cells first" if higher == sorted(other)
-                else "split them into triangles/tetrahedra first")
-        raise MeshError(f"{where}the mesh's {top}D cells include {found}, which are not linear"
-                        f" simplices; preshape tracks only triangles and tetrahedra ({what})")
+        what = ("convert them to linear cells first" if higher == sorted(other)
+                else f"split them into {'triangles' if top == 2 else 'tetrahedra'} first")
+        raise MeshError(f"{where}{top}D cells include {found}: {what}; preshape tracks only linear"
+                        " triangles and tetrahedra")
     if not simplex:
         higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
         found = ", ".join(f"{n} {t}" for t, n in counts.items() if n) or "no cells"

@@ -100,7 +100,8 @@ def test_quad_mesh_with_boundary_lines_is_refused_not_tracked_as_its_lines(tmp_p
     result = invoke("optimize", DATA / "cantilever.su2", out, "-q")
     assert result.exit_code == 4
     assert result.stderr.count("\n") == 1
-    assert "2D cells include quad (1000), which are not linear simplices" in result.stderr
+    assert ("cantilever.su2: 2D cells include 1000 quad: split them into triangles first;"
+            in result.stderr)
     assert not out.exists()
     with pytest.raises(MeshError, match="quad"):
         select_cells(read_mesh(DATA / "cantilever.su2"), surface="1")
@@ -110,7 +111,7 @@ def test_polygon_surface_is_refused(tmp_path):
     result = invoke("optimize", DATA / "shark.ply", tmp_path / "out.vtu", "-q")
     assert result.exit_code == 4
     assert "quad" in result.stderr and "polygon" in result.stderr
-    assert "not linear simplices" in result.stderr
+    assert "split them into triangles first" in result.stderr
 
 
 def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
@@ -121,7 +122,7 @@ def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
                                 ("triangle", np.array([[1, 8, 4]]))])
     given = tmp_path / "mixed.vtu"
     meshio.write(given, mesh)
-    with pytest.raises(MeshError, match=r"3D cells include hexahedron \(1\)"):
+    with pytest.raises(MeshError, match="3D cells include 1 hexahedron: split them into tetra"):
         select_cells(read_mesh(given))
 
 
