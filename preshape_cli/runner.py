@@ -27,6 +27,7 @@ from .floor import smallest_angle
 from .graded_metric import graded_cells, uses_graded_metric
 from .mesh_io import MeshFile, read_mesh
 from .mesh_write import check_output_path
+from .objective import density_weight
 from .options import Options, Problem
 from .selection import surface_groups
 
@@ -91,6 +92,11 @@ class RunSummary:
     graded_metric: bool = False
     #: The method that ran (``--method``, ``auto`` resolved).
     method: str = ""
+    #: The density term of J (its weight included) at IN and at OUT: what J0 and J say
+    #: of the density alone, without the shape terms (equal to them with
+    #: ``--shape-weight 0`` on a mesh with straight boundaries).
+    density_J0: float = float("nan")
+    density_J: float = float("nan")
     #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
     ranks: int | None = None
     result: OptimizeResult | None = field(default=None, repr=False)
@@ -116,8 +122,10 @@ class RunSummary:
         band = (f"carried density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
                 f"{_ratio(self.density_ratio_p99)} {'within' if self.target_met else 'outside'}"
                 f" [{low:.2f}, {high:.2f}]")
+        density = ("" if self.density_J0 == self.J0 and self.density_J == self.J else
+                   f" (the density term {self.density_J0:.4e} -> {self.density_J:.4e})")
         parts = [f"{reason.text} after {self.iterations} iterations,"
-                 f" J {self.J0:.4e} -> {self.J:.4e}",
+                 f" J {self.J0:.4e} -> {self.J:.4e}{density}",
                  f"target {'met' if self.target_met else 'not met'}: {band}"]
         parts += [HELD_BACK[name] for name in self.held_back_by]
         return "; ".join(parts) + f"; wrote {self.output}"
@@ -174,6 +182,9 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         cells=int(len(result.problem.tracked_cells)), iterations=result.iterations,
         stop_reason=result.stop_reason.value, converged=result.converged,
         J0=result.J0, J=result.J,
+        density_J0=density_weight(result.problem) * result.problem.density.value(
+            result.problem.points0),
+        density_J=density_weight(result.problem) * result.problem.density.value(result.points),
         density_ratio_p01=p01,
         density_ratio_p50=float(np.percentile(ratio, 50)),
         density_ratio_p99=p99,

@@ -337,3 +337,26 @@ def test_optimize_file_writes_out_without_a_notify_callback(tmp_path):
     summary = optimize_file(SAMPLES / "square.msh", out, Problem(), Options(max_iter=1))
     assert out.exists()
     assert read_mesh(out).points.shape[0] == summary.nodes
+
+
+def test_the_summary_separates_the_density_term_from_j(tmp_path):
+    """SU2's NACA0012 with defaults (target g: the density term starts at 0): J fell 88
+    times by the angle term alone (smallest angle 27.4 -> 28.6) while the density term
+    rose from 0 to 3.7e-8 (ratio 0.999..1.001), and the last line said only "J 7.6507e-06
+    -> 8.7155e-08". The summary has the density term (density_J0, density_J) and the
+    last line names it whenever J has other terms."""
+    result = invoke("optimize", DATA / "naca0012_5deg_6814.su2", tmp_path / "out.vtu",
+                    "--max-iter", "30", "--json")
+    summary = json.loads(result.stdout)
+    assert summary["density_J0"] == 0.0 and summary["density_J"] > 0.0
+    assert summary["J"] < summary["J0"] / 10
+    assert f"(the density term {summary['density_J0']:.4e} ->" in result.stderr.splitlines()[-1]
+
+
+def test_without_other_terms_the_last_line_has_j_only(tmp_path):
+    result = invoke("optimize", SAMPLES / "square.msh", tmp_path / "out.vtu", "--max-iter",
+                    "2", "--shape-weight", "0", "--boundary", "fixed", "--target", "1+x",
+                    "--json")
+    summary = json.loads(result.stdout)
+    assert summary["density_J0"] == summary["J0"] and summary["density_J"] == summary["J"]
+    assert "density term" not in result.stderr
