@@ -94,7 +94,8 @@ class RunSummary:
     method: str = ""
     #: The density term of J (its weight included) at IN and at OUT: what J0 and J say
     #: of the density alone, without the shape terms (equal to them with
-    #: ``--shape-weight 0`` on a mesh with straight boundaries).
+    #: ``--shape-weight 0`` on a mesh with straight boundaries); the last line names it
+    #: when it differs from J in the digits it prints.
     density_J0: float = float("nan")
     density_J: float = float("nan")
     #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
@@ -122,10 +123,10 @@ class RunSummary:
         band = (f"carried density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
                 f"{_ratio(self.density_ratio_p99)} {'within' if self.target_met else 'outside'}"
                 f" [{low:.2f}, {high:.2f}]")
-        density = ("" if self.density_J0 == self.J0 and self.density_J == self.J else
-                   f" (the density term {self.density_J0:.4e} -> {self.density_J:.4e})")
-        parts = [f"{reason.text} after {self.iterations} iterations,"
-                 f" J {self.J0:.4e} -> {self.J:.4e}{density}",
+        whole = f"{self.J0:.4e} -> {self.J:.4e}"
+        term = f"{self.density_J0:.4e} -> {self.density_J:.4e}"
+        density = "" if term == whole else f" (the density term {term})"
+        parts = [f"{reason.text} after {self.iterations} iterations, J {whole}{density}",
                  f"target {'met' if self.target_met else 'not met'}: {band}"]
         parts += [HELD_BACK[name] for name in self.held_back_by]
         return "; ".join(parts) + f"; wrote {self.output}"
