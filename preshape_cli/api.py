@@ -204,16 +204,16 @@ def working_set_estimate(n_points: int, n_cells: int, k1: int, dim: int) -> int:
     """Bytes the descent needs at its peak, roughly, with ``--solver auto``: the element
     matrices of the metric ((k+1) d)^2 per cell, a few times over in assembly, nodal
     vectors, and the solver: for a direct solve in 2D, LU factors of about 5 n log2 n
-    nonzeros of 24 bytes (SuperLU keeps L and U; n unknowns), else the AMG hierarchy,
+    nonzeros of 24 bytes (SuperLU keeps L and U, QDLDL less; n unknowns), else the AMG hierarchy,
     about one more copy of the element matrices. Against ``make bench --large``: 4.1 GB
     for 1e6 triangles (3.2 GB measured), 5.4 GB for 1e6 tetrahedra (3.4 GB measured)."""
     import math
 
-    from .solvers import choose_solver, factor_direct
+    from .solvers import choose_solver, factor_direct, factor_ldl
 
     local = n_cells * (k1 * dim) ** 2 * 8
     unknowns = max(n_points * dim, 2)
-    if dim == 2 and choose_solver("auto", unknowns, dim) is factor_direct:
+    if dim == 2 and choose_solver("auto", unknowns, dim) in (factor_direct, factor_ldl):
         solver = 24 * 5 * unknowns * math.log2(unknowns)
     else:
         solver = local

@@ -60,7 +60,7 @@ import numpy as np
 
 from .cad import CAD_TOLERANCE
 from .errors import MeshError, OptionError
-from .geometry import bounding_box_diagonal, cell_normals, facets, paired_rows
+from .geometry import IterateCache, bounding_box_diagonal, cell_normals, facets, paired_rows
 from .options import Problem, check_value
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
@@ -141,6 +141,7 @@ class BoundarySlider:
                               f" with it, not {projection!r}")
         self.projection, self.cad = projection, cad
         self.points0 = points0
+        self.normals_cache = IterateCache()
         self.extent = bounding_box_diagonal(points0)
         self.facets = oriented_boundary_facets(points0, cells)
         self.n_outer_facets = len(self.facets)
@@ -346,8 +347,12 @@ class BoundarySlider:
         return np.union1d(on_curves, self.lines.curved_nodes())
 
     def normals(self, points: np.ndarray) -> np.ndarray:
-        """Unit outward nodal normals (N, d) of the boundary at ``points``; 0 off it."""
-        return node_normals(points, self.facets)
+        """Unit outward nodal normals (N, d) of the boundary at ``points``; 0 off it.
+        Kept for a frozen iterate, at which a step asks for them several times."""
+        cached = self.normals_cache.get(points)
+        if cached is not None:
+            return cached
+        return self.normals_cache.put(points, node_normals(points, self.facets))
 
     def tangential(self, direction: np.ndarray, points: np.ndarray) -> np.ndarray:
         """The admissible part P v (N, d) of a nodal field ``direction`` (N, d).

@@ -38,9 +38,16 @@ from __future__ import annotations
 import numpy as np
 
 from .assembly import MetricAssembler
-from .geometry import barycentric_gradients, row_blocks
+from .geometry import row_blocks
 from .ratio_barrier import RadiusRatioBarrier, barrier_curvature
-from .solvers import ReorderedDirect, choose_solver, factor_direct, rigid_motions
+from .solvers import (
+    PatternLDL,
+    ReorderedDirect,
+    choose_solver,
+    factor_direct,
+    factor_ldl,
+    rigid_motions,
+)
 
 #: Initial damping: lambda = DAMPING * tr(H) / tr(A).
 DAMPING = 1e-2
@@ -64,15 +71,9 @@ def density_jacobian(term, points: np.ndarray, block: slice) -> np.ndarray:
     ``points`` (N, d), Q frozen (module docstring); ``term`` a
     :class:`~preshape_cli.objective.DensityTracking`."""
     st = term.state(points)
-    cells = term.cells[block]
-    n_quad, d = len(term.weights), points.shape[1]
     g_rho = term.g_quad[block] * st.rho[block, None]  # (m, P)
     f = st.scale * st.q_quad[block]
-    x_quad = term.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-    _, dq = term.target.value_and_gradient(x_quad.reshape(-1, d),
-                                           key=("quadrature", block.start))
-    dq = dq.reshape(-1, n_quad, d) / st.q_integral  # gradient of q/Q
-    grad_lambda = barycentric_gradients(points, cells)  # (m, k+1, d)
+    dq, grad_lambda = term.quadrature_gradients(points, block, st.q_integral)
     jac = (-0.5 * (g_rho + f))[:, :, None, None] * grad_lambda[:, None]
     jac -= st.scale * term.bary[None, :, :, None] * dq[:, :, None, :]
     root = np.sqrt(st.volumes[block, None] * term.weights)  # (m, P)
@@ -116,7 +117,9 @@ def angle_blocks(term, points: np.ndarray, weight: float) -> tuple[np.ndarray, n
         log_sin, grads = term.corner_gradients(points, rows[block])
         x = np.maximum(term.sin0 * np.exp(-log_sin) - 1.0, 0.0)
         c = (weight / n) * term.weights[rows[block], None] * barrier_curvature(x, q)
-        local[block] = np.einsum("mn,mnai,mnbj->maibj", c, grads, grads, optimize=True)
+        # sum_n c_n g_n g_n^T as one batched product (a quarter of einsum's time)
+        flat = grads.reshape(len(c), n, k1 * d)
+        local[block] = (np.swapaxes(c[:, :, None] * flat, 1, 2) @ flat).reshape(-1, k1, d, k1, d)
     return rows, local
 
 
@@ -162,6 +165,20 @@ def project_blocks(local: np.ndarray, cells: np.ndarray, projection: np.ndarray 
     return local
 
 
+def damped_system(hessian, metric, damping: float):
+    """``hessian + damping * metric`` (CSR). Both come from one
+    :class:`~preshape_cli.assembly.MetricAssembler` pattern on a volume mesh, and
+    then the sum keeps it, explicit zeros included (a sparse sum drops exact zeros,
+    which would change the pattern a factorisation reuses)."""
+    import scipy.sparse as sp
+
+    if (hessian.shape == metric.shape and np.array_equal(hessian.indptr, metric.indptr)
+            and np.array_equal(hessian.indices, metric.indices)):
+        return sp.csr_matrix((hessian.data + damping * metric.data, hessian.indices,
+                              hessian.indptr), shape=hessian.shape)
+    return (hessian + damping * metric).tocsr()
+
+
 class LevenbergMarquardt:
     """The damped Gauss-Newton direction of a descent and its damping (module docstring).
 
@@ -177,15 +194,18 @@ class LevenbergMarquardt:
         from .shape import AngleShape
 
         self.problem = problem
+        problem.density.keep_quadrature_gradients = True
         n, d = problem.points0.shape
         self.assembler = MetricAssembler(problem.tracked_cells, n, d, problem.fixed)
         n_free = len(self.assembler.free_dofs)
         if solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D):
             solver = GN_AUTO_3D if d == 3 else "cg"
         self.factor = choose_solver(solver, n_free, d)
-        if self.factor is factor_direct:  # a new matrix of the same pattern each iteration
-            self.factor = ReorderedDirect(planar=d == 2)
+        if self.factor in (factor_direct, factor_ldl):  # one pattern, a new matrix a step
+            self.factor = PatternLDL() if d == 2 else ReorderedDirect()
         self.angle = [(w, t) for w, t in objective.terms if isinstance(t, AngleShape)]
+        for _, term in self.angle:
+            term.keep_gradients = True
         self.barrier = [(w, t) for w, t in objective.terms
                         if isinstance(t, RadiusRatioBarrier)]
         self.density_weight = objective.terms[0][0]
@@ -216,7 +236,7 @@ class LevenbergMarquardt:
         what :meth:`update` needs for the predicted decrease."""
         hessian = self.matrix(points)
         scale = hessian.diagonal().sum() / max(metric.matrix.diagonal().sum(), 1e-300)
-        system = (hessian + (self.damping * scale) * metric.matrix).tocsr()
+        system = damped_system(hessian, metric.matrix, self.damping * scale)
         solve = self.factor(system, rigid_motions(points / self.problem.length,
                                                   self.assembler.free_dofs))
         u = solve(rhs, None)

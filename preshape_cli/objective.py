@@ -96,11 +96,16 @@ class DensityTracking:
     g_quad: np.ndarray = field(init=False)
     g_integral: float = field(init=False)
     cache: IterateCache = field(init=False, repr=False)
+    #: Keep :meth:`quadrature_gradients` of a frozen iterate, which a Gauss-Newton step
+    #: asks for twice (DJ, then its matrix); set by the Gauss-Newton method only, since
+    #: they take (k+1+P) d floats a cell.
+    keep_quadrature_gradients: bool = field(default=False, init=False)
     #: Whether gtol's reference ||U_0|| includes this term (the Term protocol).
     counts_for_gtol = True
 
     def __post_init__(self) -> None:
         self.cache = IterateCache()
+        self.gradients_cache = IterateCache()
         self.bary, self.weights = quadrature_rule(self.cells.shape[1] - 1)
         self.volumes0 = cell_volumes(self.points0, self.cells)
         self.g_quad = self.g[self.cells] @ self.bary.T
@@ -143,6 +148,26 @@ class DensityTracking:
                              q_quad=q_quad, scale=self.g_integral, q_integral=q_integral)
         return self.cache.put(points, state)
 
+    def quadrature_gradients(self, points: np.ndarray, block: slice, q_integral: float
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """The gradient of q/Q at the quadrature points of the cells in ``block``
+        (m, P, d), with Q = ``q_integral``, and their barycentric gradients (m, k+1, d),
+        at ``points``."""
+        kept = self.gradients_cache.get(points)
+        if kept is not None and block.start in kept:
+            return kept[block.start]
+        cells = self.cells[block]
+        d = points.shape[1]
+        x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
+        _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d),
+                                               key=("quadrature", block.start))
+        parts = (dq.reshape(len(cells), -1, d) / q_integral, barycentric_gradients(points, cells))
+        if self.keep_quadrature_gradients:
+            if kept is None:
+                kept = self.gradients_cache.put(points, {})
+            kept[block.start] = parts
+        return parts
+
     def _sums(self, st: DensityState) -> tuple[float, float]:
         """J and r_q = sum_C sum_p w_p |C| (g rho - f) q/Q, by blocks of cells."""
         value = r_q = 0.0
@@ -161,21 +186,17 @@ class DensityTracking:
         """J(X) and the nodal derivative (N, d) with DJ[V] = sum_i grad_i . V_i."""
         st = self.state(points)
         m, k1 = self.cells.shape
-        n_quad, d = len(self.weights), points.shape[1]
+        d = points.shape[1]
         w = self.weights
         s = st.scale  # with q/Q in place of q: s = int g and Q = 1 below
         value, r_q = self._sums(st)
         local = np.empty((m, k1, d))
         for block in row_blocks(m):
-            cells = self.cells[block]
             volumes, q = st.volumes[block], st.q_quad[block]
             g_rho = self.g_quad[block] * st.rho[block, None]  # (m, P)
             f = s * q
             residual = density_residual(g_rho, f)
-            x_quad = self.bary @ np.take(points, cells, axis=0)  # (m, P, d)
-            _, dq = self.target.value_and_gradient(x_quad.reshape(-1, d),
-                                                   key=("quadrature", block.start))
-            dq = dq.reshape(-1, n_quad, d) / st.q_integral  # gradient of q/Q
+            dq, grad_lambda = self.quadrature_gradients(points, block, st.q_integral)
             # Quadrature sums sum_p w_p |C| h_p are |C| (h @ w).
             # div_Gamma V terms, per cell: -|C| sum_p w_p 1/2 ((g rho)^2 - f^2), and the
             # normalisation's derivative through dQ[V] = sum w|C| (grad q . V(x_p)
@@ -183,7 +204,7 @@ class DensityTracking:
             div_coeff = volumes * (s * r_q * (q @ w) - 0.5 * ((residual * (g_rho + f)) @ w))
             # grad q . V(x_p) terms: V(x_p) = sum_a lambda_a(p) V_a.
             point_coeff = (s * (r_q - residual)) * (volumes[:, None] * w)  # (m, P)
-            part = div_coeff[:, None, None] * barycentric_gradients(points, cells)
+            part = div_coeff[:, None, None] * grad_lambda
             part += self.bary.T @ (point_coeff[:, :, None] * dq)  # sum_p c_p lambda_a(p) dq_p
             local[block] = part
         return value, scatter_to_nodes(self.cells, local, len(points))

@@ -7,6 +7,7 @@ fixed nodes, mu, the target and, for surfaces, the projection back onto the shap
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -281,10 +282,11 @@ class TrackingProblem:
         it, so that its defaults do not depend on the units of the mesh."""
         return self.extent / math.sqrt(self.points0.shape[1]) or 1.0
 
-    @property
+    @functools.cached_property
     def extent(self) -> float:
         """The bounding-box diagonal of the input nodes, of which the geometric
-        tolerances (``OFF_GEOMETRY``, ``geometry_tolerance``) are fractions."""
+        tolerances (``OFF_GEOMETRY``, ``geometry_tolerance``) are fractions (computed
+        once: the descent asks for it, through ``length``, several times a step)."""
         return bounding_box_diagonal(self.points0)
 
     def polygon_deviation(self, points: np.ndarray) -> float:
@@ -301,6 +303,11 @@ class TrackingProblem:
             return 0.0
         return float(self.input_surface.distance(points[self.surface_nodes]).max())
 
+    @functools.cached_property
+    def signed_volumes0(self) -> np.ndarray:
+        """The signed measures of the tracked cells at the input X0, (M,)."""
+        return signed_cell_volumes(self.points0, self.tracked_cells)
+
     def domain_change(self, points: np.ndarray) -> float:
         """Relative change of the measure of a volume mesh's domain, signed."""
         volumes = signed_cell_volumes(points, self.tracked_cells) * np.sign(self.references[0])
@@ -316,7 +323,7 @@ class TrackingProblem:
 
         region = (self.regions.cell_region if self.regions is not None
                   else np.zeros(len(self.tracked_cells), dtype=np.int64))
-        return region_measure_change(self.points0, points, self.tracked_cells, region)
+        return region_measure_change(self.signed_volumes0, points, self.tracked_cells, region)
 
     def constraint_counts(self) -> dict[str, int]:
         """Regions, interface facets (between regions, and embedded tagged curves or

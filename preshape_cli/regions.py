@@ -389,16 +389,17 @@ def find_regions(mesh, selection, regions: str = "auto") -> Regions:
 # --- reporting: plain numbers for summaries and tests ------------------------------
 
 
-def region_measure_change(points0: np.ndarray, points: np.ndarray, cells: np.ndarray,
+def region_measure_change(volumes0: np.ndarray, points: np.ndarray, cells: np.ndarray,
                           region: np.ndarray) -> float:
     """Largest relative change |V_r(X) - V_r(X0)| / V_r(X0) of a region's area/volume.
 
-    ``points0``, ``points`` (N, d); ``cells`` (M, d+1); ``region`` (M,). Signed cell
-    volumes are summed relative to the input orientation, so an inverted cell counts
-    against its region instead of adding to it.
+    ``volumes0`` (M,) the signed cell volumes of the input X0, ``points`` (N, d);
+    ``cells`` (M, d+1); ``region`` (M,). Signed cell volumes are summed relative to the
+    input orientation, so an inverted cell counts against its region instead of adding
+    to it.
     """
-    sign = np.sign(signed_cell_volumes(points0, cells))
-    before = np.bincount(region, weights=np.abs(signed_cell_volumes(points0, cells)))
+    sign = np.sign(volumes0)
+    before = np.bincount(region, weights=np.abs(volumes0))
     after = np.bincount(region, weights=sign * signed_cell_volumes(points, cells),
                         minlength=len(before))
     used = before > 0

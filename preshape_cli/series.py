@@ -21,7 +21,6 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -43,6 +42,9 @@ def step_name(iteration: int) -> str:
 
 def pvd_text(entries: list[tuple[int, str]]) -> str:
     """The XML of a ParaView collection listing ``(timestep, file)`` entries."""
+    # Here, not at the top: xml.sax.saxutils imports urllib.request (9 ms a process).
+    from xml.sax.saxutils import quoteattr
+
     lines = ['<?xml version="1.0"?>',
              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
              "  <Collection>"]

@@ -274,6 +274,11 @@ class AngleShape:
         self.min_angle = float(min_angle)
         self.exponent = ANGLE_EXPONENT
         self.cache = IterateCache()
+        #: Keep the derivatives of the active corners at a frozen iterate, which a
+        #: Gauss-Newton step asks for twice (DJ, then its matrix); set by that method
+        #: only, since they take about (k+1)^2 d floats a cell.
+        self.keep_gradients = False
+        self.gradient_cache = IterateCache()
         self.sin0 = math.sin(math.radians(min_angle))
         k1 = self.k + 1
         #: corners: pairs (i, j) of local vertices, (n, 2)
@@ -377,12 +382,23 @@ class AngleShape:
         log_sin = log_c[:, None] - log_f[:, self.pairs[:, 0]] - log_f[:, self.pairs[:, 1]]
         return log_sin, ok, (None, None, None)
 
+    def _log_sines_and_gradients(self, points: np.ndarray, rows: np.ndarray):
+        """``_log_sines(points, rows, gradient=True)``, kept for a frozen iterate with
+        ``keep_gradients``."""
+        kept = self.gradient_cache.get(points)
+        if kept is not None and np.array_equal(kept[0], rows):
+            return kept[1]
+        result = self._log_sines(points, rows, gradient=True)
+        if self.keep_gradients:
+            self.gradient_cache.put(points, (rows, result))
+        return result
+
     def corner_gradients(self, points: np.ndarray, rows: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray]:
         """log sin(theta_a) (m, n) of the cells ``self.cells[rows]`` and its local
         derivative (m, n, k+1, d): ``dL_C + dL_sigma - dL_{F_i} - dL_{F_j}`` per corner
         a = {i, j} (class docstring), for the Gauss-Newton part of the term."""
-        log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines(points, rows, gradient=True)
+        log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines_and_gradients(points, rows)
         n = len(self.pairs)
         grads = np.repeat(grad_c[:, None], n, axis=1)  # (m, n, k+1, d)
         for facet, vertices in enumerate(self.facet_vertices):
@@ -446,7 +462,7 @@ class AngleShape:
         local = np.empty((len(active), self.k + 1, self.d))
         for block in row_blocks(len(active)):
             rows = active[block]
-            log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines(points, rows, gradient=True)
+            log_sin, _, (grad_c, grad_f, grad_s) = self._log_sines_and_gradients(points, rows)
             x = self._excess(log_sin)
             # c = dJ / d log sin(theta), (m, n); zero where the corner is above threshold.
             c = -(self.weights[rows, None] * (q / n)) * x ** (q - 1.0) * (x + 1.0)

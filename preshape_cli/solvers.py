@@ -43,30 +43,19 @@ def factor_direct(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
     return lambda rhs, guess=None: factors.solve(rhs)
 
 
-#: SuperLU's supernode relaxation and panel size for :class:`ReorderedDirect` on planar
-#: triangle meshes (its defaults make larger supernodes, which pay off on 3D fill).
-PLANAR_SUPERNODES = {"relax": 2, "panel_size": 2}
-
-
 class ReorderedDirect:
     """:func:`factor_direct` for a sequence of SPD matrices of one sparsity pattern
-    (the Gauss-Newton systems ``H + lambda A``, one per iteration): minimum degree on
-    the first, then the same ordering applied up front and factored with no reordering
-    and no pivoting. MMD depends on the pattern only, so the ordering is the one each
-    factorisation would compute; on the graded square's (4414 unknowns) a factorisation
-    takes 9.7 ms instead of 23 ms, with 1.5e5 nonzeros in L instead of 2.5e5.
-
-    With ``planar`` (systems of triangle meshes in the plane) the factorisations use
-    smaller supernodes (``PLANAR_SUPERNODES``): 25% faster on the graded square (6.4
-    against 8.0-9.3 ms), SU2's NACA0012 (10.6 against 13.9 ms) and a disk at 1.9e4 nodes
-    (204 against 272 ms); on tetrahedra SuperLU's defaults are faster (the sample cube:
-    0.78 s against 1.08 s).
+    (the Gauss-Newton systems ``H + lambda A`` of tetrahedra, one per iteration):
+    minimum degree on the first, then the same ordering applied up front and factored
+    with no reordering and no pivoting. MMD depends on the pattern only, so the
+    ordering is the one each factorisation would compute; on the graded square's (4414
+    unknowns) a factorisation takes 9.7 ms instead of 23 ms, with 1.5e5 nonzeros in L
+    instead of 2.5e5.
 
     Call it as a factory: ``solve = reordered(matrix, near_null)``."""
 
-    def __init__(self, planar: bool = False) -> None:
+    def __init__(self) -> None:
         self.inverse: np.ndarray | None = None
-        self.supernodes = PLANAR_SUPERNODES if planar else {}
 
     def __call__(self, matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
                  rtol: float | None = None):
@@ -81,12 +70,75 @@ class ReorderedDirect:
             return lambda rhs, guess=None: first.solve(rhs)
         order = self.inverse
         factors = spla.splu(matrix[order][:, order].tocsc(), permc_spec="NATURAL",
-                            diag_pivot_thresh=0.0, options={"SymmetricMode": True},
-                            **self.supernodes)
+                            diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
         def solve(rhs: np.ndarray, guess=None) -> np.ndarray:
             out = np.empty_like(rhs)
             out[order] = factors.solve(rhs[order])
+            return out
+
+        return solve
+
+
+class PatternLDL:
+    """LDL^T factors (QDLDL with its AMD ordering) of a sequence of SPD matrices of one
+    sparsity pattern: the Gauss-Newton systems ``H + lambda A`` of triangle meshes,
+    one per iteration. The ordering and the symbolic factorisation are done on the
+    first matrix; a later matrix with the same CSR pattern (explicit zeros included)
+    refactors numerically only, a new pattern starts over. On the graded square's
+    systems (4414 unknowns) a factorisation and a solve take 5.2 ms, against 9.2 ms for
+    :class:`ReorderedDirect` (SuperLU, which stays faster on the fill of tetrahedra:
+    0.46 s against 0.89 s on the sphere in the cube's metric).
+
+    A solve whose residual is not small (a numerically singular system, which QDLDL's
+    update does not report) falls back to :func:`factor_direct`.
+
+    Call it as a factory: ``solve = ldl(matrix, near_null)``; the returned ``solve``
+    uses the latest factors, so call it before factoring the next matrix."""
+
+    def __init__(self) -> None:
+        self.pattern: tuple[np.ndarray, np.ndarray] | None = None
+        self.solver = None
+
+    def _upper(self, matrix: sp.csr_matrix) -> sp.csc_matrix:
+        """The upper triangle of the symmetric ``matrix`` in CSC: the CSR lower triangle
+        read column-wise, with the kept positions computed once per pattern."""
+        import numpy as np
+        import scipy.sparse as sp
+
+        indptr, indices = matrix.indptr, matrix.indices
+        if self.pattern is None or not (np.array_equal(indptr, self.pattern[0])
+                                        and np.array_equal(indices, self.pattern[1])):
+            n = matrix.shape[0]
+            rows = np.repeat(np.arange(n), np.diff(indptr))
+            self.keep = indices <= rows
+            self.upper_indptr = np.concatenate(
+                ([0], np.cumsum(np.bincount(rows[self.keep], minlength=n))))
+            self.upper_indices = indices[self.keep]
+            self.pattern = (indptr.copy(), indices.copy())
+            self.solver = None
+        return sp.csc_matrix((matrix.data[self.keep], self.upper_indices, self.upper_indptr),
+                             shape=matrix.shape)
+
+    def __call__(self, matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
+                 rtol: float | None = None):
+        import numpy as np
+        import qdldl
+
+        matrix = matrix.tocsr()
+        matrix.sort_indices()
+        upper = self._upper(matrix)
+        if self.solver is None:
+            self.solver = qdldl.Solver(upper, upper=True)
+        else:
+            self.solver.update(upper, upper=True)
+        solver = self.solver
+
+        def solve(rhs: np.ndarray, guess=None) -> np.ndarray:
+            out = solver.solve(rhs)
+            residual = np.linalg.norm(matrix @ out - rhs)
+            if not residual <= 1e-4 * np.linalg.norm(rhs):
+                out = factor_direct(matrix)(rhs)
             return out
 
         return solve
@@ -153,19 +205,35 @@ def rigid_motions(points: np.ndarray, free_dofs: np.ndarray) -> np.ndarray:
     return np.column_stack([m.reshape(-1)[free_dofs] for m in modes])
 
 
+def factor_ldl(matrix: sp.csr_matrix, near_null: np.ndarray | None = None,
+               rtol: float | None = None):
+    """:class:`PatternLDL` factors of one SPD ``matrix``; returns ``solve(rhs, guess)``."""
+    return PatternLDL()(matrix)
+
+
+#: ``direct`` on triangle meshes up to this many unknowns: QDLDL, which factors and
+#: solves faster than SuperLU there (the graded square's metric, 4414 unknowns: a solve
+#: in 0.35 ms against 0.75 ms) but slower beyond (a 601 x 601 grid, 7.2e5 unknowns:
+#: 33 s against 11 s to factor).
+LDL_MAX_2D = 40_000
+
 SOLVERS = {"direct": factor_direct, "cg": factor_cg, "amg": factor_amg}
 
 
 def choose_solver(name: str, n_unknowns: int, dim: int):
     """The factory ``matrix -> solve(rhs, guess)`` for ``name``.
 
-    ``auto`` means direct up to 1.2e6 unknowns in 2D and 3e4 in 3D (fill-in grows
-    faster in 3D), AMG-preconditioned CG beyond. In 2D the factors are paid once per
-    metric and each solve is cheap: at 1e6 unknowns (1e6 triangles) SuperLU factors in
-    ~20 s into 2.4 GB and solves in 0.3 s, where AMG-CG takes 2-5 s per solve.
+    ``direct`` is :func:`factor_ldl` on triangle meshes up to ``LDL_MAX_2D`` unknowns,
+    :func:`factor_direct` (SuperLU) otherwise. ``auto`` means direct up to 1.2e6
+    unknowns in 2D and 3e4 in 3D (fill-in grows faster in 3D), AMG-preconditioned CG
+    beyond. In 2D the factors are paid once per metric and each solve is cheap: at 1e6
+    unknowns (1e6 triangles) SuperLU factors in ~20 s into 2.4 GB and solves in 0.3 s,
+    where AMG-CG takes 2-5 s per solve.
     """
     if name == "auto":
         name = "direct" if n_unknowns <= (1_200_000 if dim == 2 else 30_000) else "amg"
+    if name == "direct" and dim == 2 and n_unknowns <= LDL_MAX_2D:
+        return factor_ldl
     return SOLVERS[name]
 
 

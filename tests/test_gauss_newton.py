@@ -180,25 +180,48 @@ def test_auto_method():
     assert Options(method="gradient").method_for(3, 2211, 2) == "gradient"
 
 
-def test_reordered_direct_solves_as_factor_direct():
-    """ReorderedDirect (the Gauss-Newton systems' factorisation) reuses the first
-    matrix's ordering: on later matrices of the same pattern it solves as a fresh
-    factor_direct does."""
+def test_pattern_factorisations_solve_as_factor_direct():
+    """The Gauss-Newton systems' factorisations (PatternLDL on triangles, ReorderedDirect
+    on tetrahedra) reuse what the first matrix of a pattern gave them (QDLDL's ordering
+    and symbolic factors, SuperLU's MMD ordering): on later matrices of that pattern,
+    and on a matrix of a new pattern, they solve as a fresh factor_direct does."""
     import scipy.sparse as sp
 
-    from preshape_cli.solvers import ReorderedDirect, factor_direct
+    from preshape_cli.solvers import PatternLDL, ReorderedDirect, factor_direct
 
     points, cells = sample_mesh("disk_with_hole.msh")
     problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(DISK_TARGET))
     newton = LevenbergMarquardt(problem, Objective([(1.0, problem.density)]))
-    assert isinstance(newton.factor, ReorderedDirect)
+    assert isinstance(newton.factor, PatternLDL)
     hessian = newton.matrix(points).tocsr()
     rng = np.random.default_rng(0)
-    assert newton.factor.supernodes  # planar: the small supernodes
-    for reordered in (ReorderedDirect(), ReorderedDirect(planar=True)):
-        for damping in (1.0, 1e-3, 10.0):
-            system = (hessian + damping * sp.eye(hessian.shape[0], format="csr")).tocsr()
+    for factor in (PatternLDL(), ReorderedDirect()):
+        for damping in (1.0, 1e-3, 10.0, "new pattern", 1e-2):
+            if damping == "new pattern":  # the identity's pattern: a fresh start
+                system = (sp.eye(hessian.shape[0], format="csr") * 2.0).tocsr()
+            else:
+                system = (hessian + damping * sp.eye(hessian.shape[0], format="csr")).tocsr()
             rhs = rng.standard_normal(system.shape[0])
             expected = factor_direct(system)(rhs)
-            np.testing.assert_allclose(reordered(system)(rhs), expected, rtol=0,
+            np.testing.assert_allclose(factor(system)(rhs), expected, rtol=0,
                                        atol=1e-10 * np.abs(expected).max())
+
+
+def test_pattern_ldl_falls_back_on_a_singular_update():
+    """QDLDL's update does not report a zero pivot; PatternLDL's solve checks its
+    residual and solves with factor_direct instead (here: SuperLU on a matrix whose
+    leading 2x2 block is singular but which is nonsingular as a whole, so a pivoting LU
+    solves it while LDL without pivoting cannot)."""
+    import scipy.sparse as sp
+
+    from preshape_cli.solvers import PatternLDL
+
+    pattern = sp.csr_matrix(np.ones((3, 3)))
+    ldl = PatternLDL()
+    ldl(sp.csr_matrix((np.array([4.0, 1, 1, 1, 4, 1, 1, 1, 4]), pattern.indices,
+                       pattern.indptr), shape=(3, 3)))
+    indefinite = sp.csr_matrix((np.array([1.0, 1, 0, 1, 1, 1, 0, 1, 1]), pattern.indices,
+                                pattern.indptr), shape=(3, 3))
+    rhs = np.array([1.0, 2.0, 3.0])
+    solution = ldl(indefinite)(rhs)
+    np.testing.assert_allclose(indefinite @ solution, rhs, atol=1e-12)

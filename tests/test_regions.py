@@ -294,7 +294,8 @@ def check_result(result, path: Path, regions: str = "auto", straight: bool = Tru
     np.testing.assert_array_equal(result.problem.tracked_cells, cells)
     assert np.all(signed_cell_volumes(points, cells) * signed_cell_volumes(points0, cells) > 0)
     h = median_edge(points0, cells)
-    change = region_measure_change(points0, points, cells, found.cell_region)
+    change = region_measure_change(signed_cell_volumes(points0, cells), points, cells,
+                                   found.cell_region)
     distance = interface_distance(points0, points, found.interface_facets)
     if straight:
         assert distance <= 1e-9 * h
@@ -393,7 +394,8 @@ def test_multimat_without_regions_loses_them():
     selection = select_cells(mesh)
     found = find_regions(mesh, selection)
     assert interface_distance(selection.points, result.points, found.interface_facets) > 1e-3
-    assert region_measure_change(selection.points, result.points, selection.cells,
+    volumes0 = signed_cell_volumes(selection.points, selection.cells)
+    assert region_measure_change(volumes0, result.points, selection.cells,
                                  found.cell_region) > 1e-3
 
 

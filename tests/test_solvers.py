@@ -50,6 +50,17 @@ def test_auto_picks_direct_for_2d_up_to_a_million_unknowns():
     assert choose_solver("cg", 10, 2) is SOLVERS["cg"]
 
 
+def test_direct_is_qdldl_on_small_triangle_meshes_only():
+    """QDLDL below LDL_MAX_2D unknowns in 2D, where it is faster; SuperLU above it and
+    on tetrahedra, whose fill it factors faster."""
+    from preshape_cli.solvers import LDL_MAX_2D, factor_ldl
+
+    assert choose_solver("auto", 4414, 2) is factor_ldl
+    assert choose_solver("direct", LDL_MAX_2D, 2) is factor_ldl
+    assert choose_solver("direct", LDL_MAX_2D + 1, 2) is SOLVERS["direct"]
+    assert choose_solver("direct", 4414, 3) is SOLVERS["direct"]
+
+
 @pytest.mark.parametrize("name", MESHES)
 def test_descent_is_the_same_with_every_solver(name):
     """Ten iterations with AMG-CG or Jacobi-CG end where the direct solve ends: the
