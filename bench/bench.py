@@ -46,9 +46,9 @@ and solve fall in the "other" column of the case table.
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
 Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
 least squares) for each series, times ``preshape --help`` (best of 5) and a whole
-``preshape optimize`` process on the graded square and on the sphere, prints
-``os.cpu_count()`` and writes everything to ``--out`` (JSON) plus the printed table
-to the same name with ``.txt``.
+``preshape optimize`` process (best of ``PROCESS_REPEATS``) on the graded square and on
+the sphere, prints ``os.cpu_count()`` and writes everything to ``--out`` (JSON) plus
+the printed table to the same name with ``.txt``.
 """
 
 from __future__ import annotations
@@ -78,6 +78,9 @@ SERIES_TARGET = "1+0.5*sin(2*pi*x)*cos(2*pi*y)"
 NACA = ROOT / "tests" / "data" / "naca0012_5deg_6814.su2"
 NACA_BUMP = "(1+3*exp(-((x-1.3)**2+y**2)/0.05))"
 NACA_ITER = 30
+#: Whole ``preshape optimize`` processes are timed best of this many: one run on this
+#: 2-core machine varies by +-5% (the graded square: 0.85-0.93 s).
+PROCESS_REPEATS = 5
 JITTER = 0.1  # fraction of h
 SERIES_2D = {"1e4": 71, "1e5": 224, "1e6": 707}  # 2 n^2 triangles
 SERIES_3D = {"1e4": 12, "1e5": 26, "1e6": 55}  # 6 n^3 tetrahedra
@@ -587,16 +590,16 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         command = [preshape, "optimize", str(SAMPLES / "distorted_square.msh"),
                    str(Path(tmp) / "out.vtu"), "--target", GRADED, "-q"]
-        optimize_seconds, optimize_code = wall(command, 1)
+        optimize_seconds, optimize_code = wall(command, PROCESS_REPEATS)
         sphere_command = [preshape, "optimize", str(SAMPLES / "sphere_in_cube.msh"),
                           str(Path(tmp) / "sphere.vtu"), "--surface", "sphere",
                           "--target", SPHERE_TARGET, "-q"]
-        sphere_seconds, sphere_code = wall(sphere_command, 1)
+        sphere_seconds, sphere_code = wall(sphere_command, PROCESS_REPEATS)
     say(f"preshape --help wall (best of 5): {help_seconds:.3f} s (exit {help_code})")
-    say(f"preshape optimize distorted_square.msh graded target, process wall:"
-        f" {optimize_seconds:.2f} s (exit {optimize_code})")
-    say(f"preshape optimize sphere_in_cube.msh --surface sphere, process wall:"
-        f" {sphere_seconds:.2f} s (exit {sphere_code})")
+    say(f"preshape optimize distorted_square.msh graded target, process wall (best of"
+        f" {PROCESS_REPEATS}): {optimize_seconds:.2f} s (exit {optimize_code})")
+    say(f"preshape optimize sphere_in_cube.msh --surface sphere, process wall (best of"
+        f" {PROCESS_REPEATS}): {sphere_seconds:.2f} s (exit {sphere_code})")
     say(f"cpu_count: {os.cpu_count()}")
 
     front = shape_front()
