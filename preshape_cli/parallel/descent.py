@@ -47,6 +47,11 @@ class ParallelDescent(Descent):
         return PetscMetric(self.session, self.problem, self.layout, self.options.solver,
                            self.options.linear_rtol)
 
+    def trial_value(self, candidate: np.ndarray) -> float:
+        """J alone at a line-search trial: a rank's degenerate cell must give +inf on
+        every rank (the terms' values sum it over the ranks), not an exception on one."""
+        return self.objective.value(candidate)
+
     def count_bad_cells(self, points: np.ndarray, floor: float) -> int:
         """Cells inverted or shrunk to <= floor of their input measure, on all ranks."""
         local = sum(int(map_rows(lambda c, r: orientation_changed(points, c, r, floor),
