@@ -60,7 +60,14 @@ import numpy as np
 
 from .cad import CAD_TOLERANCE
 from .errors import MeshError, OptionError
-from .geometry import IterateCache, bounding_box_diagonal, cell_normals, facets, paired_rows
+from .geometry import (
+    IterateCache,
+    bounding_box_diagonal,
+    cell_normals,
+    facets,
+    paired_rows,
+    unique_rows,
+)
 from .options import Problem, check_value
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector, node_normals
@@ -75,7 +82,7 @@ def oriented_boundary_facets(points: np.ndarray, cells: np.ndarray) -> np.ndarra
     """
     k1 = cells.shape[1]
     all_facets = facets(cells)  # (M*k1, k1-1); row m*k1 + i is opposite local vertex i
-    _, first, counts = np.unique(all_facets, axis=0, return_index=True, return_counts=True)
+    _, first, counts = unique_rows(all_facets, return_index=True, return_counts=True)
     rows = first[counts == 1]
     oriented = all_facets[rows].copy()
     opposite = cells[rows // k1, rows % k1]

@@ -56,6 +56,7 @@ from .geometry import (
     orient_consistently,
     paired_rows,
     signed_cell_volumes,
+    unique_rows,
 )
 from .medit import read_medit_features
 
@@ -164,8 +165,7 @@ def match_rows(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
     row first to match facets regardless of vertex order."""
     if len(table) == 0 or len(rows) == 0:
         return np.full(len(rows), -1, dtype=np.int64)
-    _, inverse = np.unique(np.concatenate([table, rows]), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    _, inverse = unique_rows(np.concatenate([table, rows]), return_inverse=True)
     lookup = np.full(int(inverse.max()) + 1, -1, dtype=np.int64)
     lookup[inverse[:len(table)]] = np.arange(len(table))
     return lookup[inverse[len(table):]]
@@ -320,7 +320,7 @@ def embedded_facet_rows(cells: np.ndarray, cell_region: np.ndarray,
                         == cell_region[second[inner[hit]] // k1])
     rows = np.flatnonzero(same_region)
     if len(rows):
-        rows = rows[np.unique(lower_cells[rows], axis=0, return_index=True)[1]]
+        rows = rows[unique_rows(lower_cells[rows], return_index=True)[1]]
     return rows
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .cell_search import CellTree, CellWalk, searched_from
 from .errors import MeshError
-from .geometry import cell_normals, cell_volumes, cross, facets
+from .geometry import cell_normals, cell_volumes, cross, facets, unique_rows
 from .options import Problem, check_value
 
 
@@ -30,14 +30,13 @@ def check_surface(cells: np.ndarray, what: str = "surface") -> None:
         directed = cells[:, [0, 1]]
     if k1 == 3:
         undirected = np.sort(directed, axis=1)
-        _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True,
-                                       return_counts=True)
+        _, inverse, counts = unique_rows(undirected, return_inverse=True, return_counts=True)
         if (counts > 2).any():
             bad = int((counts > 2).sum())
             raise MeshError(f"{what} is non-manifold: {bad} edge{'s' if bad != 1 else ''}"
                             f" belong{'' if bad != 1 else 's'} to more than two triangles,"
                             " split it into manifold pieces")
-        _, directed_counts = np.unique(directed, axis=0, return_counts=True)
+        _, directed_counts = unique_rows(directed, return_counts=True)
         if (directed_counts > 1).any():
             bad = int((directed_counts > 1).sum())
             raise MeshError(f"{what} is inconsistently oriented: {bad}"
@@ -83,7 +82,7 @@ def enclosed_measure(points: np.ndarray, cells: np.ndarray) -> float:
 
 def is_closed(cells: np.ndarray) -> bool:
     """True when every facet of the surface (edge, or curve end) is shared by two cells."""
-    _, counts = np.unique(facets(cells), axis=0, return_counts=True)
+    _, counts = unique_rows(facets(cells), return_counts=True)
     return bool((counts == 2).all())
 
 

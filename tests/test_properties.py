@@ -353,3 +353,24 @@ def test_target_scale_does_not_matter(mesh, expression, exponent, opts):
                                [first.J, first.grad_norm], rtol=1e-6)
     if plain.stop_reason != "line_search_failed":
         assert scaled.stop_reason != "line_search_failed", f"1e{exponent}"
+
+
+@settings(max_examples=N_PROPERTY, deadline=None)
+@given(st.integers(1, 3), st.integers(1, 40), st.integers(1, 2**21), st.booleans(),
+       st.randoms(use_true_random=False))
+def test_unique_rows_is_numpys_unique_of_rows(columns, n_rows, top, negative, random):
+    """geometry.unique_rows (one int64 key per row) returns what np.unique(rows,
+    axis=0) does, all four outputs, also where it falls back to it (a negative entry,
+    keys that overflow int64: top^3 >= 2^63 for top >= 2^21)."""
+    from preshape_cli.geometry import unique_rows
+
+    low = -top if negative else 0
+    rows = np.array([[random.randint(low, top) for _ in range(columns)]
+                     for _ in range(n_rows)], dtype=np.int64)
+    rows = np.concatenate([rows, rows[: n_rows // 2]])  # repeated rows
+    ours = unique_rows(rows, return_index=True, return_inverse=True, return_counts=True)
+    numpys = np.unique(rows, axis=0, return_index=True, return_inverse=True,
+                       return_counts=True)
+    for mine, theirs in zip(ours, numpys):
+        np.testing.assert_array_equal(mine, theirs.reshape(mine.shape))
+    np.testing.assert_array_equal(unique_rows(rows), numpys[0])
