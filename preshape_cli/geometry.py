@@ -221,31 +221,21 @@ def facets(cells: np.ndarray) -> np.ndarray:
 
 def unique_rows(rows: np.ndarray, return_index: bool = False, return_inverse: bool = False,
                 return_counts: bool = False):
-    """``np.unique(rows, axis=0, ...)`` of an integer table (R, c), with a 1D inverse:
-    through one int64 key per row where the entries are non-negative and
-    ``(max + 1)^c`` fits (the keys sort as the rows do, lexicographically), else
-    ``np.unique`` itself. The keys sort 5-10 times faster than np.unique's row view
-    (the facets of the graded square's 4260 triangles: 0.4 against 2.6 ms)."""
-    rows = np.asarray(rows)
-    flags = {"return_index": return_index, "return_inverse": return_inverse,
-             "return_counts": return_counts}
+    """``np.unique(rows, axis=0, ...)`` of an integer table (R, c) through one int64 key
+    per row (the keys sort as the rows do) where the entries are non-negative and
+    ``(max + 1)^c`` fits, else np.unique itself: 8 times faster than its row view
+    (the graded square's 12780 triangle facets: 0.74 against 6.2 ms)."""
     base = int(rows.max()) + 1 if rows.size else 0
-    if (rows.ndim != 2 or not rows.size or not np.issubdtype(rows.dtype, np.integer)
-            or rows.min() < 0 or base ** rows.shape[1] >= 2**63):
-        out = np.unique(rows, axis=0, **flags)
-        if return_inverse:
-            out = list(out)
-            out[1 + return_index] = out[1 + return_index].reshape(-1)
-            out = tuple(out)
-        return out
+    if not rows.size or rows.min() < 0 or base ** rows.shape[1] >= 2**63:
+        return np.unique(rows, axis=0, return_index=return_index,
+                         return_inverse=return_inverse, return_counts=return_counts)
     key = rows[:, 0].astype(np.int64)
     for column in range(1, rows.shape[1]):
         key = key * base + rows[:, column]
     _, index, inverse, counts = np.unique(key, return_index=True, return_inverse=True,
                                           return_counts=True)
-    out = (rows[index],) + tuple(part for part, wanted in
-                                 ((index, return_index), (inverse.reshape(-1), return_inverse),
-                                  (counts, return_counts)) if wanted)
+    wanted = [(index, return_index), (inverse, return_inverse), (counts, return_counts)]
+    out = (rows[index], *(part for part, keep in wanted if keep))
     return out if len(out) > 1 else out[0]
 
 
