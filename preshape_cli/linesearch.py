@@ -2,7 +2,8 @@
 
 Step ``X - t U`` with ``t = t0 * 0.5^j`` for the first j that gives an admissible mesh
 (no inverted or degenerate cell) and sufficient decrease
-``J(X - tU) <= J(X) - sigma t DJ[U]``. Only J is evaluated here: no metric assembly.
+``J(X - tU) <= J(X) - sigma t DJ[U]``. Only ``objective`` is evaluated here, no metric
+assembly (the descent's computes DJ with J, and keeps it for the accepted trial).
 
 With ``repair``, a trial that is not admissible may instead change the direction
 (e.g. hold the nodes of the cells that fell below the quality floor) and be tried again
