@@ -86,7 +86,7 @@ class PatternLDL:
     one per iteration. The ordering and the symbolic factorisation are done on the
     first matrix; a later matrix with the same CSR pattern (explicit zeros included)
     refactors numerically only, a new pattern starts over. On the graded square's
-    systems (4414 unknowns) a factorisation and a solve take 5.2 ms, against 9.2 ms for
+    systems (4414 unknowns) a factorisation and a solve take 4.2 ms, against 9.2 ms for
     :class:`ReorderedDirect` (SuperLU, which stays faster on the fill of tetrahedra:
     0.46 s against 0.89 s on the sphere in the cube's metric).
 
@@ -97,7 +97,10 @@ class PatternLDL:
     uses the latest factors, so call it before factoring the next matrix."""
 
     def __init__(self) -> None:
+        #: The CSR pattern (indptr, indices) the factors are for, and where its upper
+        #: triangle sits: the kept entries (nnz,) bool and the CSC indptr and indices.
         self.pattern: tuple[np.ndarray, np.ndarray] | None = None
+        self.keep = self.upper_indptr = self.upper_indices = None
         self.solver = None
 
     def _upper(self, matrix: sp.csr_matrix) -> sp.csc_matrix:
