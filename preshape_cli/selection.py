@@ -123,13 +123,16 @@ def select_cells(mesh: MeshFile, surface: str | None = None) -> Selection:
     top, other = non_simplex_top(mesh)
     if simplex and other:
         # Never track lower-dimensional cells (boundary lines of a quad mesh) instead.
-        # What to do comes first: the line is cut in narrow terminals and tables.
-        found = ", ".join(f"{n} {t}" for t, n in other.items())
+        # What to do comes right after the path, in few words: the line is cut in
+        # narrow terminals and tables (at about 120 characters in one user's table,
+        # where a 47-character path left "split them into triangles" cut).
+        found = " and ".join(f"{n} {t}" for t, n in other.items())
+        found += " cell" if sum(other.values()) == 1 else " cells"
         higher = sorted(set(other) & HIGHER_ORDER_SIMPLICES)
-        what = ("convert them to linear cells first" if higher == sorted(other)
-                else f"split them into {'triangles' if top == 2 else 'tetrahedra'} first")
-        raise MeshError(f"{where}{top}D cells include {found}: {what}; preshape tracks only linear"
-                        " triangles and tetrahedra")
+        what = (f"convert the {found} to linear ones first" if higher == sorted(other)
+                else f"split the {found} into {'triangles' if top == 2 else 'tetrahedra'} first")
+        raise MeshError(f"{where}{what} (preshape tracks only linear triangles and"
+                        " tetrahedra)")
     if not simplex:
         higher = sorted(set(counts) & HIGHER_ORDER_SIMPLICES)
         found = ", ".join(f"{n} {t}" for t, n in counts.items() if n) or "no cells"

@@ -414,8 +414,8 @@ def test_triangles_with_a_quad_are_refused(tmp_path):
     result = invoke(path, tmp_path / "out.vtu")
     assert result.exit_code == EXIT_MESH
     assert error_line(result) == (
-        f"preshape: error: {path}: 2D cells include 1 quad: split them into triangles first;"
-        " preshape tracks only linear triangles and tetrahedra")
+        f"preshape: error: {path}: split the 1 quad cell into triangles first"
+        " (preshape tracks only linear triangles and tetrahedra)")
     assert not (tmp_path / "out.vtu").exists()
 
 

@@ -100,8 +100,12 @@ def test_quad_mesh_with_boundary_lines_is_refused_not_tracked_as_its_lines(tmp_p
     result = invoke("optimize", DATA / "cantilever.su2", out, "-q")
     assert result.exit_code == 4
     assert result.stderr.count("\n") == 1
-    assert ("cantilever.su2: 2D cells include 1000 quad: split them into triangles first;"
-            in result.stderr)
+    line = result.stderr.strip()
+    assert line.endswith("cantilever.su2: split the 1000 quad cells into triangles first"
+                         " (preshape tracks only linear triangles and tetrahedra)")
+    # What to do fits in 120 characters even behind a 47-character path.
+    after_path = line.split("cantilever.su2: ", 1)[1]
+    assert len("preshape: error: ") + 47 + len(": ") + after_path.index(" first") + 6 <= 120
     assert not out.exists()
     with pytest.raises(MeshError, match="quad"):
         select_cells(read_mesh(DATA / "cantilever.su2"), surface="1")
@@ -111,7 +115,7 @@ def test_polygon_surface_is_refused(tmp_path):
     result = invoke("optimize", DATA / "shark.ply", tmp_path / "out.vtu", "-q")
     assert result.exit_code == 4
     assert "quad" in result.stderr and "polygon" in result.stderr
-    assert "split them into triangles first" in result.stderr
+    assert "cells into triangles first" in result.stderr
 
 
 def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
@@ -122,7 +126,7 @@ def test_tetrahedra_with_a_hexahedron_are_refused(tmp_path):
                                 ("triangle", np.array([[1, 8, 4]]))])
     given = tmp_path / "mixed.vtu"
     meshio.write(given, mesh)
-    with pytest.raises(MeshError, match="3D cells include 1 hexahedron: split them into tetra"):
+    with pytest.raises(MeshError, match="split the 1 hexahedron cell into tetrahedra first"):
         select_cells(read_mesh(given))
 
 
