@@ -100,24 +100,45 @@ class RunSummary:
     density_J: float = float("nan")
     #: MPI ranks of a ``--backend petsc`` run (None: serial, not in the JSON).
     ranks: int | None = None
+    #: Whether ``min_angle_*`` are dihedral angles (tetrahedra), for the last line.
+    dihedral: bool = field(default=False, repr=False)
+    #: The notes of the run, as the CLI prints them on stderr before the last line
+    #: (what the target is when none was given, what the format cannot store, ...).
+    notes: list[str] = field(default_factory=list)
     result: OptimizeResult | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
-        """The JSON object: every field but ``result`` (and ``series`` if none);
-        non-finite numbers become None."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "result"}
+        """The JSON object: every field but ``result`` and ``dihedral`` (and ``series``
+        and ``ranks`` if none), then ``message``, the last line; non-finite numbers
+        become None."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)
+               if f.name not in ("result", "dihedral")}
         for name in ("series", "ranks"):
             if out[name] is None:
                 del out[name]
+        out["message"] = self.message
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in out.items()}
+
+    @property
+    def quality_change(self) -> str:
+        """The worst cell of IN and OUT, for the last line: the smallest angle (or
+        dihedral angle) and the smallest radius ratio, before -> after."""
+        ratio = (f"smallest radius ratio {self.min_quality_before:.3f} ->"
+                 f" {self.min_quality_after:.3f}")
+        if self.min_angle_before is None:
+            return ratio
+        kind = "dihedral angle" if self.dihedral else "angle"
+        return (f"smallest {kind} {self.min_angle_before:.1f} -> {self.min_angle_after:.1f}"
+                f" deg, {ratio}")
 
     @property
     def message(self) -> str:
         """The last line of a run: why it stopped, after how many iterations, J0 -> J,
         whether the target is met (carried density ratio p1..p99 against the tolerance
-        band),
-        what holds the density back and which option trades it, the output."""
+        band), the worst cell before -> after (``quality_change``: what a run without a
+        target changes), what holds the density back and which option trades it, the
+        output."""
         reason = StopReason(self.stop_reason)
         low, high = 1.0 - self.tolerance, 1.0 + self.tolerance
         band = (f"carried density ratio p1..p99 {_ratio(self.density_ratio_p01)}.."
@@ -128,7 +149,7 @@ class RunSummary:
         density = "" if term == whole else f" (the density term {term})"
         parts = [f"{reason.text} after {self.iterations} iterations, J {whole}{density}",
                  f"target {'met' if self.target_met else 'not met'}: {band}"]
-        parts += [HELD_BACK[name] for name in self.held_back_by]
+        parts += [self.quality_change] + [HELD_BACK[name] for name in self.held_back_by]
         return "; ".join(parts) + f"; wrote {self.output}"
 
 
@@ -201,6 +222,7 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         exit_code=result.stop_reason.exit_code, series=series, target_met=met,
         tolerance=tolerance, held_back_by=held_back_by(result, met),
         min_angle_before=angles[0], min_angle_after=angles[1],
+        dihedral=cells.shape[1] == 4,
         graded_metric=uses_graded_metric(result.problem, result.options or Options()),
         method=(result.options or Options()).method_for(
             cells.shape[1], len(result.points), result.points.shape[1]),
@@ -264,14 +286,32 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     ``every``-th iterate as .vtu files and a ParaView index (a ``.msh`` file: one gmsh
     file with a time step per iterate). OUT = IN needs
     ``in_place``. ``callback(record)`` is called once per iteration (a truthy return
-    stops the run, which is then ``interrupted``); ``notify(text)`` gets the notes.
+    stops the run, which is then ``interrupted``); ``notify(text)`` gets the notes,
+    which the summary keeps too (``notes``).
     """
+    notes: list[str] = []
+
+    def keep(text: str) -> None:
+        notes.append(text)
+        if notify is not None:
+            notify(text)
+
     if options.backend == "petsc":
         from .parallel.runner import optimize_file_petsc
 
-        return optimize_file_petsc(inputs, output, problem, options, log=log, series=series,
-                                   every=every, in_place=in_place, callback=callback,
-                                   notify=notify)
+        summary = optimize_file_petsc(inputs, output, problem, options, log=log,
+                                      series=series, every=every, in_place=in_place,
+                                      callback=callback, notify=keep)
+    else:
+        summary = _optimize_serial(inputs, output, problem, options, log, series, every,
+                                   in_place, callback, keep)
+    summary.notes = notes
+    return summary
+
+
+def _optimize_serial(inputs, output, problem: Problem, options: Options, log, series,
+                     every: int, in_place: bool, callback, notify) -> RunSummary:
+    """:func:`optimize_file` with the serial backend (``notify`` given)."""
     from .records import LogWriter
     from .series import series_writer as open_series
 
@@ -282,15 +322,13 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
                          " or pass --in-place")
     check_output_path(output)
     mesh = read_mesh(inputs)
-    for text in mesh.notes if notify is not None else ():  # the reader's, before any error
+    for text in mesh.notes:  # the reader's, before any error
         notify(text)
     prepared = prepare(mesh, problem)
-    notes = [surface_note(mesh) if problem.surface is None else None,
-             planar_note(mesh, prepared), graded_note(problem, prepared)]
-    for note in notes:
-        if note is not None and notify is not None:
+    for note in (surface_note(mesh) if problem.surface is None else None,
+                 planar_note(mesh, prepared), graded_note(problem, prepared)):
+        if note is not None:
             notify(note)
-    writers = []
     log_writer = LogWriter(log, LOG_FIELDS) if log is not None else None
     series_writer = open_series(series, mesh, every) if series is not None else None
     writers = [w for w in (log_writer, series_writer) if w is not None]
@@ -300,8 +338,7 @@ def optimize_file(inputs: str | os.PathLike, output: str | os.PathLike,
     finally:
         for writer in writers:
             writer.close()
-    notes = write_result(output, result)
-    for text in notes if notify is not None else ():
+    for text in write_result(output, result):
         notify(text)
     return summarize(result, inputs, output, time.perf_counter() - start,
                      str(series_writer.index_path) if series_writer is not None else None)

@@ -353,6 +353,34 @@ def test_the_summary_separates_the_density_term_from_j(tmp_path):
     assert f"(the density term {summary['density_J0']:.4e} ->" in result.stderr.splitlines()[-1]
 
 
+def test_the_last_line_says_what_a_run_without_a_target_changed(tmp_path):
+    """The owner's reading of NACA0012 with defaults: "J0/J 87.8, ratio 1.00..1.00, min
+    quality 0.566 -> 0.566", and nothing said what the 14 iterations did. Without a
+    target (g: the grading kept) they improve the cells below the shape threshold: the
+    smallest angle went 27.4 -> 28.6 degrees. The last line names the worst cell before
+    -> after (the smallest angle, dihedral for tetrahedra, and radius ratio); the JSON
+    has that line (``message``) and the notes (``notes``: here what the target is), so
+    that a script reading the JSON alone (gmsh t4: 0 iterations, J 0 -> 0, stationary)
+    sees why."""
+    result = invoke("optimize", DATA / "naca0012_5deg_6814.su2", tmp_path / "out.vtu",
+                    "--max-iter", "30", "--json")
+    summary = json.loads(result.stdout)
+    last = result.stderr.splitlines()[-1]
+    assert summary["message"] == last
+    assert "smallest angle 27.4 -> 28.6 deg, smallest radius ratio 0.566 -> 0.566;" in last
+    assert summary["notes"][-1].startswith("note: IN is graded")
+    assert all(note in result.stderr for note in summary["notes"])
+    t4 = invoke("optimize", DATA / "gmsh_t4.msh", tmp_path / "t4.vtu", "--json", "-q")
+    summary = json.loads(t4.stdout)
+    assert t4.stderr == "" and summary["stop_reason"] == "stationary"
+    assert summary["message"].startswith("converged: the input is already stationary")
+    assert "smallest angle 33.3 -> 33.3 deg" in summary["message"]
+    assert any("the target is g" in note for note in summary["notes"])
+    tets = invoke("optimize", DATA / "tetraMesh.vtk", tmp_path / "tets.vtu", "--json",
+                  "--max-iter", "2", "-q")
+    assert "smallest dihedral angle 41.7 -> " in json.loads(tets.stdout)["message"]
+
+
 def test_without_other_terms_the_last_line_has_j_only(tmp_path):
     result = invoke("optimize", SAMPLES / "square.msh", tmp_path / "out.vtu", "--max-iter",
                     "2", "--shape-weight", "0", "--boundary", "fixed", "--target", "1+x",
