@@ -64,6 +64,7 @@ from .geometry import (
     IterateCache,
     bounding_box_diagonal,
     cell_normals,
+    connected_components,
     facets,
     paired_rows,
     unique_rows,
@@ -189,9 +190,6 @@ class BoundarySlider:
         A ridge (row r*d + i of ``facets(self.facets)`` belongs to facet r) is smooth
         when exactly two facets share it, their normals (F, d) turn by at most
         ``feature_angle`` degrees and their ``groups`` labels agree."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         d = self.facets.shape[1]
         ridge_rows = facets(self.facets)
         pairs = paired_rows(ridge_rows)
@@ -202,10 +200,8 @@ class BoundarySlider:
             smooth &= groups[fa] == groups[fb]
         feature = np.ones(len(pairs.counts), dtype=bool)
         feature[pairs.two[smooth]] = False
-        n_facets = len(self.facets)
-        graph = coo_matrix((np.ones(int(smooth.sum())), (fa[smooth], fb[smooth])),
-                           shape=(n_facets, n_facets))
-        self.n_patches, self.patch = connected_components(graph, directed=False)
+        self.n_patches, self.patch = connected_components(len(self.facets), fa[smooth],
+                                                          fb[smooth])
         feature_nodes = np.zeros(len(self.points0), dtype=bool)
         self.feature_ridges = ridge_rows[feature[pairs.inverse]]
         feature_nodes[self.feature_ridges.ravel()] = True

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from .cad import CAD_TOLERANCE
-from .geometry import bounding_box_diagonal, unit
+from .geometry import bounding_box_diagonal, connected_components, unit
 from .reconstruct import reconstruction
 from .surface import SurfaceProjector
 
@@ -54,9 +54,6 @@ class FeatureLines:
     def __init__(self, points0: np.ndarray, edges: np.ndarray, held: np.ndarray,
                  feature_angle: float, projection: str = "smooth", cad=None,
                  tolerance: float = 0.0):
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         n = len(points0)
         self.points0, self.projection, self.cad = points0, projection, cad
         self.extent = bounding_box_diagonal(points0)
@@ -81,9 +78,8 @@ class FeatureLines:
         first = np.searchsorted(edges[:, 0] * n + edges[:, 1],
                                 np.sort(shared, axis=1) @ np.array([n, 1]))
         pairs = first.reshape(-1, 2) if len(first) else np.zeros((0, 2), dtype=np.int64)
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
-                           shape=(len(edges), len(edges)))
-        self.n_lines, self.edge_line = connected_components(graph, directed=False)
+        self.n_lines, self.edge_line = connected_components(len(edges), pairs[:, 0],
+                                                            pairs[:, 1])
         self._projectors: dict[int, object] = {}
         self._constant: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.coarse = np.zeros(n, dtype=bool)

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .geometry import cross, paired_rows, unit
+from .geometry import connected_components, cross, paired_rows, unit
 
 NORMAL_WEIGHTS = ("fit", "max", "angle")
 
@@ -24,16 +24,12 @@ def corner_fans(start: np.ndarray, r1: np.ndarray, r2: np.ndarray, m: int) -> np
     """Fan label (3 M,) of each corner (row 3 m + i: vertex i of triangle m): corners of
     one vertex joined across the smooth edges given as edge-row pairs ``r1``, ``r2``
     (row 3 m + i is edge (i, i+1) of triangle m, ``start`` (3 M,) its first vertex)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     end1 = (r1 // 3) * 3 + (r1 % 3 + 1) % 3  # corner of the edge's end vertex
     end2 = (r2 // 3) * 3 + (r2 % 3 + 1) % 3
     same = start[r1] == start[r2]  # inconsistent orientation: match by vertex anyway
     a = np.concatenate([r1, end1])
     b = np.concatenate([np.where(same, r2, end2), np.where(same, end2, r2)])
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(3 * m, 3 * m))
-    return connected_components(graph, directed=False)[1]
+    return connected_components(3 * m, a, b)[1]
 
 
 def corner_normals(points: np.ndarray, triangles: np.ndarray, feature_angle: float = 40.0,

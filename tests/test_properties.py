@@ -374,3 +374,25 @@ def test_unique_rows_is_numpys_unique_of_rows(columns, n_rows, top, negative, ra
     for mine, theirs in zip(ours, numpys):
         np.testing.assert_array_equal(mine, theirs.reshape(mine.shape))
     np.testing.assert_array_equal(unique_rows(rows), numpys[0])
+
+
+@settings(max_examples=N_PROPERTY, deadline=None)
+@given(st.integers(1, 60), st.data())
+def test_connected_components_are_scipys(n, data):
+    """geometry.connected_components gives scipy.sparse.csgraph's count and labels
+    (numbered by each component's smallest node) on random undirected graphs,
+    self-loops and repeated edges included."""
+    import scipy.sparse
+    from scipy.sparse.csgraph import connected_components as scipy_components
+
+    from preshape_cli.geometry import connected_components
+
+    edges = np.array(data.draw(st.lists(st.tuples(st.integers(0, n - 1),
+                                                  st.integers(0, n - 1)), max_size=3 * n)),
+                     dtype=np.int64).reshape(-1, 2)
+    graph = scipy.sparse.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+                                    shape=(n, n))
+    count, labels = scipy_components(graph, directed=False)
+    ours = connected_components(n, edges[:, 0], edges[:, 1])
+    assert ours[0] == count
+    np.testing.assert_array_equal(ours[1], labels)
