@@ -358,3 +358,13 @@ def scatter_to_nodes(cells: np.ndarray, local: np.ndarray, n_points: int) -> np.
          for j in range(local.shape[2])],
         axis=1,
     )
+
+
+def node_sizes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The local cell size at each node (N,): the smallest altitude of the cells around
+    it, ``min_C 1 / max_a |grad lambda_a|`` (the distance of a vertex to its opposite
+    facet, the move that flattens the cell); inf at nodes in no cell."""
+    heights = 1.0 / np.linalg.norm(barycentric_gradients(points, cells), axis=2).max(axis=1)
+    sizes = np.full(len(points), np.inf)
+    np.minimum.at(sizes, cells.ravel(), np.repeat(heights, cells.shape[1]))
+    return sizes

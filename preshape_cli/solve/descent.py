@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from preshape_cli.errors import ConvergenceError, MeshError
-from preshape_cli.geometry.simplices import frozen
+from preshape_cli.geometry.simplices import frozen, node_sizes
 from preshape_cli.metric.graded import metric_weights
 from preshape_cli.metric.solvers import MetricSystem
 from preshape_cli.options import Options
@@ -32,7 +32,7 @@ from preshape_cli.solve.figures import DescentFigures
 from preshape_cli.solve.floor import quality_floor
 from preshape_cli.solve.gauss_newton import LevenbergMarquardt
 from preshape_cli.solve.lbfgs import LbfgsMemory
-from preshape_cli.solve.linesearch import backtracking
+from preshape_cli.solve.linesearch import backtracking, capped_step
 from preshape_cli.solve.outcome import IterationRecord, OptimizeResult, StopReason
 from preshape_cli.terms.objective import build_objective
 
@@ -180,23 +180,40 @@ class Descent(DescentFigures):
             return StopReason.MAX_ITER
         return None
 
-    def search_direction(self) -> tuple[np.ndarray, float]:
-        """The reduced search direction and the line search's first trial step: the
-        damped Gauss-Newton step (t = 1), the L-BFGS direction (t = 1 once it has
-        pairs) or U."""
+    def search_direction(self) -> tuple[np.ndarray, float, bool]:
+        """The reduced search direction, the line search's first trial step and whether
+        that step is to be capped (:meth:`search`): the damped Gauss-Newton step
+        (t = 1), the L-BFGS direction (t = 1 once it has pairs) or U (the adaptive
+        rule's step, capped until a step was accepted)."""
         if self.newton is not None:
-            return self.newton.direction(self.points, self.rhs, self.metric), 1.0
-        if self.method == "lbfgs":
-            search = self.memory.direction(self.rhs, self.u)
-            return search, 1.0 if self.memory.pairs else self.next_step
-        return self.u, self.next_step
+            return self.newton.direction(self.points, self.rhs, self.metric), 1.0, False
+        if self.method != "lbfgs":
+            return self.u, self.next_step, self.capped_start
+        search = self.memory.direction(self.rhs, self.u)  # takes the last pair in first
+        if self.memory.pairs:
+            return search, 1.0, False
+        return search, self.next_step, self.capped_start
 
-    def search(self, search: np.ndarray, initial: float):
-        """One backtracking line search along the reduced direction ``search``."""
+    @property
+    def capped_start(self) -> bool:
+        """Whether a search that starts at ``next_step`` caps it to a move of the order
+        of the cells (:func:`~preshape_cli.solve.linesearch.capped_step`): with the
+        adaptive rule, until a step was accepted, and for L-BFGS whenever it has no
+        pairs (the start, or its memory dropped)."""
+        return self.options.step_rule == "adaptive" and (self.step == 0.0
+                                                         or self.method == "lbfgs")
+
+    def search(self, search: np.ndarray, initial: float, capped: bool = False):
+        """One backtracking line search along the reduced direction ``search`` from the
+        trial step ``initial``; ``capped``: at most a step that moves no node by more
+        than ``FIRST_MOVE`` of its local cell size."""
         o, problem = self.options, self.problem
         self.floor_refusals = (0, 0)
         self.trial = None
         direction = problem.constrain(self.metric.extend(search), self.points)
+        if capped:
+            initial = capped_step(initial, self.length * direction,
+                                  node_sizes(self.points, problem.metric_cells))
         slope = float(np.sum(self.gradient * direction))  # of the scaled quantities
         return backtracking(self.points, self.length * direction, self.value, slope, initial,
                             self.trial_value, self.admissible, retract=problem.project,
@@ -209,13 +226,13 @@ class Descent(DescentFigures):
         (and more damping). The Gauss-Newton assembly and solve are not counted in
         ``line_search_seconds``."""
         o = self.options
-        search, initial = self.search_direction()
+        search, initial, capped = self.search_direction()
         t0 = time.perf_counter()
-        result = self.search(search, initial)
+        result = self.search(search, initial, capped)
         fallback = not result.accepted and self.newton is not None
         if fallback:
             self.newton.refused()
-            result = self.search(self.u, self.next_step)
+            result = self.search(self.u, self.next_step, self.capped_start)
         self.line_seconds = time.perf_counter() - t0
         self.floor_history.append(self.floor_refusals)
         if not result.accepted:

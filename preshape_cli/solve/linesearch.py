@@ -20,6 +20,19 @@ import numpy as np
 
 from preshape_cli.geometry.simplices import frozen
 
+#: A line search with no earlier step to start from (the first, or L-BFGS without
+#: pairs) starts where no node moves by more than this fraction of its local cell
+#: size (:func:`~preshape_cli.geometry.simplices.node_sizes`): a step of the order of
+#: the cells', where the scale of U alone says nothing (the metric's scale is arbitrary).
+FIRST_MOVE = 0.25
+
+
+def capped_step(initial: float, direction: np.ndarray, sizes: np.ndarray) -> float:
+    """``initial``, or less where a node of ``direction`` (N, d) would move by more than
+    ``FIRST_MOVE`` of its size ``sizes`` (N,) at that step."""
+    speed = float(np.max(np.linalg.norm(direction, axis=1) / sizes, initial=0.0))
+    return min(initial, FIRST_MOVE / speed) if speed > 0.0 else initial
+
 
 @dataclass(frozen=True)
 class StepResult:
