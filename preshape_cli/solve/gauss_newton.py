@@ -54,13 +54,20 @@ DAMPING = 1e-2
 #: Bounds of the damping, and its factors after a poor / a good step.
 DAMPING_RANGE = (1e-6, 1e4)
 GROW, SHRINK = 4.0, 1.0 / 3.0
-#: ``auto`` solver of the 3D systems: a new matrix every iteration, so no direct
-#: factors: a factorisation per iteration costs far more than the CG solves.
-GN_AUTO_3D = "amg"
-#: ``auto`` in 2D: direct factors up to this many unknowns, Jacobi-CG beyond, where a
-#: factorisation per iteration costs more than CG (and AMG's set-up per matrix does not
-#: pay for itself).
+#: ``auto`` in 2D: direct factors up to this many unknowns; beyond, and in 3D, the
+#: inexact Jacobi-CG of :func:`inexact_cg`: a new matrix every iteration, so a
+#: factorisation or an AMG set-up per iteration would cost far more than the CG
+#: solves (a 2e5-tetrahedron artery: 1.5 s an AMG set-up, 0.05-0.15 s a CG solve).
 GN_DIRECT_2D = 50_000
+#: The forcing term of the inexact solves (Eisenstat-Walker): relative residual
+#: ``eta = ETA_MAX sqrt(|b| / |b_0|)`` within ``[ETA_MIN, ETA_MAX]``, b the reduced
+#: derivative: loose far from the minimiser, where the step only needs the model's
+#: main decrease (1e-2 gets 99.6% of it on the artery's first step), tighter as J
+#: converges.
+ETA_MIN, ETA_MAX = 1e-4, 1e-2
+#: CG iterations of an inexact solve at most: CG from 0 is a descent direction at
+#: every iteration, so a truncated solve still gives a step the line search can take.
+CG_MAX_ITERATIONS = 500
 #: A step is poor below this ratio of actual to predicted decrease, good above the other.
 POOR, GOOD = 0.25, 0.75
 
@@ -207,6 +214,26 @@ def damped_system(hessian, metric, damping: float):
     return (hessian + damping * metric).tocsr()
 
 
+def inexact_cg(matrix, rhs: np.ndarray, rtol: float,
+               max_iterations: int = CG_MAX_ITERATIONS) -> tuple[np.ndarray, int]:
+    """U (n,) with ``|matrix U - rhs| <= rtol |rhs|`` by Jacobi-preconditioned CG from
+    U = 0, or its last iterate after ``max_iterations`` (each iterate of CG from 0 on an
+    SPD system decreases the quadratic model, so ``rhs . U > 0``: a descent direction
+    whatever the truncation); and the iterations taken."""
+    import scipy.sparse.linalg as spla
+
+    inverse_diagonal = 1.0 / matrix.diagonal()
+    count = [0]
+
+    def counted(_):
+        count[0] += 1
+
+    u, _ = spla.cg(matrix, rhs, rtol=rtol, atol=0.0, maxiter=max_iterations,
+                   M=spla.LinearOperator(matrix.shape, matvec=lambda r: inverse_diagonal * r),
+                   callback=counted)
+    return u, count[0]
+
+
 class LevenbergMarquardt:
     """The damped Gauss-Newton direction of a descent and its damping (module docstring).
 
@@ -225,11 +252,14 @@ class LevenbergMarquardt:
         n, d = problem.points0.shape
         self.assembler = MetricAssembler(problem.tracked_cells, n, d, problem.fixed)
         n_free = len(self.assembler.free_dofs)
-        if solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D):
-            solver = GN_AUTO_3D if d == 3 else "cg"
-        self.factor = choose_solver(solver, n_free, d)
+        #: ``auto`` on large or 3D systems: :func:`inexact_cg`, no factors.
+        self.inexact = solver == "auto" and (d == 3 or n_free > GN_DIRECT_2D)
+        self.factor = None if self.inexact else choose_solver(solver, n_free, d)
         if self.factor in (factor_direct, factor_ldl):  # one pattern, a new matrix a step
             self.factor = PatternLDL() if d == 2 else ReorderedDirect()
+        self.rhs_norm0: float | None = None
+        #: CG iterations of the last inexact solve.
+        self.cg_iterations = 0
         self.angle = objective.of_role("angle")
         for _, term in self.angle:
             term.keep_gradients = True
@@ -263,9 +293,16 @@ class LevenbergMarquardt:
         hessian = self.matrix(points)
         scale = hessian.diagonal().sum() / max(metric.matrix.diagonal().sum(), 1e-300)
         system = damped_system(hessian, metric.matrix, self.damping * scale)
-        solve = self.factor(system, rigid_motions(points / self.problem.length,
-                                                  self.assembler.free_dofs))
-        u = solve(rhs, None)
+        if self.inexact:
+            norm = float(np.linalg.norm(rhs))
+            if self.rhs_norm0 is None:
+                self.rhs_norm0 = max(norm, 1e-300)
+            eta = float(np.clip(ETA_MAX * np.sqrt(norm / self.rhs_norm0), ETA_MIN, ETA_MAX))
+            u, self.cg_iterations = inexact_cg(system, rhs, eta)
+        else:
+            solve = self.factor(system, rigid_motions(points / self.problem.length,
+                                                      self.assembler.free_dofs))
+            u = solve(rhs, None)
         self.predicted = (float(rhs @ u), float(u @ (hessian @ u)))
         return u
 
