@@ -170,3 +170,26 @@ def test_front_improves(B):
 
 def test_ball_shell_improves():
     improves(*unit_grid(6, 3), SHELL.format(A=10, W=30), Options(max_iter=40))
+
+
+def test_refine_screens_with_the_values_of_js_pass():
+    """The screening of DensityTracking.refine takes the plain rule's means and spreads
+    from J's pass at the iterate (and evaluates them in the refined cells): the same as
+    the plain rule evaluated anew, and the same levels."""
+    from preshape_cli.geometry.refinement import cell_integrals, subdivision_levels
+    from preshape_cli.geometry.simplices import frozen
+
+    for name, expr in SHARP:
+        problem = refined_problem(name, expr)
+        term = problem.density
+        points = frozen(problem.points0 + 0.1 * random_direction(problem, problem.points0, 4))
+        term.value(points)
+        means, spread = term.plain_rule_figures(points)
+        fresh_means, fresh_spread = cell_integrals(points, term.cells, term.target, 1,
+                                                   spread=True)
+        np.testing.assert_allclose(means, fresh_means, rtol=1e-13)
+        np.testing.assert_allclose(spread, fresh_spread, rtol=1e-13)
+        args = (points, term.cells, term.target, term.quadrature_tolerance)
+        np.testing.assert_array_equal(
+            subdivision_levels(*args, plain=(means, spread), nodes=term.nodes)[0],
+            subdivision_levels(*args)[0])

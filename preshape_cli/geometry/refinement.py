@@ -75,19 +75,23 @@ def cell_integrals(points: np.ndarray, cells: np.ndarray, target, n: int,
 def subdivision_levels(points: np.ndarray, cells: np.ndarray, target,
                        tolerance: float = QUADRATURE_TOLERANCE,
                        max_points: int = MAX_POINTS, rule=composite_rule,
-                       accurate: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                       accurate: bool = False, plain: tuple | None = None,
+                       nodes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The subdivision ``n_C`` (M,) of each cell at ``points`` (module docstring) and the
     cell means of q (M,) with it (``accurate``: with the level 2 n_C that confirmed it,
     the better of the two). Only the cells still above the tolerance are evaluated at
-    the next level."""
+    the next level. ``plain``: the means and the max/min of q over the plain rule's
+    points (M,) each, when known (J's pass at that iterate computed them); ``nodes``:
+    the nodes of ``cells`` (``np.unique(cells)``), when known."""
     k = cells.shape[1] - 1
     top = finest_level(k, max_points)
     levels = np.ones(len(cells), dtype=np.int64)
-    means, spread = cell_integrals(points, cells, target, 1, rule, spread=True)
+    means, spread = (cell_integrals(points, cells, target, 1, rule, spread=True)
+                     if plain is None else plain)
     best = means.copy()
     active = np.arange(len(cells))
     if not accurate:  # J's rule: screen with the vertices and the plain rule's points
-        used = np.unique(cells)
+        used = np.unique(cells) if nodes is None else nodes
         nodal = np.ones(len(points))
         nodal[used] = target.value(points[used])
         corners = nodal[cells]

@@ -29,6 +29,7 @@ import numpy as np
 from preshape_cli.geometry.refinement import (
     QUADRATURE_TOLERANCE,
     REFINE_MARGIN,
+    cell_integrals,
     subdivision_levels,
 )
 from preshape_cli.geometry.simplices import (
@@ -159,6 +160,8 @@ class DensityTracking:
         self.volumes0 = cell_volumes(self.points0, self.cells)
         self.g_quad = self.g[self.cells] @ self.bary.T
         self.g_integral = self.total(float(np.sum(self.volumes0 * (self.g_quad @ self.weights))))
+        #: The nodes of the cells (the screening of :meth:`refine` evaluates q there).
+        self.nodes = np.unique(self.cells)
         self.set_levels(np.ones(len(self.cells), dtype=np.int64))
         if not refinable(self.target):
             self.quadrature_tolerance = 0.0
@@ -198,15 +201,35 @@ class DensityTracking:
         if self.quadrature_tolerance <= 0:
             return False
         tolerance = self.quadrature_tolerance
-        levels, _ = subdivision_levels(points, self.cells, self.target, tolerance)
+        known = dict(plain=self.plain_rule_figures(points), nodes=self.nodes)
+        levels, _ = subdivision_levels(points, self.cells, self.target, tolerance, **known)
         if self.total(float(np.count_nonzero(levels > self.levels))) == 0:
             return False
         # Refine for a tighter tolerance than the one that asked for it, so that the
         # next few iterates (nodes moving into the target's features) need no change.
         levels, _ = subdivision_levels(points, self.cells, self.target,
-                                       tolerance * REFINE_MARGIN)
+                                       tolerance * REFINE_MARGIN, **known)
         self.set_levels(np.maximum(levels, self.levels))
         return True
+
+    def plain_rule_figures(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The means of q over the plain rule's points and their max/min (M,) each at
+        ``points``: from :meth:`state`'s values (J's pass at that iterate, usually cached)
+        in the cells that have the plain rule, evaluated in the others."""
+        st = self.state(points)
+        means, spread = np.empty(len(self.cells)), np.empty(len(self.cells))
+        refined = self.levels > 1
+        for block, q in zip(self.blocks, st.q_quad):
+            if isinstance(block.rows, slice) or not refined[block.rows[0]]:
+                q = q * st.q_integral
+                means[block.rows] = q @ block.weights
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    spread[block.rows] = q.max(axis=1) / q.min(axis=1)
+        if refined.any():
+            rows = np.flatnonzero(refined)
+            means[rows], spread[rows] = cell_integrals(points, self.cells[rows], self.target,
+                                                       1, spread=True)
+        return means, spread
 
     def total(self, value: float) -> float:
         """The sum over all cells of a sum over this term's cells: ``value`` itself here;
