@@ -34,6 +34,11 @@ Cases:
   ``max_iter`` (``--series-iter``, default 10; 5 with ``--quick``) so every series case
   runs the same number of iterations and seconds/iteration is comparable.
 
+- ``tet-1e5-defaults`` (and ``tet-1e6-defaults`` with ``--large``): the same cubes with
+  default options, to their tolerance (issue 31): the method ``auto`` picks, the stop
+  reason, the line-search trials of the first iteration, set-up seconds, seconds per
+  iteration and peak RSS.
+
 The methods section (``bench/methods.py``; ``--only methods`` runs it alone, ``--quick``
 leaves out its 1e5-triangle disk) runs L-BFGS and Gauss-Newton on the paper's squares,
 the sphere, issue 14's strong-target disk (defaults and ``--shape-weight 0``) and that
@@ -229,6 +234,10 @@ def run_case(spec: dict) -> dict:
         "metric_cells": int(len(problem.metric_cells)),
         "iterations": int(k),
         "stop_reason": result.stop_reason,
+        "method": result.options.method_for(problem.tracked_cells.shape[1],
+                                            len(problem.points0), problem.points0.shape[1],
+                                            problem.metric_cells.shape[1]),
+        "first_trials": int(history[1].line_search_trials) if k else 0,
         "J0": float(result.J0),
         "J": float(result.J),
         "total_seconds": total,
@@ -311,16 +320,21 @@ def cases(args) -> list[dict]:
         specs.append({"case": f"tet-{size}", "series": "3D", "mesh": "cube",
                       "n": SERIES_3D[size], "target": SERIES_TARGET,
                       "options": series_options})
+    for size in sizes[1:]:  # issue 31: the tetrahedra with defaults, to their tolerance
+        specs.append({"case": f"tet-{size}-defaults", "mesh": "cube", "n": SERIES_3D[size],
+                      "target": SERIES_TARGET})
     return specs
 
 
-HEADER = ("case", "nodes", "cells", "metric", "iter", "total s", "cpu s", "s/iter", "assembly",
-          "solve", "line srch", "other", "1 solve s", "solves/it", "peak MB")
+HEADER = ("case", "nodes", "cells", "metric", "method", "iter", "stop", "1st trials",
+          "total s", "setup s", "cpu s", "s/iter", "assembly", "solve", "line srch", "other",
+          "1 solve s", "solves/it", "peak MB")
 
 
 def row(r: dict) -> tuple:
-    return (r["case"], r["nodes"], r["cells"], r["metric_cells"], r["iterations"],
-            f"{r['total_seconds']:.2f}", f"{r['cpu_seconds']:.1f}",
+    return (r["case"], r["nodes"], r["cells"], r["metric_cells"], r["method"],
+            r["iterations"], r["stop_reason"], r["first_trials"],
+            f"{r['total_seconds']:.2f}", f"{r['setup_seconds']:.2f}", f"{r['cpu_seconds']:.1f}",
             f"{r['seconds_per_iteration']:.4f}", f"{r['assembly_per_iteration']:.4f}",
             f"{r['solve_per_iteration']:.4f}", f"{r['line_search_per_iteration']:.4f}",
             f"{r['other_per_iteration']:.4f}", f"{r['one_solve_seconds']:.4f}",

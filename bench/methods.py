@@ -9,9 +9,10 @@ any of its runs reached. Per run it reports the iterations and seconds until
 the smallest angle (triangle corners, tetrahedra dihedral; the sphere: its surface
 triangles), the iterations, stop reason and wall seconds.
 
-Cases: the paper's squares (uniform and graded target), the sphere in the cube, issue
-14's disk with a hole and strong target with defaults and with ``--shape-weight 0``,
-and the same disk at h = 0.0085 (about 1e5 triangles).
+Cases: the paper's squares (uniform and graded target), the sphere in the cube, the
+sample cube and the sphere surface (issue 31), issue 14's disk with a hole and strong
+target with defaults and with ``--shape-weight 0``, and the same disk at h = 0.0085
+(about 1e5 triangles).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ SAMPLES = ROOT / "sample_meshes"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
 SPHERE_TARGET = "1 + 0.5*sin(10*2*pi*x)"
 DISK_TARGET = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+CUBE_TARGET = "1+0.5*sin(2*pi*x)"
+SPHERE_SURFACE_TARGET = "1+0.5*sin(3*2*pi*x)"
 #: h of the ~1e5-triangle disk (4318 triangles at h = 0.04).
 LARGE_DISK_H = 0.0085
 METHODS = ("lbfgs", "gauss-newton")
@@ -37,6 +40,8 @@ CASES = (
     ("square-uniform", "distorted_square.msh", {"target": "1"}, True),
     ("square-graded", "distorted_square.msh", {"target": GRADED}, True),
     ("sphere", "sphere_in_cube.msh", {"target": SPHERE_TARGET, "surface": "sphere"}, False),
+    ("cube", "cube.msh", {"target": CUBE_TARGET}, False),
+    ("sphere-surface", "sphere_surface.stl", {"target": SPHERE_SURFACE_TARGET}, False),
     ("disk", "disk_with_hole.msh", {"target": DISK_TARGET}, True),
     ("disk --shape-weight 0", "disk_with_hole.msh",
      {"target": DISK_TARGET, "shape_weight": 0.0}, True),

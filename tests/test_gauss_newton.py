@@ -10,7 +10,7 @@ from helpers import SAMPLES, TAYLOR_T, sample_mesh
 
 from preshape_cli.api import optimize
 from preshape_cli.geometry.simplices import cell_angles, row_blocks
-from preshape_cli.options import AUTO_GAUSS_NEWTON_NODES, Options
+from preshape_cli.options import AUTO_GAUSS_NEWTON_NODES, AUTO_GAUSS_NEWTON_NODES_3D, Options
 from preshape_cli.problem.tracking import TrackingProblem
 from preshape_cli.solve.gauss_newton import (
     LevenbergMarquardt,
@@ -166,17 +166,25 @@ def test_naca_relative_target_with_defaults():
 
 
 def test_auto_method():
-    """--method auto: Gauss-Newton on planar triangle meshes of up to 25,000 nodes with
-    the shape terms on and the serial backend; L-BFGS otherwise."""
+    """--method auto: Gauss-Newton with the shape terms on and the serial backend, on
+    planar triangle meshes of up to AUTO_GAUSS_NEWTON_NODES nodes and on tetrahedral
+    meshes (a surface in a tetrahedral hold-all too) of up to AUTO_GAUSS_NEWTON_NODES_3D;
+    L-BFGS otherwise."""
     auto = Options()
     assert auto.method == "auto"
     assert auto.method_for(3, 2211, 2) == "gauss-newton"
     assert auto.method_for(3, AUTO_GAUSS_NEWTON_NODES + 1, 2) == "lbfgs"
-    assert auto.method_for(3, 2211, 3) == "lbfgs"  # tracked surfaces
-    assert auto.method_for(4, 2211, 3) == "lbfgs"
+    assert auto.method_for(3, 2211, 3, 4) == "gauss-newton"  # a surface in a hold-all
+    assert auto.method_for(3, 2211, 3) == "lbfgs"  # a standalone surface
+    assert auto.method_for(4, 2211, 3) == "gauss-newton"
+    assert auto.method_for(4, AUTO_GAUSS_NEWTON_NODES_3D, 3) == "gauss-newton"
+    assert auto.method_for(4, AUTO_GAUSS_NEWTON_NODES_3D + 1, 3) == "lbfgs"
     assert auto.method_for(2, 2211, 2) == "lbfgs"  # curves
+    assert auto.method_for(2, 2211, 3) == "lbfgs"
     assert Options(shape_weight=0.0).method_for(3, 2211, 2) == "lbfgs"
+    assert Options(shape_weight=0.0).method_for(4, 2211, 3) == "lbfgs"
     assert Options(backend="petsc").method_for(3, 2211, 2) == "lbfgs"
+    assert Options(backend="petsc").method_for(4, 2211, 3) == "lbfgs"
     assert Options(method="gradient").method_for(3, 2211, 2) == "gradient"
 
 
@@ -225,3 +233,63 @@ def test_pattern_ldl_falls_back_on_a_singular_update():
     rhs = np.array([1.0, 2.0, 3.0])
     solution = ldl(indefinite)(rhs)
     np.testing.assert_allclose(indefinite @ solution, rhs, atol=1e-12)
+
+
+def test_inexact_cg_gives_a_descent_direction_even_truncated():
+    """inexact_cg from 0 on an SPD system: every truncation (1, 3, 10 iterations) is a
+    descent direction (rhs . U > 0) whose model decrease grows with the iterations, and
+    a converged solve meets its relative residual."""
+    import scipy.sparse as sp
+
+    from preshape_cli.solve.gauss_newton import inexact_cg
+
+    rng = np.random.default_rng(0)
+    n = 200
+    a = sp.random(n, n, density=0.05, random_state=1)
+    matrix = (a @ a.T + sp.diags(np.logspace(-3, 2, n))).tocsr()
+    rhs = rng.standard_normal(n)
+    decreases = []
+    for iterations in (1, 3, 10):
+        u, taken = inexact_cg(matrix, rhs, 1e-12, max_iterations=iterations)
+        assert taken == iterations and rhs @ u > 0
+        decreases.append(rhs @ u - 0.5 * u @ (matrix @ u))
+    assert decreases[0] < decreases[1] < decreases[2]
+    u, taken = inexact_cg(matrix, rhs, 1e-6, max_iterations=10_000)
+    assert np.linalg.norm(matrix @ u - rhs) <= 1e-6 * np.linalg.norm(rhs)
+
+
+def test_auto_solves_3d_systems_inexactly():
+    """--solver auto: the damped systems of tetrahedra are solved by inexact CG (no
+    factorisation per iteration); the direction still lowers J's quadratic model."""
+    points, cells = sample_mesh("cube.msh")
+    problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse("1+0.5*sin(2*pi*x)"))
+    objective = Objective([(1.0, problem.density)])
+    newton = LevenbergMarquardt(problem, objective)
+    assert newton.inexact and newton.factor is None
+    assert not LevenbergMarquardt(problem, objective, solver="direct").inexact
+
+
+def test_symmetric_scatter_is_the_full_sum():
+    """MetricAssembler.scatter sums the components a <= b and mirrors the others: the
+    same matrix as summing every component of symmetric element matrices (COO)."""
+    import scipy.sparse as sp
+
+    from preshape_cli.metric.assembly import MetricAssembler
+
+    points, cells = sample_mesh("cube.msh")
+    n, d = points.shape
+    fixed = np.zeros(n, dtype=bool)
+    fixed[::7] = True
+    rng = np.random.default_rng(2)
+    k1 = cells.shape[1]
+    local = rng.standard_normal((len(cells), k1 * d, k1 * d))
+    local = (local + np.swapaxes(local, 1, 2)).reshape(len(cells), k1, d, k1, d)
+    assembler = MetricAssembler(cells, n, d, fixed)
+    matrix = assembler.scatter(np.moveaxis(local, (2, 4), (0, 1))).toarray()
+    dofs = (cells[:, :, None] * d + np.arange(d)).reshape(len(cells), -1)
+    rows = np.repeat(dofs, k1 * d, axis=1).ravel()
+    cols = np.tile(dofs, (1, k1 * d)).ravel()
+    full = sp.csr_matrix((local.reshape(len(cells), -1).ravel(), (rows, cols)),
+                         shape=(n * d, n * d))
+    free = assembler.free_dofs
+    np.testing.assert_allclose(matrix, full[free][:, free].toarray(), rtol=1e-12, atol=1e-12)

@@ -5,6 +5,7 @@ end instead of using up the search."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from preshape_cli.solve.linesearch import backtracking
 
@@ -51,3 +52,41 @@ def test_a_repair_that_helps_is_taken_at_the_same_step():
                           0.5, quadratic, admissible, repair=repair)
     assert result.accepted and result.step == 0.5 and result.trials == 2
     np.testing.assert_array_equal(result.points[0], x[0])
+
+
+def test_node_sizes_are_the_smallest_altitudes():
+    """node_sizes: the smallest altitude of the cells around each node; a right
+    triangle with legs 1 and 2 (altitudes 2, 1 and 2/sqrt(5)) and a second one."""
+    from preshape_cli.geometry.simplices import node_sizes
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0], [5.0, 5.0], [6.0, 5.0],
+                       [5.0, 6.0], [9.0, 9.0]])
+    cells = np.array([[0, 1, 2], [3, 4, 5]])
+    sizes = node_sizes(points, cells)
+    np.testing.assert_allclose(sizes[:6], [2 / 5**0.5] * 3 + [2**-0.5] * 3)
+    assert sizes[6] == np.inf  # in no cell
+
+
+def test_the_capped_first_step_moves_no_node_by_more_than_a_quarter_of_its_size():
+    from preshape_cli.solve.linesearch import FIRST_MOVE, capped_step
+
+    direction = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]])
+    sizes = np.array([10.0, 1e-9, 0.1])
+    t = capped_step(1.0, direction, sizes)
+    moves = t * np.linalg.norm(direction, axis=1) / sizes
+    assert moves.max() == pytest.approx(FIRST_MOVE)
+    assert capped_step(1e-6, direction, sizes) == 1e-6  # a smaller step stays
+    assert capped_step(0.5, np.zeros((3, 2)), sizes) == 0.5  # nothing moves
+
+
+def test_lbfgs_first_search_starts_at_the_cap():
+    """The sample cube: the first L-BFGS search starts where the fastest node moves by a
+    quarter of its size (smaller than --step's 0.01 there) and takes it at once."""
+    from helpers import SAMPLES
+
+    from preshape_cli.api import optimize
+
+    r = optimize(str(SAMPLES / "cube.msh"), target="1+0.5*sin(2*pi*x)", method="lbfgs",
+                 max_iter=1)
+    assert r.history[1].line_search_trials == 1
+    assert r.history[1].step < 0.01

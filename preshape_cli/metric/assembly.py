@@ -79,6 +79,8 @@ class MetricAssembler:
                                  dtype=np.int32 if self.n_pairs < 2**31 - 1 else np.int64)
         self.pair_slot[keep] = pair_slot
         pair_row, pair_col = unique // n_nodes, unique % n_nodes
+        # The slot of pair (j, i) for each pair (i, j): the pattern is symmetric.
+        self.pair_transpose = np.searchsorted(unique, pair_col * n_nodes + pair_row)
         node_indptr = np.searchsorted(pair_row, np.arange(n_nodes + 1))
         row_length = np.diff(node_indptr)
         # Dof row i*d + a holds, for each node pair (i, j) in order, columns j*d + b:
@@ -97,15 +99,19 @@ class MetricAssembler:
         self.shape = (n, n)
 
     def scatter(self, blocks: np.ndarray) -> sp.csr_matrix:
-        """CSR matrix of element matrices by component (d, d, M, k1, k1) summed on the
-        fixed pattern."""
+        """CSR matrix of symmetric element matrices by component (d, d, M, k1, k1)
+        (``blocks[a, b, m, i, j] = blocks[b, a, m, j, i]``) summed on the fixed pattern.
+        Component (b, a) of node pair (i, j) is component (a, b) of pair (j, i), so only
+        the components a <= b are summed."""
         d = self.dim
         data = np.empty(len(self.indices))
         for a in range(d):
-            for b in range(d):
+            for b in range(a, d):
                 sums = np.bincount(self.pair_slot, weights=blocks[a, b].reshape(-1),
-                                   minlength=self.n_pairs + 1)
-                data[self.pair_start + a * self.pair_stride + b] = sums[:-1]
+                                   minlength=self.n_pairs + 1)[:-1]
+                data[self.pair_start + a * self.pair_stride + b] = sums
+                if b != a:
+                    data[self.pair_start + b * self.pair_stride + a] = sums[self.pair_transpose]
         return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
     def assemble(

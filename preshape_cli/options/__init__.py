@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from preshape_cli.errors import OptionError
 from preshape_cli.options.choices import (
     AUTO_GAUSS_NEWTON_NODES,
+    AUTO_GAUSS_NEWTON_NODES_3D,
     BACKENDS,
     BOUNDARY_MODES,
     COMPONENTS,
@@ -230,9 +231,10 @@ class Options(Validated):
     method: str = option(
         "auto", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it;"
                 " gauss-newton: Gauss-Newton steps damped by the metric (Levenberg-Marquardt);"
-                " auto: gauss-newton for triangle meshes in the plane of up to"
-                f" {AUTO_GAUSS_NEWTON_NODES:,} nodes with --backend serial and"
-                " --shape-weight > 0, lbfgs otherwise (summary key method).",
+                " auto: gauss-newton with --backend serial and --shape-weight > 0 for"
+                f" triangle meshes in the plane of up to {AUTO_GAUSS_NEWTON_NODES:,} nodes"
+                " and for tetrahedral meshes (with or without a tracked surface) of up to"
+                f" {AUTO_GAUSS_NEWTON_NODES_3D:,}, lbfgs otherwise (summary key method).",
         choices=METHODS, group="Method")
     gtol: float = option(1e-3, "Stop when ||U||_L2 <= gtol * ||U_0||_L2.", **NON_NEGATIVE,
                          group="Method")
@@ -347,16 +349,25 @@ class Options(Validated):
         vertices) in the plane (``dim`` 2) with the serial backend."""
         return self.backend == "serial" and cells == 3 and dim == 2
 
-    def method_for(self, cells: int, nodes: int, dim: int) -> str:
-        """The method a descent runs: ``method``, or for ``auto`` Gauss-Newton on a
-        planar triangle mesh of at most :data:`AUTO_GAUSS_NEWTON_NODES` ``nodes`` with
-        the serial backend and the shape terms on, else L-BFGS. (Density only, where
-        the quality floor stops both, as on the disk with a hole, L-BFGS gets
-        further.)"""
+    def method_for(self, cells: int, nodes: int, dim: int,
+                   metric_cells: int | None = None) -> str:
+        """The method a descent runs: ``method``, or for ``auto`` Gauss-Newton with the
+        serial backend and the shape terms on, on a planar triangle mesh of at most
+        :data:`AUTO_GAUSS_NEWTON_NODES` ``nodes``, or in 3D on a tetrahedral mesh or a
+        surface in a tetrahedral hold-all (``metric_cells`` = 4 vertices; default
+        ``cells``) of at most :data:`AUTO_GAUSS_NEWTON_NODES_3D`, else L-BFGS. (Density
+        only, where the quality floor stops both, as on the disk with a hole, L-BFGS
+        gets further; on a standalone surface Gauss-Newton's lower J changed gmsh
+        t13's enclosed volume by -1.3e-3 against L-BFGS's -6.9e-4.)"""
         if self.method != "auto":
             return self.method
-        return ("gauss-newton" if self._planar_serial(cells, dim) and self.shape_weight > 0
-                and nodes <= AUTO_GAUSS_NEWTON_NODES else "lbfgs")
+        if self.backend != "serial" or self.shape_weight <= 0:
+            return "lbfgs"
+        if self._planar_serial(cells, dim):
+            return "gauss-newton" if nodes <= AUTO_GAUSS_NEWTON_NODES else "lbfgs"
+        tetrahedral = dim == 3 and cells in (3, 4) and (metric_cells or cells) == 4
+        return ("gauss-newton" if tetrahedral and nodes <= AUTO_GAUSS_NEWTON_NODES_3D
+                else "lbfgs")
 
     def lowers_min_angle(self, cells: int, dim: int) -> bool:
         """Whether the angle rule lowers the threshold: ``lower``, or ``auto`` with the

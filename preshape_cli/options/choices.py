@@ -24,9 +24,15 @@ METHODS = ("auto", "lbfgs", "gradient", "gauss-newton")
 #: ``auto`` takes Gauss-Newton on triangle meshes in the plane up to this many nodes
 #: (its direct factors; beyond, L-BFGS): with the shape terms on, on the disk with a
 #: hole, NACA0012, the paper's squares and mmg's dom2d it converges in several times
-#: fewer iterations than L-BFGS; on tetrahedra a Gauss-Newton run costs many times an
-#: L-BFGS run.
+#: fewer iterations than L-BFGS.
 AUTO_GAUSS_NEWTON_NODES = 25_000
+#: ... and on tetrahedral meshes (with or without a tracked surface) up to this many
+#: nodes (its inexact CG solves): the sample cube and the sphere in the cube
+#: (``bench/methods.py``), cubes of 1e5 and 1e6 tetrahedra
+#: (``bench/bench.py``'s ``tet-*-defaults``) and a 2e5-tetrahedron artery end at a
+#: lower J in a third to a tenth of L-BFGS's iterations, in about the same time or
+#: less; larger meshes were not measured.
+AUTO_GAUSS_NEWTON_NODES_3D = 200_000
 
 
 SOLVER_CHOICES = ("auto", "direct", "cg", "amg")

@@ -273,7 +273,8 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
         dihedral=cells.shape[1] == 4,
         graded_metric=uses_graded_metric(result.problem, result.options or Options()),
         method=(result.options or Options()).method_for(
-            cells.shape[1], len(result.points), result.points.shape[1]),
+            cells.shape[1], len(result.points), result.points.shape[1],
+            result.problem.metric_cells.shape[1]),
         **accurate, result=result)
 
 

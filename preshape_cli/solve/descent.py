@@ -75,7 +75,8 @@ class Descent(DescentFigures):
         self.memory = LbfgsMemory(options.memory)
         #: The method that runs (``Options.method_for``: ``auto`` resolved).
         self.method = options.method_for(problem.tracked_cells.shape[1],
-                                         len(problem.points0), problem.points0.shape[1])
+                                         len(problem.points0), problem.points0.shape[1],
+                                         problem.metric_cells.shape[1])
         self.newton = (LevenbergMarquardt(problem, self.objective, options.solver)
                        if self.method == "gauss-newton" else None)
         self.value, self.gradient = self.evaluate(self.points)

@@ -128,15 +128,17 @@ def density_residuals(term, points: np.ndarray, q_integral: float) -> np.ndarray
     return np.concatenate([p.ravel() for p in parts])
 
 
-def density_blocks(term, points: np.ndarray) -> np.ndarray:
-    """Element Gauss-Newton matrices ``sum_p dr_p/dx_a (dr_p/dx_b)^T`` (M, k+1, d, k+1, d)
-    of the density term at ``points``, each cell with its own rule."""
+def density_blocks(term, points: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """Element Gauss-Newton matrices ``scale sum_p dr_p/dx_a (dr_p/dx_b)^T``
+    (M, k+1, d, k+1, d) of the density term at ``points``, each cell with its own rule
+    (``scale`` is applied to the Jacobians: no pass over the element matrices)."""
     m, k1 = term.cells.shape
     d = points.shape[1]
     local = np.empty((m, k1, d, k1, d))
     for i, b in enumerate(term.blocks):
-        jac = density_jacobian(term, points, i)
-        local[b.rows] = np.einsum("mpai,mpbj->maibj", jac, jac, optimize=True)
+        jac = np.sqrt(scale) * density_jacobian(term, points, i)
+        flat = jac.reshape(len(jac), jac.shape[1], k1 * d)  # (m, P, (k+1) d)
+        local[b.rows] = (np.swapaxes(flat, 1, 2) @ flat).reshape(-1, k1, d, k1, d)
     return local
 
 
@@ -275,15 +277,15 @@ class LevenbergMarquardt:
         length^2)."""
         problem = self.problem
         cells = problem.tracked_cells
-        local = self.density_weight * density_blocks(problem.density, points)
+        squared_length = problem.length ** 2
+        local = density_blocks(problem.density, points, self.density_weight * squared_length)
         for weight, term in self.angle:
-            rows, part = angle_blocks(term, points, weight)
+            rows, part = angle_blocks(term, points, weight * squared_length)
             local[rows] += part
         for weight, term in self.barrier:
-            rows, part = ratio_blocks(term, points, weight)
+            rows, part = ratio_blocks(term, points, weight * squared_length)
             local[rows] += part
         local = project_blocks(local, cells, split_projection(problem, points))
-        local *= problem.length ** 2
         return self.assembler.scatter(np.moveaxis(local, (2, 4), (0, 1)))
 
     def direction(self, points: np.ndarray, rhs: np.ndarray, metric) -> np.ndarray:
