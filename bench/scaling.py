@@ -3,12 +3,12 @@
 ``bench/scaling.py [--cells 1e5] [--ranks 1 2] [--iter 5] [--out FILE]`` writes a cube of
 Kuhn tetrahedra (``bench.cube_mesh``, jittered) to a temporary .vtu, runs it serially
 (``--backend serial``, one process) and under ``mpiexec -n P`` for each P, each for
-``--iter`` iterations with ``gtol = ftol = 0`` and target ``1+0.5*sin(2*pi*x)*cos(2*pi*y)``,
-and prints per run: seconds per iteration (the mean of the records after the first,
-i.e. without assembly and AMG set-up), the solve seconds per iteration, the set-up
-seconds (until record 0: reading, partitioning, assembly, AMG set-up) and the peak RSS
-per rank (``ru_maxrss``, max over the ranks). ``--worker`` is the part
-each rank runs.
+``--iter`` iterations of L-BFGS with ``gtol = ftol = 0`` and target
+``1+0.5*sin(2*pi*x)*cos(2*pi*y)``, and prints per run: seconds per iteration (the
+mean of the records after the first, i.e. without assembly and AMG set-up), the solve
+seconds per iteration, the set-up seconds (until record 0: reading, partitioning,
+assembly, AMG set-up) and the peak RSS per rank (``ru_maxrss``, max over the ranks).
+``--worker`` is the part each rank runs.
 """
 
 from __future__ import annotations
@@ -35,8 +35,10 @@ def worker(mesh: str, backend: str, iterations: int) -> None:
     from preshape_cli.api import optimize
 
     start = time.perf_counter()
+    # L-BFGS on both backends: the serial default on tetrahedra is Gauss-Newton, which
+    # the PETSc backend does not have (issue 32).
     result = optimize(mesh, target=TARGET, gtol=0.0, ftol=0.0, max_iter=iterations,
-                      backend=backend)
+                      backend=backend, method="lbfgs")
     total = time.perf_counter() - start
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     rank, ranks = 0, [rss]
