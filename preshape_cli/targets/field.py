@@ -22,7 +22,8 @@ class P1Interpolant:
     that of x's projection onto the cell's affine hull and the gradients are tangential.
 
     Location (:meth:`locate`): from a start cell per point (the cell found for the same
-    ``key`` the last time, else the cell with the nearest centroid), walk to the
+    ``key`` the last time, else the cell with the nearest centroid to it or to a point
+    shortly before it, :meth:`_starts`), walk to the
     neighbour across the facet with the most negative barycentric coordinate until the
     point is inside (a few steps when points moved a little; vectorised over all
     points). Points that leave the mesh through a boundary facet, or that are still
@@ -36,6 +37,8 @@ class P1Interpolant:
     WALK_STEPS = 8
     #: Cells (nearest centroids) the search tries per point.
     CANDIDATES = 12
+    #: Points per nearest-centroid query of the walks' starts (:meth:`_starts`).
+    STRIDE = 8
     #: A point is inside a cell when its smallest barycentric coordinate is >= -INSIDE.
     INSIDE = 1e-10
 
@@ -45,16 +48,21 @@ class P1Interpolant:
         values = np.asarray(values, dtype=float)
         self.values = values[:, None] if values.ndim == 1 else values  # (N, F)
         self.cells = np.asarray(cells)
-        self.centroid = points[self.cells].mean(axis=1)  # (M, d)
+        corners = points[self.cells]
+        self.centroid = corners.mean(axis=1)  # (M, d)
+        spoke = corners - self.centroid[:, None]
+        #: Squared largest distance from each centroid to a corner (M,).
+        self.radius2 = np.einsum("mad,mad->ma", spoke, spoke).max(axis=1)
         try:
-            self.grad_lambda = barycentric_gradients(points, self.cells)  # (M, k+1, d)
+            # (M, k+1, d), contiguous: np.take of rows of a strided array is 4x slower
+            self.grad_lambda = np.ascontiguousarray(barycentric_gradients(points, self.cells))
         except np.linalg.LinAlgError as error:  # a damaged mesh (found by fuzzing)
             raise MeshError("a field in space (the target's g or h, --target-field,"
                             " --target-mesh) needs cells of nonzero measure: the mesh has"
                             " degenerate cells") from error
         self.corner_values = self.values[self.cells]  # (M, k+1, F)
-        self.cell_gradient = np.einsum("maf,mad->mfd", self.corner_values,
-                                       self.grad_lambda)  # (M, F, d)
+        self.cell_gradient = np.ascontiguousarray(np.einsum(
+            "maf,mad->mfd", self.corner_values, self.grad_lambda))  # (M, F, d)
         self.neighbours = facet_neighbours(self.cells)
         self.tree = cKDTree(self.centroid)
         self._previous: dict = {}
@@ -66,6 +74,21 @@ class P1Interpolant:
                         x - np.take(self.centroid, cell, axis=0))
         lam += 1.0 / self.cells.shape[1]
         return lam
+
+    def _starts(self, x: np.ndarray) -> np.ndarray:
+        """Start cells (n,) of the walks of points x (n, d): the cell with the nearest
+        centroid to every ``STRIDE``-th point, for it and the points after it that lie
+        within that cell's radius of it (callers give points in runs, a cell's
+        quadrature points: one k-d tree query a run), its own nearest for any other."""
+        every = np.arange(0, len(x), self.STRIDE)
+        found = self.tree.query(x[every], k=1)[1].reshape(len(every))
+        first = np.repeat(every, self.STRIDE)[:len(x)]
+        start = np.repeat(found, self.STRIDE)[:len(x)]
+        offset = x - x[first]
+        far = np.flatnonzero(np.einsum("nd,nd->n", offset, offset) > self.radius2[start])
+        if len(far):
+            start[far] = self.tree.query(x[far], k=1)[1].reshape(len(far))
+        return start
 
     def _walk(self, x: np.ndarray, start: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,7 +146,7 @@ class P1Interpolant:
                 return last_cell, last_lam
             start = last_cell
         else:
-            start = self.tree.query(x, k=1)[1].reshape(len(x))
+            start = self._starts(x)
         cell, lam, lost = self._walk(x, start)
         if lost.any():
             cell[lost], lam[lost] = self._search(x[lost])
