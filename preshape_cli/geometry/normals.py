@@ -149,6 +149,11 @@ def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
     return out
 
 
+#: Pairs of :func:`height_fit_normals` at once (whole fans): the arrays of a block stay
+#: in the cache.
+FIT_BLOCK = 1 << 16
+
+
 def height_fit_normals(points: np.ndarray, node_of_fan: np.ndarray, n0: np.ndarray,
                        t1: np.ndarray, t2: np.ndarray, rows: np.ndarray, cols: np.ndarray,
                        terms: np.ndarray, min_neighbours: int, out: np.ndarray
@@ -156,11 +161,36 @@ def height_fit_normals(points: np.ndarray, node_of_fan: np.ndarray, n0: np.ndarr
     """The height-field normals of :func:`fitted_normals` for the fans f that have at
     least ``min_neighbours`` pairs (rows == f, node cols) and a well-conditioned fit
     (condition number below 1e10) over ``terms`` (T, 2), written into ``out`` (F, 3);
-    returns that mask (F,). The Gram matrices (F, T, T) are summed term pair by term
-    pair (bincount)."""
+    returns that mask (F,). The Gram matrices (F, T, T) are summed moment by moment
+    (bincount), for blocks of whole fans of about ``FIT_BLOCK`` pairs."""
+    f = len(n0)
+    if np.any(rows[1:] < rows[:-1]):
+        order = np.argsort(rows, kind="stable")
+        rows, cols = rows[order], cols[order]
+    # Gram entry (i, j) is the moment sum a^(i_a + j_a) b^(i_b + j_b) over the fan's
+    # pairs: one bincount per distinct exponent pair (42 for the quartic, not 105).
+    moments, entry = np.unique((terms[:, None] + terms[None]).reshape(-1, 2), axis=0,
+                               return_inverse=True)
+    start = np.searchsorted(rows, np.arange(f + 1))  # pairs of fan i: start[i]:start[i+1]
+    ok = np.zeros(f, dtype=bool)
+    low = 0
+    while low < f:
+        high = max(low + 1, int(np.searchsorted(start, start[low] + FIT_BLOCK, "right")) - 1)
+        high = min(high, f)
+        block = slice(start[low], start[high])
+        ok[low:high] = _fit_block(points, node_of_fan[low:high], n0[low:high], t1[low:high],
+                                  t2[low:high], rows[block] - low, cols[block], terms,
+                                  moments, entry, min_neighbours, out[low:high])
+        low = high
+    return ok
+
+
+def _fit_block(points, node, n0, t1, t2, rows, cols, terms, moments, entry,
+               min_neighbours, out) -> np.ndarray:
+    """:func:`height_fit_normals` on fans 0 .. f-1 of a block (``rows`` local)."""
     f, t = len(n0), len(terms)
     count = np.bincount(rows, minlength=f)
-    rel = points[cols] - points[node_of_fan[rows]]
+    rel = points[cols] - points[node[rows]]
     scale = np.sqrt(np.bincount(rows, weights=np.einsum("kd,kd->k", rel, rel), minlength=f)
                     / np.maximum(count, 1))
     rel = rel / np.maximum(scale[rows], 1e-300)[:, None]
@@ -168,20 +198,18 @@ def height_fit_normals(points: np.ndarray, node_of_fan: np.ndarray, n0: np.ndarr
     b = np.einsum("kd,kd->k", rel, t2[rows])
     z = np.einsum("kd,kd->k", rel, n0[rows])
     powers_a, powers_b = [np.ones_like(a)], [np.ones_like(b)]
-    for _ in range(int(terms.max())):
+    for _ in range(int(moments.max())):
         powers_a.append(powers_a[-1] * a)
         powers_b.append(powers_b[-1] * b)
-    design = np.stack([powers_a[i] * powers_b[j] for i, j in terms])  # (T, K): rows contiguous
-    gram = np.empty((f, t, t))
-    for i in range(t):
-        for j in range(i, t):
-            gram[:, i, j] = gram[:, j, i] = np.bincount(rows, weights=design[i] * design[j],
-                                                        minlength=f)
-    rhs = np.stack([np.bincount(rows, weights=design[i] * z, minlength=f)
-                    for i in range(t)], axis=1)
+    summed = np.stack([np.bincount(rows, weights=powers_a[i] * powers_b[j], minlength=f)
+                       for i, j in moments], axis=1)  # (f, moments)
+    gram = summed[:, entry.reshape(-1)].reshape(f, t, t)
+    rhs = np.stack([np.bincount(rows, weights=powers_a[i] * powers_b[j] * z, minlength=f)
+                    for i, j in terms], axis=1)
     ok = count >= min_neighbours
-    eigenvalues = np.linalg.eigvalsh(gram[ok])  # ascending; the Gram matrix is symmetric
-    ok[ok] = eigenvalues[:, 0] > 1e-10 * eigenvalues[:, -1]
+    if ok.any():
+        eigenvalues = np.linalg.eigvalsh(gram[ok])  # ascending; the Gram matrix is symmetric
+        ok[ok] = eigenvalues[:, 0] > 1e-10 * eigenvalues[:, -1]
     if ok.any():
         coef = np.linalg.solve(gram[ok], rhs[ok][:, :, None])[:, :, 0]
         out[ok] = unit(n0[ok] - coef[:, :1] * t1[ok] - coef[:, 1:2] * t2[ok])
