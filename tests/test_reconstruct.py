@@ -85,12 +85,11 @@ def test_projector_matches_brute_force_near_a_coarse_irregular_surface(seed):
 @pytest.mark.parametrize("smooth", [False, True])
 def test_walk_from_the_previous_cells_gives_the_searched_answer(smooth):
     """After a first projection each point starts from the cell its namesake was put on
-    and skips the KD-tree search where that cell is provably the nearest (CellWalk):
+    and skips the KD-tree search where the nearest is proved from it (CellWalk):
     points inside t13's triangles moved in small steps, and points up to 2 % of its
     size off it given random previous cells, get the answers of a projector that
-    searches every time. Of the small steps, most are walked (measured: 68 % on the
-    triangles, 60 % on the patches; t13 is coarse, its curvature keeps the 2-ring
-    triangles near)."""
+    searches every time. Of the small steps, most are walked (measured: 100 % on the
+    triangles, 97 % on the patches, whose results on a patch's border are searched)."""
     from preshape_cli.domain.reconstruction.patches import SmoothSurface
 
     points, cells = triangles_of(DATA / "gmsh_t13_remeshed.msh")
@@ -103,15 +102,15 @@ def test_walk_from_the_previous_cells_gives_the_searched_answer(smooth):
     walking.project(x)
     for _ in range(3):
         x = walking._last[0] + 1e-3 * rng.standard_normal(x.shape)  # edges: 3.8
-        assert walking.walked(x, walking._last[1])[0].mean() >= 0.5
+        assert walking.walked(x, walking._last[1])[0].mean() >= 0.9
         closest, distance = walking.project(x)
-        searching._last = None
+        searching._last = searching._hint = None
         expected = searching.project(x)
         np.testing.assert_allclose(closest, expected[0], rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(distance, expected[1], rtol=0, atol=1e-12 * scale)
     far = x + 2e-2 * scale * rng.standard_normal(x.shape)
-    walking._last = (x, rng.integers(0, len(cells), len(x)))
-    searching._last = None
+    walking._hint = rng.integers(0, len(cells), len(x))
+    searching._last = searching._hint = None
     np.testing.assert_allclose(walking.project(far)[0], searching.project(far)[0],
                                rtol=0, atol=1e-12 * scale)
 

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from preshape_cli.errors import MeshError
-from preshape_cli.geometry.cell_search import CellTree, CellWalk, searched_from
+from preshape_cli.geometry.cell_search import CellTree, searched_from
+from preshape_cli.geometry.cell_walk import CellWalk, next_hints
 from preshape_cli.geometry.simplices import cell_normals, cell_volumes, cross
 from preshape_cli.geometry.topology import facets, unique_rows
 from preshape_cli.options import Problem
@@ -145,6 +146,27 @@ def closest_points_on_triangles(x: np.ndarray, a: np.ndarray, b: np.ndarray,
     return np.where(inside[:, None], p, edge_best)
 
 
+def clamp_to_triangle(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) moved into {u >= 0, v >= 0, u + v <= 1}: clipped at 0, then shifted
+    back along (1, 1) onto u + v = 1 and clipped to [0, 1]."""
+    u, v = np.maximum(u, 0.0), np.maximum(v, 0.0)
+    excess = np.maximum(u + v - 1.0, 0.0) / 2.0
+    return np.clip(u - excess, 0.0, 1.0), np.clip(v - excess, 0.0, 1.0)
+
+
+def barycentric_uv(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) with p ~ a + u (b - a) + v (c - a) (least squares), each (n,)."""
+    e1, e2, r = b - a, c - a, p - a
+    d11 = np.einsum("nd,nd->n", e1, e1)
+    d12 = np.einsum("nd,nd->n", e1, e2)
+    d22 = np.einsum("nd,nd->n", e2, e2)
+    r1 = np.einsum("nd,nd->n", r, e1)
+    r2 = np.einsum("nd,nd->n", r, e2)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
+    return clamp_to_triangle((d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det)
+
+
 def triangle_planes(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What :func:`triangle_candidates` needs of triangles ``corners`` (M, 3, 3):
     normals n = (b - a) x (c - a) (M, 3), n / |n|^2 (M, 3), and the unit in-plane
@@ -225,6 +247,8 @@ class SurfaceProjector:
         self._walk: CellWalk | None = None  # built at the first projection with hints
         #: The last projection's closest points and the cell each lies on.
         self._last: tuple[np.ndarray, np.ndarray] | None = None
+        #: The cell each point of the next projection starts from (:func:`next_hints`).
+        self._hint: np.ndarray | None = None
 
     def distance(self, x: np.ndarray) -> np.ndarray:
         """Distances (n,) of x from the surface. For the points the last projection
@@ -254,14 +278,15 @@ class SurfaceProjector:
                                    np.take(self.edge_normals, near, axis=0))
 
     def walked(self, x: np.ndarray, hint: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """ok (n,) where triangle ``hint`` (n,) is provably the nearest to x (n, 3)
-        (:class:`CellWalk`), and the closest points (ok, 3) and distances (ok,) on it."""
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ok (n,) where the nearest triangle to x (n, 3) is proved from triangle
+        ``hint`` (n,) (:meth:`CellWalk.nearest`), and the closest points (ok, 3),
+        distances (ok,) and triangles (ok,) of those."""
         if self._walk is None:
-            self._walk = CellWalk(self.corners, self.cells, self.tree)
-        closest, distance = self.candidate_points(x, hint[:, None])
-        ok = self._walk.certified(x, hint, distance[:, 0])
-        return ok, closest[ok, 0], distance[ok, 0]
+            self._walk = CellWalk(self.corners, self.cells)
+        cell, closest, distance = self._walk.nearest(x, hint, self.candidate_points)
+        ok = cell >= 0
+        return ok, closest[ok], distance[ok], cell[ok]
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, d) on the input surface and their distances (n,).
@@ -269,11 +294,17 @@ class SurfaceProjector:
         The exact closest point over all cells (:meth:`CellTree.nearest`,
         :func:`triangle_candidates`); a point of the surface is returned unchanged (to
         rounding). On triangles, when the last projection had as many points, each
-        starts from the cell its namesake was put on (:meth:`walked`).
+        starts from the cell its namesake was put on (:meth:`walked`,
+        :func:`next_hints`).
         """
-        hint = (self._last[1] if self._last is not None and len(self._last[1]) == len(x)
-                and self.corners.shape[1:] == (3, 3) else None)
-        closest, distance, cell = searched_from(x, hint, self.walked, self.tree,
-                                                self.candidates, self.candidate_points)
+        hint = (self._hint if self._hint is not None and len(self._hint) == len(x)
+                else None)
+        # One projection (no hint, no walk yet) is cheaper by the tree alone.
+        walk = self.corners.shape[1:] == (3, 3) and (hint is not None
+                                                      or self._walk is not None)
+        closest, distance, cell = searched_from(x, hint, self.walked if walk else None,
+                                                self.tree, self.candidates,
+                                                self.candidate_points)
         self._last = (closest, cell)
+        self._hint = next_hints(hint, cell, distance, self.tree.radius)
         return closest, distance

@@ -1,9 +1,10 @@
 """Which cell of a triangulation (or polygon) is nearest to each of many points.
 
 :class:`CellTree` searches a KD-tree of samples of the cells (with the cells too big to
-sample as candidates of every query); :class:`CellWalk` proves, from one triangle's
-distance, that a point's previous triangle is still its nearest, so that most nodes of a
-descent skip the search (:func:`searched_from` combines both). Used by the projectors
+sample as candidates of every query); :class:`~preshape_cli.geometry.cell_walk.CellWalk`
+proves from a start triangle per point which triangle is its nearest, so that most
+nodes of a descent skip the search (:func:`searched_from` combines both). Used by the
+projectors
 onto the input triangulation (:class:`~preshape_cli.domain.surface.SurfaceProjector`) and onto
 the smooth reconstruction (:class:`~preshape_cli.domain.reconstruction.patches.SmoothSurface`).
 """
@@ -11,8 +12,6 @@ the smooth reconstruction (:class:`~preshape_cli.domain.reconstruction.patches.S
 from __future__ import annotations
 
 import numpy as np
-
-from preshape_cli.geometry.simplices import unit
 
 #: Samples per cell on average at most (plus ``SAMPLE_SPARE``): a far-away node of a
 #: damaged mesh must not make millions of them; beyond, the biggest cells get fewer
@@ -101,6 +100,13 @@ class CellTree:
         #: The same bound for the flat cells (without ``extra``).
         self.flat_reach = float((radius / level)[small].max())
         self.n_cells = m
+        #: Each cell's largest distance from its centroid to a corner (M,).
+        self.radius = radius
+
+    def start(self, x: np.ndarray) -> np.ndarray:
+        """The owner (n,) of each point's nearest sample: a cell near x (n, d) to walk
+        from (:func:`searched_from`)."""
+        return self.owner[self.tree.query(x, k=1)[1]]
 
     def nearest(self, x: np.ndarray, candidates: int, exact
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,161 +169,28 @@ class CellTree:
         return closest, distance, cell
 
 
-#: Nearest samples of each triangle's centroid whose owners :class:`CellWalk` keeps apart
-#: one by one; the triangles beyond them are kept apart by the sample bound.
-WALK_SAMPLES = 32
-#: A triangle sharing a node with more than this many others is never walked from (a
-#: high-valence fan, served by the KD-tree search): its planes stay (M, W) arrays.
-MAX_WALK_NEIGHBOURS = 32
-#: Times at most that :class:`CellWalk` searches 4 times as many samples for a cell.
-WALK_WIDENINGS = 2
-
-
-class CellWalk:
-    """Certificates that a point's nearest triangle is a given one, from its distance.
-
-    Nodes move little between two projections, so the triangle each was put on is
-    mostly its nearest again: proving that costs one triangle and a few planes, where
-    the KD-tree search evaluates ``candidates`` triangles. For triangle c (``corners``
-    (M, 3, 3), ``triangles`` (M, 3) node numbers, ``tree`` the :class:`CellTree` of
-    the same triangles):
-
-    - each triangle j sharing a node with c lies in the half-space (y - a_c) . w <= o
-      for any unit w (a_c c's first corner, o the largest (q - a_c) . w over j's
-      corners q), so dist(x, j) >= (x - a_c) . w - o. w is the bisector of the
-      directions from the shared node (across the shared edge) to the centroids of c
-      and j, so that the bound is large inside c. ``planes`` (M, W, 3), ``offsets``
-      (M, W); padding w = 0, o = -inf (no bound needed);
-    - each triangle sharing no node with c is at least ``separation[c]`` away from it:
-      for the owners of c's ``WALK_SAMPLES`` nearest samples and the ``big`` cells, the
-      distance of their bounding spheres about the centroids, or the gap between their
-      projections onto the line of the centroids when larger; for all other triangles,
-      whose samples are all farther from c's centroid than the last of those, that
-      distance minus the tree's flat reach and c's radius (searched again with 4 times
-      as many samples, ``WALK_WIDENINGS`` times at most, where that is below a quarter of
-      c's radius: on a graded mesh the reach is the largest piece's).
-
-    So x at distance d from c is farther than d from every other triangle when all the
-    plane bounds exceed d and 2 d < separation[c] (:meth:`certified`): c is x's nearest
-    triangle, the answer the KD-tree search gives.
-    """
-
-    def __init__(self, corners: np.ndarray, triangles: np.ndarray, tree: CellTree):
-        import scipy.sparse as sp
-
-        m = len(triangles)
-        incidence = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3),
-                                                    triangles.ravel())))
-        shared = (incidence @ incidence.T).tocsr()
-        shared.setdiag(0)
-        shared.eliminate_zeros()
-        shared.sort_indices()
-        counts = np.diff(shared.indptr)
-        rows, cols = np.repeat(np.arange(m), counts), shared.indices
-        centroids = corners.mean(axis=1)
-        self.origin = corners[:, 0]
-        self.radius = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
-        # The shared node, or the ends of the shared edge (first and last shared corner
-        # of c); the directions to the centroids are taken across that edge.
-        common = (triangles[rows][:, :, None] == triangles[cols][:, None, :]).any(axis=2)
-        first = np.argmax(common, axis=1)
-        last = 2 - np.argmax(common[:, ::-1], axis=1)
-        start, end = corners[rows, first], corners[rows, last]
-        along = unit(end - start)
-        middle = (start + end) / 2.0
-
-        def away(g: np.ndarray) -> np.ndarray:
-            d = g - middle
-            return unit(d - np.einsum("pd,pd->p", d, along)[:, None] * along)
-
-        w = unit(away(centroids[rows]) - away(centroids[cols]))
-        offset = np.max([np.einsum("pd,pd->p", corners[cols, v] - self.origin[rows], w)
-                         for v in range(3)], axis=0)
-        width = min(int(counts.max(initial=0)), MAX_WALK_NEIGHBOURS)
-        #: Triangles with at most MAX_WALK_NEIGHBOURS neighbours, the ones walked from.
-        self.walkable = counts <= MAX_WALK_NEIGHBOURS
-        rank = np.arange(len(rows)) - shared.indptr[rows]
-        keep = self.walkable[rows]
-        self.planes = np.zeros((m, width, 3))
-        self.offsets = np.full((m, width), -np.inf)
-        self.planes[rows[keep], rank[keep]] = w[keep]
-        self.offsets[rows[keep], rank[keep]] = offset[keep]
-        # Triangles sharing no node with c: the owners of its nearest samples (and the
-        # big cells, which are no samples) one by one, all others by the distance of the
-        # last of those samples; 4 times as many samples where that bound is short.
-        keys = rows * m + cols  # sorted (CSR with sorted indices)
-        k = min(WALK_SAMPLES, tree.tree.n)
-        apart, beyond = self._far(corners, centroids, keys, tree, np.arange(m), k)
-        for _ in range(WALK_WIDENINGS):
-            short = np.flatnonzero(beyond < self.radius / 4)
-            if not len(short) or k == tree.tree.n:
-                break
-            k = min(4 * k, tree.tree.n)
-            apart[short], beyond[short] = self._far(corners, centroids, keys, tree, short, k)
-        self.separation = np.minimum(apart, beyond)
-
-    def _far(self, corners: np.ndarray, centroids: np.ndarray, neighbour_keys: np.ndarray,
-             tree: CellTree, cells: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Lower bounds (c,), (c,) of the distance from each of ``cells`` (c,) to the
-        triangles sharing no node with it (not in the sorted ``neighbour_keys`` i M + j):
-        to the owners of its k nearest samples and the big cells (inf if none), and to
-        all others. Blocks of at most ``MAX_PAIRS`` pairs."""
-        m = len(corners)
-        apart, beyond = np.empty(len(cells)), np.full(len(cells), np.inf)
-        for block in np.array_split(np.arange(len(cells)), max(1, -(-len(cells) * k
-                                                                   // MAX_PAIRS))):
-            own = cells[block]
-            sample_distance, samples = tree.tree.query(centroids[own], k=k)
-            if k < tree.tree.n:
-                beyond[block] = (sample_distance.reshape(len(own), k)[:, -1]
-                                 - tree.flat_reach - self.radius[own])
-            others = np.concatenate([tree.owner[samples.reshape(len(own), k)],
-                                     np.broadcast_to(tree.big, (len(own), len(tree.big)))],
-                                    axis=1)
-            key = own[:, None] * m + others
-            at = np.searchsorted(neighbour_keys, key)
-            found = at < len(neighbour_keys)
-            neighbour = np.zeros(key.shape, dtype=bool)
-            neighbour[found] = neighbour_keys[at[found]] == key[found]
-            # Their bounding spheres about the centroids, and where those come within
-            # c's radius the projections onto the line of the centroids (c's farthest
-            # corner along it against j's nearest).
-            between = centroids[others] - centroids[own][:, None]
-            length = np.sqrt(np.einsum("ckd,ckd->ck", between, between))
-            gap = np.where((others != own[:, None]) & ~neighbour,
-                           length - self.radius[others] - self.radius[own][:, None], np.inf)
-            r, i = np.nonzero(gap < self.radius[own][:, None])
-            w = between[r, i] / np.maximum(length[r, i], 1e-300)[:, None]
-            origin = centroids[own[r]][:, None]
-            far = np.einsum("pvd,pd->pv", corners[own[r]] - origin, w).max(axis=1)
-            near = np.einsum("pvd,pd->pv", corners[others[r, i]] - origin, w).min(axis=1)
-            gap[r, i] = np.maximum(gap[r, i], near - far)
-            apart[block] = gap.min(axis=1, initial=np.inf)
-        return apart, beyond
-
-    def certified(self, x: np.ndarray, cell: np.ndarray, distance: np.ndarray
-                  ) -> np.ndarray:
-        """(n,) True where triangle ``cell`` (n,), at ``distance`` (n,) from x (n, 3),
-        is provably nearer to x than every other triangle (by more than rounding)."""
-        rel = x - self.origin[cell]
-        margin = (np.einsum("nwd,nd->nw", self.planes[cell], rel)
-                  - self.offsets[cell]).min(axis=1, initial=np.inf)
-        slack = 1e-10 * self.radius[cell]
-        return (self.walkable[cell] & (margin > distance + slack)
-                & (2.0 * distance + slack < self.separation[cell]))
-
-
 def searched_from(x: np.ndarray, hint: np.ndarray | None, walked, tree: CellTree,
                   candidates: int, exact) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closest points (n, d), distances (n,) and cells (n,) of x (n, d): ``walked(x,
-    hint)`` -> (ok (n,) bool, closest (ok, d), distance (ok,)) answers the points whose
-    answer it proves on their hint cells (n,) (None: none), :meth:`CellTree.nearest`
-    the others."""
+    """Closest points (n, d), distances (n,) and cells (n,) of x (n, d).
+
+    ``walked(x, start)`` -> (ok (n,) bool, closest (ok, d), distance (ok,), cell (ok,))
+    answers the points whose answer it proves from start cells (n,): first from their
+    hint cells (n,) (None: none), then from the owner of their nearest sample
+    (:meth:`CellTree.start`: a point that moved too far for its hint, or has none, but
+    lies near the surface); :meth:`CellTree.nearest` answers the others. Without
+    ``walked`` (None), :meth:`CellTree.nearest` answers all."""
     n = len(x)
     closest, distance, cell = np.empty_like(x), np.empty(n), np.full(n, -1)
-    if hint is not None:
-        ok, closest_ok, distance_ok = walked(x, hint)
-        closest[ok], distance[ok], cell[ok] = closest_ok, distance_ok, hint[ok]
+    if walked is not None:
+        rest = np.arange(n)
+        for start in ([] if hint is None else [hint]) + [None]:
+            if not len(rest):
+                break
+            start = tree.start(x[rest]) if start is None else start
+            ok, closest_ok, distance_ok, cell_ok = walked(x[rest], start)
+            done = rest[ok]
+            closest[done], distance[done], cell[done] = closest_ok, distance_ok, cell_ok
+            rest = rest[~ok]
     rest = np.flatnonzero(cell < 0)
     if len(rest):
         closest[rest], distance[rest], cell[rest] = tree.nearest(x[rest], candidates, exact)

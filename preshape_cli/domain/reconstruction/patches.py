@@ -38,9 +38,15 @@ import math
 import numpy as np
 
 from preshape_cli.domain.reconstruction.curves import MAX_DEVIATION, NEWTON_STEPS
-from preshape_cli.domain.surface import triangle_candidates, triangle_planes
+from preshape_cli.domain.surface import (
+    barycentric_uv,
+    clamp_to_triangle,
+    triangle_candidates,
+    triangle_planes,
+)
 from preshape_cli.errors import MeshError
-from preshape_cli.geometry.cell_search import CellTree, CellWalk, searched_from
+from preshape_cli.geometry.cell_search import CellTree, searched_from
+from preshape_cli.geometry.cell_walk import CellWalk, next_hints
 from preshape_cli.geometry.normals import corner_normals
 from preshape_cli.geometry.simplices import cross, unit
 
@@ -48,6 +54,8 @@ SCHEMES = ("arc", "nagata", "pn")
 #: A Newton result with a barycentric coordinate at most this is on its patch's border:
 #: the closest point may be on a neighbour (the hand-over).
 BORDER = 1e-12
+#: A closest point within this fraction of its cell's radius of x is x to rounding.
+ROUNDING = 1e-12
 
 #: Exponents (i, j, k) of (l0, l1, l2) = (1 - u - v, u, v) of the cubic Bernstein
 #: polynomials 3! / (i! j! k!) l0^i l1^j l2^k, in the order of the control points.
@@ -171,27 +179,6 @@ def bernstein_to_monomial() -> np.ndarray:
     return np.linalg.solve(powers, values).T
 
 
-def clamp_to_triangle(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(u, v) moved into {u >= 0, v >= 0, u + v <= 1}: clipped at 0, then shifted
-    back along (1, 1) onto u + v = 1 and clipped to [0, 1]."""
-    u, v = np.maximum(u, 0.0), np.maximum(v, 0.0)
-    excess = np.maximum(u + v - 1.0, 0.0) / 2.0
-    return np.clip(u - excess, 0.0, 1.0), np.clip(v - excess, 0.0, 1.0)
-
-
-def barycentric_uv(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """(u, v) with p ~ a + u (b - a) + v (c - a) (least squares), each (n,)."""
-    e1, e2, r = b - a, c - a, p - a
-    d11 = np.einsum("nd,nd->n", e1, e1)
-    d12 = np.einsum("nd,nd->n", e1, e2)
-    d22 = np.einsum("nd,nd->n", e2, e2)
-    r1 = np.einsum("nd,nd->n", r, e1)
-    r2 = np.einsum("nd,nd->n", r, e2)
-    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
-    return clamp_to_triangle((d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det)
-
-
 class SmoothSurface:
     """Cubic-patch reconstruction of a triangulated surface in 3D (module docstring).
 
@@ -213,7 +200,6 @@ class SmoothSurface:
         self.corners = points[triangles]
         normals, straight = corner_normals(points, triangles, feature_angle, weights)
         self.control = control_points(self.corners, normals, straight, scheme)  # (M, 10, 3)
-        #: X(u, v) = sum_a C_a u^i v^j over ``MONOMIALS`` (M, 10, 3), for Newton
         flat = np.einsum("cv,mvd->mcd", EXPONENTS / 3.0, self.corners)
         #: |patch(l) - flat(l)| <= deviation (convex combination of control offsets)
         self.deviation = np.linalg.norm(self.control - flat, axis=2).max(axis=1)
@@ -222,22 +208,26 @@ class SmoothSurface:
         wild = ~(self.deviation <= MAX_DEVIATION * edge.max(axis=1))
         self.control[wild] = flat[wild]
         self.deviation[wild] = 0.0
-        self.monomial = np.einsum("ia,mid->mad", BERNSTEIN_TO_MONOMIAL, self.control)
+        #: X(u, v) = sum_a C_a u^i v^j over ``MONOMIALS``, (10, 3, M): each C_a[d] a
+        #: contiguous row, so that Newton works on (3, n) arrays (``closest_on``)
+        self.monomial = np.ascontiguousarray(
+            np.einsum("ia,mid->adm", BERNSTEIN_TO_MONOMIAL, self.control))
         self.normals, self.scaled_normals, self.edge_normals = triangle_planes(self.corners)
         self.tree = CellTree(self.corners, self.deviation)
         self.candidates = min(candidates, len(triangles))
         self.triangles = triangles
         self._walk: CellWalk | None = None  # built at the first projection with hints
+        #: The last projection's closest points and the cell each lies on.
         self._last: tuple[np.ndarray, np.ndarray] | None = None
+        #: The cell each point of the next projection starts from (:func:`next_hints`).
+        self._hint: np.ndarray | None = None
 
     def evaluate(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Patch points (n, 3) of cells (n,) at (u, v): the monomial form, and the
         corner node itself where (u, v) is a corner (so a node projects to itself)."""
-        c = self.monomial[cell]
-        uc, vc = u[:, None], v[:, None]
-        point = (c[:, 0] + c[:, 1] * uc + c[:, 2] * vc + c[:, 3] * uc * uc + c[:, 4] * uc * vc
-                 + c[:, 5] * vc * vc + (c[:, 6] * uc + c[:, 7] * vc) * uc * uc
-                 + (c[:, 8] * uc + c[:, 9] * vc) * vc * vc)
+        c = np.take(self.monomial, cell, axis=2)  # (10, 3, n), contiguous
+        point = (c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v
+                 + (c[6] * u + c[7] * v) * u * u + (c[8] * u + c[9] * v) * v * v).T
         corner = np.select([(u == 0) & (v == 0), (u == 1) & (v == 0), (u == 0) & (v == 1)],
                            [0, 1, 2], -1)
         at = np.flatnonzero(corner >= 0)
@@ -264,26 +254,19 @@ class SmoothSurface:
         definite), clamped to the triangle after each step; X in the monomial form
         ``monomial`` (the corners exactly, :meth:`evaluate`).
         Returns points (n, 3) and their parameters u, v (n,)."""
-        c = self.monomial[cell]  # (n, 10, 3)
-        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = np.moveaxis(c, 1, 0)
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = np.take(self.monomial, cell, axis=2)
+        x = x.T
         for _ in range(NEWTON_STEPS):
-            uc, vc = u[:, None], v[:, None]
-            uu, uv, vv = uc * uc, uc * vc, vc * vc
-            r = (c0 + c1 * uc + c2 * vc + c3 * uu + c4 * uv + c5 * vv
-                 + (c6 * uc + c7 * vc) * uu + (c8 * uc + c9 * vc) * vv) - x
-            xu = c1 + 2 * c3 * uc + c4 * vc + 3 * c6 * uu + 2 * c7 * uv + c8 * vv
-            xv = c2 + c4 * uc + 2 * c5 * vc + c7 * uu + 2 * c8 * uv + 3 * c9 * vv
-            xuu = 2 * c3 + 6 * c6 * uc + 2 * c7 * vc
-            xuv = c4 + 2 * c7 * uc + 2 * c8 * vc
-            xvv = 2 * c5 + 2 * c8 * uc + 6 * c9 * vc
-            g_u = np.einsum("nd,nd->n", xu, r)
-            g_v = np.einsum("nd,nd->n", xv, r)
-            h_uu = np.einsum("nd,nd->n", xu, xu)
-            h_uv = np.einsum("nd,nd->n", xu, xv)
-            h_vv = np.einsum("nd,nd->n", xv, xv)
-            f_uu = h_uu + np.einsum("nd,nd->n", xuu, r)
-            f_uv = h_uv + np.einsum("nd,nd->n", xuv, r)
-            f_vv = h_vv + np.einsum("nd,nd->n", xvv, r)
+            uu, uv, vv = u * u, u * v, v * v
+            r = (c0 + c1 * u + c2 * v + c3 * uu + c4 * uv + c5 * vv
+                 + (c6 * u + c7 * v) * uu + (c8 * u + c9 * v) * vv) - x
+            xu = c1 + 2 * c3 * u + c4 * v + 3 * c6 * uu + 2 * c7 * uv + c8 * vv
+            xv = c2 + c4 * u + 2 * c5 * v + c7 * uu + 2 * c8 * uv + 3 * c9 * vv
+            g_u, g_v = (xu * r).sum(axis=0), (xv * r).sum(axis=0)
+            h_uu, h_uv, h_vv = (xu * xu).sum(axis=0), (xu * xv).sum(axis=0), (xv * xv).sum(axis=0)
+            f_uu = h_uu + ((2 * c3 + 6 * c6 * u + 2 * c7 * v) * r).sum(axis=0)
+            f_uv = h_uv + ((c4 + 2 * c7 * u + 2 * c8 * v) * r).sum(axis=0)
+            f_vv = h_vv + ((2 * c5 + 2 * c8 * u + 6 * c9 * v) * r).sum(axis=0)
             newton = (f_uu * f_vv - f_uv * f_uv > 0) & (f_uu > 0)
             f_uu = np.where(newton, f_uu, h_uu)
             f_uv = np.where(newton, f_uv, h_uv)
@@ -333,48 +316,70 @@ class SmoothSurface:
             distance[r, c] = np.linalg.norm(point - x[r], axis=1)
         return closest, distance
 
+    def flat(self, x: np.ndarray, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, k, 3) and distances (n, k) of x (n, 3) on the flat
+        triangles near (n, k) (:func:`triangle_candidates`)."""
+        return triangle_candidates(x, self.corners[near], self.normals[near],
+                                   self.scaled_normals[near], self.edge_normals[near])
+
     def walked(self, x: np.ndarray, hint: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The answers of :meth:`candidate_points` found on the hint cells (n,) alone:
-        ok (n,) where the hint's flat triangle is provably x's nearest
-        (:class:`~preshape_cli.geometry.cell_search.CellWalk`) and Newton on its patch ends
-        inside it
-        (so the tree search would keep that very result), their closest points (ok, 3)
-        and distances (ok,)."""
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The answers of :meth:`candidate_points` found from the hint cells (n,) alone:
+        ok (n,) where x's nearest flat triangle is proved from its hint
+        (:meth:`CellWalk.nearest`) and Newton on its patch ends inside it (so the tree
+        search would keep that very result) or at x to rounding (a node on a corner), their
+        closest points (ok, 3), distances (ok,) and cells (ok,)."""
         if self._walk is None:
-            self._walk = CellWalk(self.corners, self.triangles, self.tree)
-        near = hint[:, None]
-        flat, flat_distance = triangle_candidates(
-            x, self.corners[near], self.normals[near], self.scaled_normals[near],
-            self.edge_normals[near], self.deviation[near])
-        ok = self._walk.certified(x, hint, flat_distance[:, 0])
-        co = self.corners[hint[ok]]
-        u, v = barycentric_uv(flat[ok, 0], co[:, 0], co[:, 1], co[:, 2])
-        point, u, v = self.closest_on(x[ok], hint[ok], u, v)
-        inside = np.minimum(np.minimum(u, v), 1.0 - u - v) > BORDER
-        ok[ok] = inside
-        return ok, point[inside], np.linalg.norm(point[inside] - x[ok], axis=1)
+            self._walk = CellWalk(self.corners, self.triangles)
+        cell, flat, _ = self._walk.nearest(x, hint, self.flat)
+        found = np.flatnonzero(cell >= 0)
+        cell = cell[found]
+        co = self.corners[cell]
+        u, v = barycentric_uv(flat[found], co[:, 0], co[:, 1], co[:, 2])
+        point, u, v = self.closest_on(x[found], cell, u, v)
+        distance = np.linalg.norm(point - x[found], axis=1)
+        # On the border the closest point may be on a neighbour (the tree's hand-over),
+        # nearer by at most the distance: one at rounding from x (a node on a corner,
+        # which Newton leaves by 1e-14) is kept.
+        keep = ((np.minimum(np.minimum(u, v), 1.0 - u - v) > BORDER)
+                | (distance <= ROUNDING * self.tree.radius[cell]))
+        ok = np.zeros(len(x), dtype=bool)
+        ok[found[keep]] = True
+        return ok, point[keep], distance[keep], cell[keep]
+
+    def _search(self, x: np.ndarray, hint: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest points (n, 3), distances (n,) and cells (n,) of x (n, 3), from the
+        hint cells (n,) where given (:func:`searched_from`)."""
+        # One projection (no hint, no walk yet) is cheaper by the tree alone.
+        walk = hint is not None or self._walk is not None
+        return searched_from(x, hint, self.walked if walk else None, self.tree,
+                             self.candidates, self.candidate_points)
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, 3) on the reconstruction and their distances (n,).
 
         When the last projection had as many points, each point starts from the cell
-        its namesake was put on (:meth:`walked`); the KD-tree search
+        its namesake was put on (:meth:`walked`, :func:`next_hints`); the KD-tree search
         (:meth:`CellTree.nearest`) answers the others, and every point the first time.
         """
-        hint = (self._last[1] if self._last is not None and len(self._last[1]) == len(x)
-                else None)
-        closest, distance, cell = searched_from(x, hint, self.walked, self.tree,
-                                                self.candidates, self.candidate_points)
+        hint = self._hint if self._hint is not None and len(self._hint) == len(x) else None
+        closest, distance, cell = self._search(x, hint)
         self._last = (closest, cell)
+        self._hint = next_hints(hint, cell, distance, self.tree.radius)
         return closest, distance
 
     def distance(self, x: np.ndarray) -> np.ndarray:
-        """Distances (n,) of x from the reconstruction (0 for the points the last
-        projection returned, which lie on it: no new search)."""
-        if self._last is not None and np.array_equal(self._last[0], x):
-            return np.zeros(len(x))
-        return self.project(x)[1]
+        """Distances (n,) of x from the reconstruction: 0 for the rows that are the
+        points the last projection returned (they lie on it), a search from their last
+        cells for the other rows (nodes moved since, e.g. onto a crease line)."""
+        if self._last is None or len(self._last[0]) != len(x):
+            return self.project(x)[1]
+        moved = np.flatnonzero((self._last[0] != x).any(axis=1))
+        out = np.zeros(len(x))
+        if len(moved):
+            out[moved] = self._search(x[moved], self._last[1][moved])[1]
+        return out
 
 
 BERNSTEIN_TO_MONOMIAL = bernstein_to_monomial()
