@@ -133,9 +133,10 @@ def fitted_normals(points: np.ndarray, triangles: np.ndarray, fan: np.ndarray,
     rows2, cols2 = ring(two)
     rows3, cols3 = ring(three)
     rel = points[cols3] - points[node_of_fan[rows3]]
-    z = np.einsum("kd,kd->k", rel, first[rows3])
-    slope = np.abs(z) / np.maximum(np.linalg.norm(rel - z[:, None] * first[rows3], axis=1),
-                                   1e-300)
+    normal = first[rows3]
+    z = np.einsum("kd,kd->k", rel, normal)
+    rel -= z[:, None] * normal  # the tangential part
+    slope = np.abs(z) / np.maximum(np.sqrt(np.einsum("kd,kd->k", rel, rel)), 1e-300)
     wide = np.bincount(rows3, weights=slope > WIDE_SLOPE, minlength=f) == 0
     pick3, pick2 = wide[rows3], ~wide[rows2]
     rows = np.concatenate([rows3[pick3], rows2[pick2]])
