@@ -167,15 +167,16 @@ class FeatureLines:
 
 
 def crease_lines(points: np.ndarray, cells: np.ndarray, feature_angle: float,
-                 held: np.ndarray):
+                 held: np.ndarray, edges: np.ndarray | None = None):
     """The crease lines of a tracked surface (triangles in 3D) whose nodes slide along
     them, as a :class:`~preshape_cli.domain.features.FeatureLines` on the crease edges
     (straight: the smooth patches make a crease a straight edge of both its triangles),
-    or None (no crease, or not a surface of triangles). ``held`` (N,) nodes stay."""
+    or None (no crease, or not a surface of triangles). ``held`` (N,) nodes stay;
+    ``edges``: :func:`crease_edges` if already found."""
 
     if cells.shape[1] != 3 or points.shape[1] != 3:
         return None
-    edges = crease_edges(points, cells, feature_angle)
+    edges = crease_edges(points, cells, feature_angle) if edges is None else edges
     if not len(edges):
         return None
     lines = FeatureLines(points, edges, held, feature_angle, projection="polygon")
@@ -191,15 +192,18 @@ def crease_edges(points: np.ndarray, cells: np.ndarray, feature_angle: float) ->
     return np.stack([cells[feature], np.roll(cells, -1, axis=1)[feature]], axis=1)
 
 
-def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float) -> np.ndarray:
+def crease_nodes(points: np.ndarray, cells: np.ndarray, feature_angle: float,
+                 edges: np.ndarray | None = None) -> np.ndarray:
     """The nodes (n,) on the creases of a tracked surface (triangles in 3D: an edge whose
     two facet normals turn by more than ``feature_angle`` degrees, or a non-manifold
     edge) or curve (segments: a node where the curve turns by more). Those not inside a
     crease line (:func:`crease_lines`) stay fixed: sliding freely, a node leaves its
     crease and the cells across it cut the corner (with a uniform target, gmsh t13's
-    remeshed part loses a visible share of its volume that way)."""
+    remeshed part loses a visible share of its volume that way). ``edges``:
+    :func:`crease_edges` if already found."""
     if cells.shape[1] == 3 and points.shape[1] == 3:
-        return np.unique(crease_edges(points, cells, feature_angle))
+        return np.unique(crease_edges(points, cells, feature_angle) if edges is None
+                         else edges)
     if cells.shape[1] != 2:
         return np.zeros(0, dtype=np.int64)
     ends = cells.reshape(-1)

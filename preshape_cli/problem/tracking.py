@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from preshape_cli.domain.boundary import BoundarySlider
-from preshape_cli.domain.features import crease_lines, crease_nodes
+from preshape_cli.domain.features import crease_edges, crease_lines, crease_nodes
 from preshape_cli.domain.reconstruction import reconstruction
 from preshape_cli.domain.surface import (
     SurfaceProjector,
@@ -191,9 +191,11 @@ class TrackingProblem:
         check_surface(cells)
         check_target_on_mesh(target, points0, cells)
         fixed = boundary_point_mask(len(points0), cells)
-        lines = (crease_lines(points0, cells, feature_angle, fixed)
+        edges = (crease_edges(points0, cells, feature_angle)
+                 if cells.shape[1] == 3 and points0.shape[1] == 3 else None)
+        lines = (crease_lines(points0, cells, feature_angle, fixed, edges)
                  if projection in ("smooth", "mesh", "polygon") else None)
-        creases = crease_nodes(points0, cells, feature_angle)
+        creases = crease_nodes(points0, cells, feature_angle, edges)
         if lines is not None:
             creases = np.setdiff1d(creases, lines.nodes)
         fixed[creases] = True

@@ -351,10 +351,11 @@ class SmoothSurface:
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points (n, 3), distances (n,) and cells (n,) of x (n, 3), from the
         hint cells (n,) where given (:func:`searched_from`)."""
-        # One projection (no hint, no walk yet) is cheaper by the tree alone.
-        walk = hint is not None or self._walk is not None
-        return searched_from(x, hint, self.walked if walk else None, self.tree,
-                             self.candidates, self.candidate_points)
+        # Walked from the tree's nearest samples even the first time: the reconstruction
+        # is a descent's projector (the walk is built once; its search alone costs as
+        # much on the blade, and is not exact there).
+        return searched_from(x, hint, self.walked, self.tree, self.candidates,
+                             self.candidate_points)
 
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, 3) on the reconstruction and their distances (n,).
