@@ -105,8 +105,12 @@ class CellTree:
 
     def start(self, x: np.ndarray) -> np.ndarray:
         """The owner (n,) of each point's nearest sample: a cell near x (n, d) to walk
-        from (:func:`searched_from`)."""
-        return self.owner[self.tree.query(x, k=1)[1]]
+        from (:func:`searched_from`); -1 where no sample is within twice the reach (x
+        more than a cell's size off the cells: no walk would prove its answer, and the
+        bound keeps the query of such points cheap)."""
+        _, sample = self.tree.query(x, k=1, distance_upper_bound=2.0 * self.reach)
+        found = sample < self.tree.n
+        return np.where(found, self.owner[np.minimum(sample, self.tree.n - 1)], -1)
 
     def nearest(self, x: np.ndarray, candidates: int, exact
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -186,7 +190,9 @@ def searched_from(x: np.ndarray, hint: np.ndarray | None, walked, tree: CellTree
         for start in ([] if hint is None else [hint]) + [None]:
             if not len(rest):
                 break
-            start = tree.start(x[rest]) if start is None else start
+            if start is None:
+                start = tree.start(x[rest])
+                rest, start = rest[start >= 0], start[start >= 0]
             ok, closest_ok, distance_ok, cell_ok = walked(x[rest], start)
             done = rest[ok]
             closest[done], distance[done], cell[done] = closest_ok, distance_ok, cell_ok
