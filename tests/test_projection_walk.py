@@ -106,9 +106,9 @@ def test_walked_projection_is_the_brute_force_answer(smooth, monkeypatch):
     for step in (1e-3, 1e-2, 3e-2):  # edges: about 0.15
         # a descent's steps are tangential, and off the surface by 1 % of them here
         move = step * rng.standard_normal(x.shape)
-        n = torus_normals(surface._last[0])
+        n = torus_normals(surface.memory.closest)
         move -= 0.99 * np.einsum("nd,nd->n", move, n)[:, None] * n
-        x = surface._last[0] + move
+        x = surface.memory.closest + move
         closest, distance = surface.project(x)
         expected = (smooth_reference(surface, x) if smooth
                     else flat_distances(x, surface.corners).min(axis=1))
@@ -116,7 +116,7 @@ def test_walked_projection_is_the_brute_force_answer(smooth, monkeypatch):
         np.testing.assert_allclose(np.linalg.norm(closest - x, axis=1), distance,
                                    rtol=0, atol=1e-12)
     assert sum(searched) <= 0.02 * 3 * len(x)
-    surface._hint = rng.integers(0, len(cells), len(x))
+    surface.memory.hint = rng.integers(0, len(cells), len(x))
     far = x + 0.05 * rng.standard_normal(x.shape)
     distance = surface.project(far)[1]
     expected = (smooth_reference(surface, far) if smooth
@@ -159,3 +159,32 @@ def test_distance_measures_only_the_rows_moved_since_the_projection(monkeypatch)
                                rtol=0, atol=1e-12)
     assert sum(searched) <= 5
     np.testing.assert_array_equal(surface.project(x)[0], closest)  # state untouched
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_repeated_projection_searches_only_the_changed_rows(smooth, monkeypatch):
+    """A line search's repair retries a step with a few nodes held: the rows that are
+    the same points as last time get the same answers without a search."""
+    import sys
+
+    points, cells = torus(seed=6)
+    surface = SmoothSurface(points, cells) if smooth else SurfaceProjector(points, cells)
+    rng = np.random.default_rng(7)
+    x = points + 0.01 * rng.standard_normal(points.shape)
+    first = surface.project(x)
+    sizes = []
+    module = sys.modules[type(surface).__module__]  # where the projector calls it
+    searched = module.searched_from
+
+    def counted(x, *args):
+        sizes.append(len(x))
+        return searched(x, *args)
+
+    monkeypatch.setattr(module, "searched_from", counted)
+    held = x.copy()
+    held[[3, 50, 400]] = points[[3, 50, 400]]
+    closest, distance = surface.project(held)
+    assert sizes == [3]
+    same = np.setdiff1d(np.arange(len(x)), [3, 50, 400])
+    np.testing.assert_array_equal(closest[same], first[0][same])
+    np.testing.assert_allclose(distance[[3, 50, 400]], 0.0, atol=1e-13)

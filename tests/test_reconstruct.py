@@ -101,16 +101,16 @@ def test_walk_from_the_previous_cells_gives_the_searched_answer(smooth):
     x = np.einsum("nv,nvd->nd", rng.dirichlet([2, 2, 2], len(inside)), points[cells[inside]])
     walking.project(x)
     for _ in range(3):
-        x = walking._last[0] + 1e-3 * rng.standard_normal(x.shape)  # edges: 3.8
-        assert walking.walked(x, walking._last[1])[0].mean() >= 0.9
+        x = walking.memory.closest + 1e-3 * rng.standard_normal(x.shape)  # edges: 3.8
+        assert walking.walked(x, walking.memory.cell)[0].mean() >= 0.9
         closest, distance = walking.project(x)
-        searching._last = searching._hint = None
+        searching.memory.x = None
         expected = searching.project(x)
         np.testing.assert_allclose(closest, expected[0], rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(distance, expected[1], rtol=0, atol=1e-12 * scale)
     far = x + 2e-2 * scale * rng.standard_normal(x.shape)
-    walking._hint = rng.integers(0, len(cells), len(x))
-    searching._last = searching._hint = None
+    walking.memory.hint = rng.integers(0, len(cells), len(x))
+    searching.memory.x = None
     np.testing.assert_allclose(walking.project(far)[0], searching.project(far)[0],
                                rtol=0, atol=1e-12 * scale)
 

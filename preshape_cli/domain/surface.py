@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from preshape_cli.errors import MeshError
-from preshape_cli.geometry.cell_search import CellTree, searched_from
-from preshape_cli.geometry.cell_walk import CellWalk, next_hints
+from preshape_cli.geometry.cell_search import CellTree, Projections, searched_from
+from preshape_cli.geometry.cell_walk import CellWalk
 from preshape_cli.geometry.simplices import cell_normals, cell_volumes, cross
 from preshape_cli.geometry.topology import facets, unique_rows
 from preshape_cli.options import Problem
@@ -245,17 +245,15 @@ class SurfaceProjector:
             self.normals, self.scaled_normals, self.edge_normals = triangle_planes(
                 self.corners)
         self._walk: CellWalk | None = None  # built at the first projection with hints
-        #: The last projection's closest points and the cell each lies on.
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
-        #: The cell each point of the next projection starts from (:func:`next_hints`).
-        self._hint: np.ndarray | None = None
+        #: The last projection and each point's next start cell.
+        self.memory = Projections(self.tree.radius)
 
     def distance(self, x: np.ndarray) -> np.ndarray:
         """Distances (n,) of x from the surface. For the points the last projection
         returned, the distance to the cell each was put on, which bounds the distance
         to the surface from above (and is rounding-small): no new search."""
-        if self._last is not None and np.array_equal(self._last[0], x):
-            corners = self.corners[self._last[1]]
+        if self.memory.closest is not None and np.array_equal(self.memory.closest, x):
+            corners = self.corners[self.memory.cell]
             if corners.shape[1] == 2:
                 closest = closest_points_on_segments(x, corners[:, 0], corners[:, 1])
             else:
@@ -293,18 +291,18 @@ class SurfaceProjector:
 
         The exact closest point over all cells (:meth:`CellTree.nearest`,
         :func:`triangle_candidates`); a point of the surface is returned unchanged (to
-        rounding). On triangles, when the last projection had as many points, each
-        starts from the cell its namesake was put on (:meth:`walked`,
-        :func:`next_hints`).
+        rounding). When the last projection had as many points, only the rows that
+        changed are searched (:class:`Projections`), on triangles each from the cell
+        its namesake was put on (:meth:`walked`).
         """
-        hint = (self._hint if self._hint is not None and len(self._hint) == len(x)
-                else None)
+        return self.memory.project(x, self._search)
+
+    def _search(self, x: np.ndarray, hint: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest points (n, d), distances (n,) and cells (n,) of x (n, d), from the
+        hint cells (n,) where given (:func:`searched_from`)."""
         # One projection (no hint, no walk yet) is cheaper by the tree alone.
         walk = self.corners.shape[1:] == (3, 3) and (hint is not None
                                                       or self._walk is not None)
-        closest, distance, cell = searched_from(x, hint, self.walked if walk else None,
-                                                self.tree, self.candidates,
-                                                self.candidate_points)
-        self._last = (closest, cell)
-        self._hint = next_hints(hint, cell, distance, self.tree.radius)
-        return closest, distance
+        return searched_from(x, hint, self.walked if walk else None, self.tree,
+                             self.candidates, self.candidate_points)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from preshape_cli.geometry.cell_walk import next_hints
+
 #: Samples per cell on average at most (plus ``SAMPLE_SPARE``): a far-away node of a
 #: damaged mesh must not make millions of them; beyond, the biggest cells get fewer
 #: pieces and the search only widens more.
@@ -201,3 +203,37 @@ def searched_from(x: np.ndarray, hint: np.ndarray | None, walked, tree: CellTree
     if len(rest):
         closest[rest], distance[rest], cell[rest] = tree.nearest(x[rest], candidates, exact)
     return closest, distance, cell
+
+
+class Projections:
+    """What a projector keeps of its last projection of n points: the points x (n, d),
+    their closest points (n, d), distances (n,) and cells (n,), and the cell each starts
+    from next time (``hint``, :func:`~preshape_cli.geometry.cell_walk.next_hints` with
+    the cells' ``radius`` (M,)).
+
+    :meth:`project` searches only the rows that changed since (a line search's repair
+    retries the same step with a few nodes held: the other rows are the same points,
+    and get the same answers back).
+    """
+
+    def __init__(self, radius: np.ndarray):
+        self.radius = radius
+        self.x = self.closest = self.distance = self.cell = self.hint = None
+
+    def project(self, x: np.ndarray, search) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) and distances (n,) of x (n, d) by ``search(x', hint')``
+        -> (closest, distance, cell) for the rows that changed, from their hints (None:
+        all rows, the first time or for another number of points)."""
+        if self.x is None or self.x.shape != x.shape:
+            closest, distance, cell = search(x, None)
+            self.hint = next_hints(None, cell, distance, self.radius)
+        else:
+            changed = np.flatnonzero((x != self.x).any(axis=1))
+            closest, distance, cell = self.closest.copy(), self.distance.copy(), self.cell.copy()
+            if len(changed):
+                hint = self.hint[changed]
+                closest[changed], distance[changed], cell[changed] = search(x[changed], hint)
+                self.hint[changed] = next_hints(hint, cell[changed], distance[changed],
+                                                self.radius)
+        self.x, self.closest, self.distance, self.cell = x.copy(), closest, distance, cell
+        return closest, distance

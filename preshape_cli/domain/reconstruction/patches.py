@@ -45,8 +45,8 @@ from preshape_cli.domain.surface import (
     triangle_planes,
 )
 from preshape_cli.errors import MeshError
-from preshape_cli.geometry.cell_search import CellTree, searched_from
-from preshape_cli.geometry.cell_walk import CellWalk, next_hints
+from preshape_cli.geometry.cell_search import CellTree, Projections, searched_from
+from preshape_cli.geometry.cell_walk import CellWalk
 from preshape_cli.geometry.normals import corner_normals
 from preshape_cli.geometry.simplices import cross, unit
 
@@ -217,10 +217,8 @@ class SmoothSurface:
         self.candidates = min(candidates, len(triangles))
         self.triangles = triangles
         self._walk: CellWalk | None = None  # built at the first projection with hints
-        #: The last projection's closest points and the cell each lies on.
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
-        #: The cell each point of the next projection starts from (:func:`next_hints`).
-        self._hint: np.ndarray | None = None
+        #: The last projection and each point's next start cell.
+        self.memory = Projections(self.tree.radius)
 
     def evaluate(self, cell: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Patch points (n, 3) of cells (n,) at (u, v): the monomial form, and the
@@ -360,26 +358,24 @@ class SmoothSurface:
     def project(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, 3) on the reconstruction and their distances (n,).
 
-        When the last projection had as many points, each point starts from the cell
-        its namesake was put on (:meth:`walked`, :func:`next_hints`); the KD-tree search
-        (:meth:`CellTree.nearest`) answers the others, and every point the first time.
+        When the last projection had as many points, only the rows that changed are
+        searched, each from the cell its namesake was put on (:class:`Projections`,
+        :meth:`walked`); the KD-tree search (:meth:`CellTree.nearest`) answers what the
+        walks do not prove.
         """
-        hint = self._hint if self._hint is not None and len(self._hint) == len(x) else None
-        closest, distance, cell = self._search(x, hint)
-        self._last = (closest, cell)
-        self._hint = next_hints(hint, cell, distance, self.tree.radius)
-        return closest, distance
+        return self.memory.project(x, self._search)
 
     def distance(self, x: np.ndarray) -> np.ndarray:
         """Distances (n,) of x from the reconstruction: 0 for the rows that are the
         points the last projection returned (they lie on it), a search from their last
         cells for the other rows (nodes moved since, e.g. onto a crease line)."""
-        if self._last is None or len(self._last[0]) != len(x):
+        last = self.memory
+        if last.closest is None or len(last.closest) != len(x):
             return self.project(x)[1]
-        moved = np.flatnonzero((self._last[0] != x).any(axis=1))
+        moved = np.flatnonzero((last.closest != x).any(axis=1))
         out = np.zeros(len(x))
         if len(moved):
-            out[moved] = self._search(x[moved], self._last[1][moved])[1]
+            out[moved] = self._search(x[moved], last.cell[moved])[1]
         return out
 
 
