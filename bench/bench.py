@@ -41,7 +41,11 @@ disk at 1e5 triangles: iterations and seconds to come within 5% of the best J kn
 and the density ratio p1..p99 / smallest angle they end at. The density/angle front
 (``bench/front.py``; ``--only front``, ``--quick`` leaves out its cube) runs issue 14's
 strong-target cases over method x angle threshold x radius-ratio floor. Gauss-Newton's assembly
-and solve fall in the "other" column of the case table.
+and solve fall in the "other" column of the case table. The large surface
+(``bench/surface.py``; ``--only surface``, and in the full bench with ``--large``) runs
+a graded 1e5-node torus (1e6 with ``--large``) with defaults: set-up, seconds per
+iteration, first-iteration trials, iterations, peak RSS and the nodes' distance from the
+reconstruction and from the exact torus.
 
 Per case it also records the CPU time of ``api.optimize`` (a hint of a busy machine).
 Afterwards it fits the growth exponent of seconds/iteration against cells (log-log
@@ -499,7 +503,9 @@ def main(argv=None) -> int:
                              " e.g. --only tri --only sphere; --only methods: the methods"
                              " benchmark, bench/methods.py; --only front: the density/angle"
                              " front, bench/front.py; --only graded: the graded metric,"
-                             " bench/graded.py); skips the CLI timings and"
+                             " bench/graded.py; --only surface: a 1e5-node closed surface,"
+                             " bench/surface.py, 1e6 too with --large, which alone runs"
+                             " it in the full bench); skips the CLI timings and"
                              " the shape front")
     parser.add_argument("--out", type=Path, default=None,
                         help="JSON file (default bench_results/bench-<date>.json); the table"
@@ -576,9 +582,15 @@ def main(argv=None) -> int:
         from graded import graded_section  # bench/graded.py
 
         graded = graded_section(say, format_table)
+    surface = []
+    if (args.large if args.only is None
+            else any("surface".startswith(p) for p in args.only)):
+        from surface import surface_section  # bench/surface.py
+
+        surface = surface_section(say, format_table, large=args.large)
     if args.only is not None:
         report = {"methods": methods, "density_angle_front": density_front,
-                  "graded_metric": graded,
+                  "graded_metric": graded, "large_surface": surface,
                   "date": datetime.datetime.now().isoformat(timespec="seconds"),
                   "cpu_count": os.cpu_count(), "cases": results, "growth_exponent": exponents,
                   "target_cost": target_cost}
@@ -641,6 +653,7 @@ def main(argv=None) -> int:
         "strong_front": strong,
         "methods": methods,
         "density_angle_front": density_front, "graded_metric": graded,
+        "large_surface": surface,
         "growth_exponent": exponents,
         "target_cost": target_cost,
         "cli": {"help_seconds": help_seconds, "help_exit": help_code,
