@@ -188,3 +188,38 @@ def test_a_repeated_projection_searches_only_the_changed_rows(smooth, monkeypatc
     same = np.setdiff1d(np.arange(len(x)), [3, 50, 400])
     np.testing.assert_array_equal(closest[same], first[0][same])
     np.testing.assert_allclose(distance[[3, 50, 400]], 0.0, atol=1e-13)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_wrong_search_answers_no_farther_than_the_anchored_iterate(smooth, monkeypatch):
+    """A search that is not exact (the tree's capped work on a damaged mesh, a patch that
+    bulges far from its flat triangle: gmsh t13's STL) put a node 0.58 off the iterate
+    it lay on, so that every short line-search step jumped and failed. After
+    ``anchor`` (an accepted iterate), such an answer is replaced by the anchor's cell,
+    and trial points near the iterate project near it."""
+    import sys
+
+    points, cells = torus(seed=8)
+    surface = SmoothSurface(points, cells) if smooth else SurfaceProjector(points, cells)
+    rng = np.random.default_rng(9)
+    iterate = surface.project(points + 0.01 * rng.standard_normal(points.shape))[0]
+    surface.memory.anchor()
+    module = sys.modules[type(surface).__module__]
+    searched = module.searched_from
+
+    def wrong(x, *args):  # node 5 is sent to the far side of the torus
+        closest, distance, cell = searched(x, *args)
+        closest[:1] = -x[:1]
+        distance[:1] = np.linalg.norm(2 * x[:1], axis=1)
+        return closest, distance, cell
+
+    monkeypatch.setattr(module, "searched_from", wrong)
+    trial = iterate.copy()
+    trial[5:] += 1e-7 * rng.standard_normal(trial[5:].shape)
+    closest, distance = surface.project(trial)
+    assert np.linalg.norm(closest[5] - iterate[5]) < 1e-6
+    assert distance[5] <= 1e-6
+    # without an anchor the wrong answer goes through (the search is what it is)
+    surface.memory.anchored = None
+    trial[5:] += 1e-7
+    assert np.linalg.norm(surface.project(trial)[0][5] - iterate[5]) > 1.0

@@ -295,7 +295,12 @@ class SurfaceProjector:
         changed are searched (:class:`Projections`), on triangles each from the cell
         its namesake was put on (:meth:`walked`).
         """
-        return self.memory.project(x, self._search)
+        return self.memory.project(x, self._search, self.on_cells)
+
+    def on_cells(self, x: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, d) of x (n, d) on ``cells`` (n,) and their distances (n,)."""
+        closest, distance = self.candidate_points(x, cells[:, None])
+        return closest[:, 0], distance[:, 0]
 
     def _search(self, x: np.ndarray, hint: np.ndarray | None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -214,19 +214,36 @@ class Projections:
     :meth:`project` searches only the rows that changed since (a line search's repair
     retries the same step with a few nodes held: the other rows are the same points,
     and get the same answers back).
+
+    :meth:`anchor` keeps the last projection as points known to lie on the surface (a
+    descent's accepted iterate). A search that is not exact (a damaged mesh, where the
+    tree's work is capped, or a patch that bulges far from its flat triangle) may put x
+    on a farther point than such a known one; then ``refine(x', cells')`` ->
+    (closest, distance) on the anchor's cells answers, or the anchor point itself when
+    that is nearer still. So a projection is never farther from x than the anchor,
+    and trial points near the iterate project near it: ``P(X - t D) -> X`` as t -> 0,
+    the line search's premise (a jump there makes every short step fail).
     """
 
     def __init__(self, radius: np.ndarray):
         self.radius = radius
         self.x = self.closest = self.distance = self.cell = self.hint = None
+        self.anchored: tuple[np.ndarray, np.ndarray] | None = None
 
-    def project(self, x: np.ndarray, search) -> tuple[np.ndarray, np.ndarray]:
+    def anchor(self) -> None:
+        """Keep the last projection's closest points and cells as the anchor."""
+        if self.closest is not None:
+            self.anchored = (self.closest.copy(), self.cell.copy())
+
+    def project(self, x: np.ndarray, search, refine=None) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, d) and distances (n,) of x (n, d) by ``search(x', hint')``
         -> (closest, distance, cell) for the rows that changed, from their hints (None:
-        all rows, the first time or for another number of points)."""
+        all rows, the first time or for another number of points); no farther than the
+        anchor (class docstring) where ``refine`` is given."""
         if self.x is None or self.x.shape != x.shape:
             closest, distance, cell = search(x, None)
             self.hint = next_hints(None, cell, distance, self.radius)
+            changed = np.arange(len(x))
         else:
             changed = np.flatnonzero((x != self.x).any(axis=1))
             closest, distance, cell = self.closest.copy(), self.distance.copy(), self.cell.copy()
@@ -235,5 +252,25 @@ class Projections:
                 closest[changed], distance[changed], cell[changed] = search(x[changed], hint)
                 self.hint[changed] = next_hints(hint, cell[changed], distance[changed],
                                                 self.radius)
+        if refine is not None and self.anchored is not None and len(changed):
+            self._bound_by_anchor(x, changed, closest, distance, cell, refine)
         self.x, self.closest, self.distance, self.cell = x.copy(), closest, distance, cell
         return closest, distance
+
+    def _bound_by_anchor(self, x, rows, closest, distance, cell, refine) -> None:
+        """Where the answer of a row (of ``rows``) is farther from x than its anchor
+        point, the nearer of ``refine`` on the anchor's cell and the anchor point
+        (in place)."""
+        points, cells = self.anchored
+        if len(points) != len(x):
+            return
+        known = np.linalg.norm(x[rows] - points[rows], axis=1)
+        rows = rows[distance[rows] > known * (1.0 + 1e-12) + 1e-300]
+        if not len(rows):
+            return
+        known = np.linalg.norm(x[rows] - points[rows], axis=1)
+        refined, refined_distance = refine(x[rows], cells[rows])
+        better = refined_distance < known
+        closest[rows] = np.where(better[:, None], refined, points[rows])
+        distance[rows] = np.where(better, refined_distance, known)
+        cell[rows] = cells[rows]

@@ -257,6 +257,14 @@ class TrackingProblem:
         projected[self.fixed] = self.points0[self.fixed]
         return projected
 
+    def anchor_projection(self) -> None:
+        """Call after a line search accepted its last projected trial: the projector
+        keeps it as points on the shape that later projections never answer farther
+        than (:class:`~preshape_cli.geometry.cell_search.Projections`)."""
+        memory = getattr(self.projector, "memory", None)
+        if memory is not None:
+            memory.anchor()
+
     def shape_deviation(self, points: np.ndarray) -> tuple[float, float]:
         """Largest distance of a tracked node (volume meshes: a sliding boundary or
         interface node) from the input shape (the CAD model with ``cad`` projection,

@@ -287,6 +287,8 @@ def descend(problem: TrackingProblem, term, guard: UntangleTerm, points: np.ndar
                     lambda c, limit=limit: int(np.count_nonzero(~(guard.taus(c) > 0))) <= limit,
                     retract=problem.project, sigma=options.armijo,
                     max_trials=options.max_trials)
+                if result.accepted:
+                    problem.anchor_projection()
                 if result.accepted or search is u:
                     break
                 memory.pairs.clear()

@@ -363,7 +363,16 @@ class SmoothSurface:
         :meth:`walked`); the KD-tree search (:meth:`CellTree.nearest`) answers what the
         walks do not prove.
         """
-        return self.memory.project(x, self._search)
+        return self.memory.project(x, self._search, self.on_cells)
+
+    def on_cells(self, x: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (n, 3) of x (n, 3) on the patches of ``cells`` (n,) (Newton from
+        the closest point of each flat triangle) and their distances (n,)."""
+        flat = self.flat(x, cells[:, None])[0][:, 0]
+        co = self.corners[cells]
+        u, v = barycentric_uv(flat, co[:, 0], co[:, 1], co[:, 2])
+        point = self.closest_on(x, cells, u, v)[0]
+        return point, np.linalg.norm(point - x, axis=1)
 
     def distance(self, x: np.ndarray) -> np.ndarray:
         """Distances (n,) of x from the reconstruction: 0 for the rows that are the
