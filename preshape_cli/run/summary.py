@@ -93,6 +93,11 @@ class RunSummary(RunFacts):
     #: mesh the tracking started from (None without it, not in the JSON).
     folded_before: int | None = None
     folded_after: int | None = None
+    #: With the worst-cell stage (``--worst-cells``): the smallest angle (dihedral for
+    #: tetrahedra) of IN and of the mesh the tracking started from, the stage's
+    #: iterations, and ``kept`` when the stage did not raise it and IN was tracked as it
+    #: is (None without the stage).
+    worst_cells: dict | None = None
     #: The equidistribution of IN and OUT with accurate cell integrals of the target
     #: (:mod:`preshape_cli.terms.equidistribution`): max Q / min Q and std Q / mean Q of
     #: Q_K = int_K q / int_{K_0} g over the tracked cells (1 and 0 when the node density
@@ -123,11 +128,11 @@ class RunSummary(RunFacts):
 
     def as_dict(self) -> dict:
         """The JSON object: every field but ``result`` and ``dihedral`` (and ``series``,
-        ``ranks`` and the folded counts if none), then ``message``, the last line;
-        non-finite numbers become None."""
+        ``ranks``, the folded counts and ``worst_cells`` if none), then ``message``, the
+        last line; non-finite numbers become None."""
         out = {f.name: getattr(self, f.name) for f in fields(self)
                if f.name not in ("result", "dihedral")}
-        for name in ("series", "ranks", "folded_before", "folded_after"):
+        for name in ("series", "ranks", "folded_before", "folded_after", "worst_cells"):
             if out[name] is None:
                 del out[name]
         out["message"] = self.message
@@ -167,6 +172,12 @@ class RunSummary(RunFacts):
         if self.folded_before is not None:
             parts.insert(0, f"untangled first: folded cells {self.folded_before} ->"
                             f" {self.folded_after}")
+        if self.worst_cells is not None:
+            w = self.worst_cells
+            parts.insert(0, "worst cells kept: the worst-cell stage did not raise the"
+                            f" smallest angle {w['min_angle_before']:.1f} deg" if w["kept"]
+                         else f"worst cells improved first: smallest angle"
+                              f" {w['min_angle_before']:.1f} -> {w['min_angle_after']:.1f} deg")
         if self.sharp_target:
             parts.append(self.sharp_clause)
         return "; ".join(parts) + f"; wrote {self.output}"
@@ -281,6 +292,7 @@ def summarize(result: OptimizeResult, inputs: Path, output: Path, seconds: float
 def accurate_figures(result: OptimizeResult) -> dict:
     """The summary's equidistribution fields, ``target_cell_variation`` and
     ``density_J_plain`` / ``density_J_accurate`` (:mod:`preshape_cli.terms.equidistribution`)."""
+    from preshape_cli.terms.density import refinable
     from preshape_cli.terms.equidistribution import (
         cell_variation,
         figures,
@@ -298,7 +310,11 @@ def accurate_figures(result: OptimizeResult) -> dict:
             out[f"equidistribution_{name}_{when}"] = value
     plain, accurate = plain_and_accurate_j(density, points)
     weight = density_weight(problem)
-    out.update(target_cell_variation=cell_variation(points, cells, target),
+    # A field, relative or callable target keeps the plain rule (refinable), and off
+    # the input's cells (a tracked surface's moved triangles) it has no values to
+    # sample: no variation within cells is reported for it.
+    variation = cell_variation(points, cells, target) if refinable(target) else math.nan
+    out.update(target_cell_variation=variation,
                density_J_plain=weight * plain, density_J_accurate=weight * accurate,
                target_resolution="exact" if target is density.target else "cell")
     return out
