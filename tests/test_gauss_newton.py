@@ -285,11 +285,12 @@ def test_symmetric_scatter_is_the_full_sum():
     local = rng.standard_normal((len(cells), k1 * d, k1 * d))
     local = (local + np.swapaxes(local, 1, 2)).reshape(len(cells), k1, d, k1, d)
     assembler = MetricAssembler(cells, n, d, fixed)
-    matrix = assembler.scatter(np.moveaxis(local, (2, 4), (0, 1))).toarray()
+    matrix = assembler.scatter(np.moveaxis(local, (2, 4), (0, 1)))
     dofs = (cells[:, :, None] * d + np.arange(d)).reshape(len(cells), -1)
     rows = np.repeat(dofs, k1 * d, axis=1).ravel()
     cols = np.tile(dofs, (1, k1 * d)).ravel()
     full = sp.csr_matrix((local.reshape(len(cells), -1).ravel(), (rows, cols)),
                          shape=(n * d, n * d))
     free = assembler.free_dofs
-    np.testing.assert_allclose(matrix, full[free][:, free].toarray(), rtol=1e-12, atol=1e-12)
+    difference = abs(matrix - full[free][:, free])
+    assert difference.max() <= 1e-12 * abs(full).max()

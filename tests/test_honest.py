@@ -26,7 +26,6 @@ from preshape_cli.solve.floor import (
 from preshape_cli.solve.outcome import StopReason
 
 SQUARE = SAMPLES / "distorted_square.msh"
-CUBE = SAMPLES / "cube.msh"
 CUBE_TARGET = "1+0.8*sin(2*pi*x)*sin(pi*y)"
 DATA = ROOT / "tests" / "data"
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
@@ -174,14 +173,23 @@ def test_floor_is_off_for_the_papers_problem_and_with_zero():
 
 
 @pytest.fixture(scope="module")
-def cube_runs():
-    return {name: optimize(CUBE, target=CUBE_TARGET, **kw)
+def coarse_cube(tmp_path_factory) -> str:
+    """The sample cube at cell size 0.12 (smallest dihedral angle 9.8 degrees): the
+    floor's cases in 2 s a run instead of 25 s on the sample cube."""
+    path = str(tmp_path_factory.mktemp("cube") / "cube012.msh")
+    assert invoke("sample", "cube", path, "--size", "0.12").exit_code == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def cube_runs(coarse_cube):
+    return {name: optimize(coarse_cube, target=CUBE_TARGET, **kw)
             for name, kw in (("default", {}), ("off", {"angle_floor": 0, "radius_ratio_floor": 0}))}
 
 
 def test_cube_keeps_the_floor_by_default(cube_runs):
-    """Tetrahedra: without the floor the sample cube's smallest dihedral angle falls from
-    12.1 to 8.2 degrees; with it (default) it stays >= min(input, 10 degrees), the
+    """Tetrahedra: without the floor the coarse cube's smallest dihedral angle falls from
+    9.8 to 6.1 degrees; with it (default) it stays >= min(input, 10 degrees), the
     radius ratio >= half the input's, no iterate inverts, and the run still converges."""
     run = cube_runs["default"]
     points0, cells = run.problem.points0, run.problem.tracked_cells
@@ -207,10 +215,10 @@ def test_every_iterate_keeps_the_floor(cube_runs):
     assert all(kept)
 
 
-def test_floor_is_named_when_it_holds_the_density_back(cube_runs, tmp_path):
+def test_floor_is_named_when_it_holds_the_density_back(cube_runs, coarse_cube, tmp_path):
     """On the cube the floor refuses steps until the end and the density misses the
     band: the summary and last line name it and the option that lowers it."""
-    summary = summarize(cube_runs["default"], CUBE, tmp_path / "out.vtu", 0.0)
+    summary = summarize(cube_runs["default"], coarse_cube, tmp_path / "out.vtu", 0.0)
     assert summary.min_angle_after >= min(summary.min_angle_before, 10.0) - 1e-6
     assert cube_runs["default"].diagnosis["floor_refusals"] > 0
     assert not summary.target_met

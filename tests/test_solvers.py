@@ -75,7 +75,8 @@ def test_descent_is_the_same_with_every_solver(name):
     results = {}
     for solver in sorted(SOLVERS):
         problem = TrackingProblem.volume(points, cells, ExpressionTarget.parse(TARGET))
-        results[solver] = run(problem, Options(solver=solver, max_iter=10, gtol=0, ftol=0))
+        results[solver] = run(problem, Options(solver=solver, method="lbfgs", max_iter=10,
+                                             gtol=0, ftol=0))
     direct = results["direct"]
     assert direct.J < 0.2 * direct.J0
     for solver, result in results.items():

@@ -55,8 +55,10 @@ def make(name: str, kind: str, source: str):
 
 @functools.cache
 def iterate3(name: str, kind: str, source: str) -> np.ndarray:
-    """The iterate after 3 iterations of the default descent for that target."""
-    result = run(volume_problem(name, make(name, kind, source)), Options(max_iter=3))
+    """The iterate after 3 L-BFGS iterations for that target (cheaper than Gauss-Newton's
+    on the cube; any iterate off the input will do)."""
+    result = run(volume_problem(name, make(name, kind, source)),
+                 Options(max_iter=3, method="lbfgs"))
     assert result.iterations == 3
     return result.points
 
