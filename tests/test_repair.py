@@ -256,3 +256,90 @@ def test_repair_raises_the_worst_angle_of_a_surface(tmp_path):
     assert code == 0 and summary["folded_before"] == 0
     assert summary["min_angle_before"] < 8 and summary["min_angle_after"] >= 15
     assert summary["shape_deviation"] < 1e-9
+
+
+def test_the_stl_with_slivers_is_repaired_and_then_tracked_to_a_tolerance(tmp_path):
+    """gmsh t13's STL data (smallest angle 0.7 degrees): the repair at least doubles it,
+    and the density tracking from the repaired surface stops at a tolerance. (It ended
+    with line_search_failed when the projection of a node near a far-bulging patch
+    jumped 0.58 away from the iterate at every short step.)"""
+    from helpers import ROOT
+
+    repaired = tmp_path / "r.vtu"
+    code, summary = repair_json(ROOT / "tests" / "data" / "gmsh_t13_data.stl", repaired)
+    assert code == 0
+    assert summary["min_angle_after"] >= 2 * summary["min_angle_before"]
+    assert summary["shape_deviation"] < 1e-9
+    result = invoke("optimize", str(repaired), str(tmp_path / "o.vtu"), "--json", "-q",
+                    "--target", "1")
+    out = json.loads(result.stdout)
+    assert result.exit_code == 0 and out["stop_reason"] in ("ftol", "gtol", "target_met")
+    assert out["min_angle_after"] >= out["min_angle_before"]
+
+
+def test_a_worst_cell_held_by_fixed_nodes_is_named(tmp_path):
+    """VTK's bunny (smallest angle 4.7 degrees) has its worst triangle on its open
+    boundary, all three nodes fixed: the repair cannot raise it and says which cell."""
+    from helpers import ROOT
+
+    code, summary = repair_json(ROOT / "tests" / "data" / "Bunny.vtp", tmp_path / "r.vtu")
+    assert code == 0
+    assert summary["min_angle_after"] == pytest.approx(summary["min_angle_before"])
+    assert summary["worst_cell_held"] == 102
+    assert "cell 102" in summary["message"] and "nodes fixed" in summary["message"]
+    code, summary = repair_json(ROOT / "tests" / "data" / "gmsh_t13_remeshed.msh",
+                                tmp_path / "t13.vtu")
+    assert summary["worst_cell_held"] is None
+
+
+@functools.cache
+def cube012(tmp_root: str) -> str:
+    """The sample cube at cell size 0.12: smallest dihedral angle 9.8 degrees, below the
+    angle floor's default cap of 10."""
+    path = f"{tmp_root}/cube012.msh"
+    assert invoke("sample", "cube", path, "--size", "0.12").exit_code == 0
+    return path
+
+
+def optimize_json(path, out, *args):
+    result = invoke("optimize", str(path), str(out), "--json", "-q", *args)
+    return result.exit_code, json.loads(result.stdout)
+
+
+def test_optimize_raises_a_tetrahedral_meshs_worst_dihedral_first(tmp_path_factory, tmp_path):
+    """--worst-cells auto on tetrahedra below the floor's cap: the worst-cell stage
+    first (9.8 -> 22.9 degrees, measured), then the tracking, whose floor keeps the
+    smallest dihedral >= 10 (without the stage it stays at the input's 9.8); the density
+    follows the target as well as from IN."""
+    path = cube012(str(tmp_path_factory.mktemp("cube012")))
+    code, improved = optimize_json(path, tmp_path / "a.vtu", "--target", TARGET_3D)
+    assert code in (0, 9)
+    worst = improved["worst_cells"]
+    assert not worst["kept"] and worst["min_angle_before"] < 10 <= worst["min_angle_after"]
+    assert improved["min_angle_before"] == pytest.approx(worst["min_angle_after"])
+    assert improved["min_angle_after"] >= 10 - 1e-6
+    assert improved["message"].startswith("worst cells improved first: smallest angle 9.8")
+    code, kept = optimize_json(path, tmp_path / "b.vtu", "--target", TARGET_3D,
+                               "--worst-cells", "keep")
+    assert "worst_cells" not in kept and kept["min_angle_after"] < 10
+    for key in ("density_ratio_p01", "density_ratio_p99"):
+        assert improved[key] == pytest.approx(kept[key], abs=0.05), key
+
+
+def test_worst_cells_auto_leaves_triangles_to_the_angle_term(tmp_path):
+    """The distorted square (12.2 degrees, below the triangles' cap of 15): auto keeps it
+    (the angle term raises it to 28.6 itself); improve runs the stage."""
+    square = SAMPLES / "distorted_square.msh"
+    code, auto = optimize_json(square, tmp_path / "a.vtu")
+    assert code == 0 and "worst_cells" not in auto and auto["min_angle_after"] > 25
+    code, improve = optimize_json(square, tmp_path / "b.vtu", "--worst-cells", "improve")
+    assert improve["worst_cells"]["min_angle_after"] > improve["worst_cells"]["min_angle_before"]
+
+
+def test_worst_cells_improve_needs_the_serial_backend():
+    from preshape_cli.errors import OptionError
+    from preshape_cli.options import Options
+
+    with pytest.raises(OptionError, match="--worst-cells improve"):
+        Options(backend="petsc", worst_cells="improve")
+    assert Options(backend="petsc").worst_cells == "auto"

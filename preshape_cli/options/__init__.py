@@ -35,6 +35,7 @@ from preshape_cli.options.choices import (
     SOLVER_CHOICES,
     STEP_RULES,
     TARGET_RESOLUTIONS,
+    WORST_CELLS,
 )
 from preshape_cli.options.spec import NON_NEGATIVE, POSITIVE, Validated, flag_name, option
 
@@ -308,6 +309,16 @@ class Options(Validated):
                " nodes until none is folded, keeping boundaries, regions and features,"
                " then track the density from the untangled mesh (what preshape repair"
                " does; summary keys folded_before, folded_after).", group="Quality")
+    worst_cells: str = option(
+        "auto", "improve: raise the worst cells first (preshape repair's worst-cell stage:"
+                " the p-mean of the mean ratio, boundaries, regions and features kept),"
+                " then track the density from there, so that the quality floor protects"
+                " the raised angles; keep: track from IN as it is; auto: improve a"
+                " tetrahedral mesh (no tracked surface) whose smallest dihedral angle is"
+                " below the angle floor's default cap of 10 degrees, with the shape terms"
+                " on, no --min-angle and --backend serial (triangle meshes' angle term"
+                " raises their worst angles itself); keep otherwise (summary key"
+                " worst_cells).", choices=WORST_CELLS, group="Quality")
     step_growth: float = option(2.0, "Adaptive step rule: next trial = growth * last step.",
                                 low=1.0, cli=False, group="Method")
     armijo: float = option(1e-4, "Armijo constant of the sufficient decrease.",
@@ -340,6 +351,9 @@ class Options(Validated):
         if self.backend == "petsc" and self.untangle:
             raise OptionError("--untangle runs in one process only: use --backend serial,"
                               " or preshape repair first")
+        if self.backend == "petsc" and self.worst_cells == "improve":
+            raise OptionError("--worst-cells improve runs in one process only: use"
+                              " --backend serial, or preshape repair first")
         if self.backend == "petsc" and self.min_angle_rule == "lower":
             raise OptionError("--min-angle-rule lower runs in one process only: use"
                               " --backend serial")

@@ -58,6 +58,10 @@ BOUNDARY_MODES = ("fixed", "slide")
 #: (:mod:`preshape_cli.solve.angle_rule`).
 MIN_ANGLE_RULES = ("auto", "fixed", "lower")
 
+#: ``improve``: repair's worst-cell stage runs before the density tracking
+#: (:func:`preshape_cli.run.repair.wants_worst_cell_stage` says when ``auto`` does).
+WORST_CELLS = ("auto", "improve", "keep")
+
 
 GRADED_METRIC = ("auto", "on", "off")
 #: ``cell``: the target's projection on the input's cells (:mod:`preshape_cli.targets.resolved`).

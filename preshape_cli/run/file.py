@@ -23,7 +23,12 @@ from preshape_cli.problem.build import Prepared, prepare
 from preshape_cli.run.descend import run_prepared
 from preshape_cli.run.notes import run_notes
 from preshape_cli.run.output import output_fields, write_result
-from preshape_cli.run.repair import check_untangled, untangle_mesh
+from preshape_cli.run.repair import (
+    check_untangled,
+    improve_worst_cells,
+    untangle_mesh,
+    wants_worst_cell_stage,
+)
 from preshape_cli.run.summary import RunSummary, summarize
 from preshape_cli.solve.outcome import LOG_FIELDS, IterationRecord
 
@@ -47,10 +52,12 @@ def optimize_file_serial(inputs, output, problem: Problem, options: Options, *, 
     mesh = read_mesh(inputs)
     for text in mesh.notes:  # the reader's, before any error
         notify(text)
-    untangled = None
+    untangled = improved = None
     if options.untangle:  # a folded IN: track the density from its untangled mesh
         mesh, untangled, _ = untangle_mesh(mesh, problem, options)
         check_untangled(untangled)
+    elif wants_worst_cell_stage(mesh, problem, options):
+        mesh, improved = improve_worst_cells(mesh, problem, options)
     prepared = prepare(mesh, problem)
     for note in run_notes(mesh, problem, prepared):
         notify(note)
@@ -70,6 +77,7 @@ def optimize_file_serial(inputs, output, problem: Problem, options: Options, *, 
     if untangled is not None:
         summary.folded_before, summary.folded_after = (untangled.folded_before,
                                                        untangled.folded_after)
+    summary.worst_cells = improved
     return summary
 
 

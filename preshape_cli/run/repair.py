@@ -27,8 +27,12 @@ from preshape_cli.io.write import check_output_path, write_mesh
 from preshape_cli.options import Options, Problem
 from preshape_cli.problem.build import Prepared, prepare
 from preshape_cli.run.summary import RunFacts
-from preshape_cli.solve.floor import smallest_angle
-from preshape_cli.solve.untangle import UntangleResult, untangle
+from preshape_cli.solve.floor import (
+    DEFAULT_ANGLE_FLOOR,
+    smallest_angle,
+    smallest_angle_cosines,
+)
+from preshape_cli.solve.untangle import UntangleResult, needs_worst_cell_stage, untangle
 
 
 def geometry_only(problem: Problem) -> Problem:
@@ -37,12 +41,16 @@ def geometry_only(problem: Problem) -> Problem:
 
 
 def untangle_mesh(mesh: MeshFile, problem: Problem = Problem(), options: Options = Options(),
-                  callback=None) -> tuple[MeshFile, UntangleResult, Prepared]:
+                  callback=None, folded: bool = True, worst: bool | None = None
+                  ) -> tuple[MeshFile, UntangleResult, Prepared]:
     """``mesh`` with its nodes untangled, the untangling's result and the problem it ran
-    on (whose X0 is ``mesh``). A CAD projector's gmsh session is closed."""
-    prepared = prepare(mesh, geometry_only(problem), folded=True)
+    on (whose X0 is ``mesh``); ``folded`` False refuses a folded mesh as ``optimize``
+    does, ``worst`` forces the worst-cell stage on or off
+    (:func:`~preshape_cli.solve.untangle.untangle`). A CAD projector's gmsh session is
+    closed."""
+    prepared = prepare(mesh, geometry_only(problem), folded=folded)
     try:
-        result = untangle(prepared.problem, options, callback)
+        result = untangle(prepared.problem, options, callback, worst=worst)
     finally:
         close = getattr(prepared.problem.projector, "close", None)
         if close is not None:
@@ -50,6 +58,44 @@ def untangle_mesh(mesh: MeshFile, problem: Problem = Problem(), options: Options
     layout = mesh.points.copy()
     layout[:, : result.points.shape[1]] = result.points
     return replace(mesh, points=layout), result, prepared
+
+
+def wants_worst_cell_stage(mesh: MeshFile, problem: Problem, options: Options) -> bool:
+    """Whether ``optimize`` runs the worst-cell stage before the density tracking
+    (``--worst-cells``): ``improve``, or ``auto`` on a tetrahedral mesh with no tracked
+    surface whose smallest dihedral angle is below the angle floor's default cap, with
+    the shape terms on, no ``--min-angle`` (no angle term on tetrahedra, so nothing
+    else raises them) and the serial backend. Triangle meshes' angle term raises their
+    worst angles itself (the distorted square 12.2 -> 28.6 degrees, gmsh t13's remeshed
+    surface 7.7 -> 18.1 with defaults)."""
+    if options.worst_cells != "auto":
+        return options.worst_cells == "improve"
+    if (options.backend != "serial" or options.shape_weight <= 0
+            or options.min_angle is not None or problem.surface is not None):
+        return False
+    tetrahedra = [cells for kind, cells in mesh.blocks if kind == "tetra"]
+    if not tetrahedra:
+        return False
+    cells = np.concatenate(tetrahedra)
+    return bool(smallest_angle(mesh.points[:, :3], cells) < DEFAULT_ANGLE_FLOOR[3])
+
+
+def improve_worst_cells(mesh: MeshFile, problem: Problem, options: Options
+                        ) -> tuple[MeshFile, dict]:
+    """``mesh`` after the worst-cell stage (``optimize --worst-cells``; folded meshes
+    refused as by ``optimize``) and what the summary says of it (``worst_cells``): the
+    smallest angle (dihedral for tetrahedra) before and after and the iterations.
+    Do no harm: when the stage did not raise the smallest angle, ``mesh`` is kept
+    as it is (``kept``: True)."""
+    improved, result, prepared = untangle_mesh(mesh, problem, options, folded=False,
+                                               worst=True)
+    cells, points0 = prepared.problem.tracked_cells, prepared.problem.points0
+    before = smallest_angle(points0, cells)
+    after = smallest_angle(result.points, cells)
+    kept = not after > before
+    return (mesh if kept else improved,
+            {"min_angle_before": before, "min_angle_after": before if kept else after,
+             "iterations": result.iterations, "kept": kept})
 
 
 def folded_message(result: UntangleResult) -> str:
@@ -97,6 +143,11 @@ class RepairSummary(RunFacts):
     regions: int
     seconds: float
     exit_code: int
+    #: The worst cell after the repair when it stays below the floor's default cap
+    #: because none of its nodes can move (all fixed: corners, feature nodes, a fixed
+    #: boundary), and its centroid; else None.
+    worst_cell_held: int | None = None
+    worst_cell_held_centroid: list[float] | None = None
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -114,8 +165,13 @@ class RepairSummary(RunFacts):
         head = (f"untangled after {self.iterations} iterations" if self.folded_after == 0
                 else f"{plural(self.folded_after, 'folded cell')} left after"
                      f" {self.iterations} iterations ({self.stop_reason})")
+        held = ""
+        if self.worst_cell_held is not None:
+            where = ", ".join(f"{c:.4g}" for c in self.worst_cell_held_centroid)
+            held = (f" (the worst cell, cell {self.worst_cell_held} at ({where}), has all its"
+                    " nodes fixed: corners, feature nodes or a fixed boundary)")
         return (f"{head}: folded cells {self.folded_before} -> {self.folded_after};"
-                f" {angle}; wrote {self.output}")
+                f" {angle}{held}; wrote {self.output}")
 
 
 def _angle(value: float) -> str:
@@ -161,6 +217,7 @@ def repair_file(inputs, output, problem: Problem = Problem(), options: Options =
     for text in write_mesh(output, mesh, repaired.points, point_data, cell_data):
         keep(text)
     counts = tracking.constraint_counts()
+    held = worst_cell_held(tracking, result.points)
     return RepairSummary(
         input=str(inputs), output=str(output), nodes=len(points0), cells=len(cells),
         iterations=result.iterations, stop_reason=result.stop_reason,
@@ -173,7 +230,22 @@ def repair_file(inputs, output, problem: Problem = Problem(), options: Options =
         shape_deviation=tracking.shape_deviation(result.points)[0],
         region_change=oriented_region_change(tracking, result), regions=counts["regions"],
         seconds=time.perf_counter() - start,
-        exit_code=EXIT_OK if result.untangled else EXIT_MESH, notes=notes)
+        exit_code=EXIT_OK if result.untangled else EXIT_MESH,
+        worst_cell_held=held,
+        worst_cell_held_centroid=(None if held is None else
+                                  [float(c) for c in result.points[cells[held]].mean(axis=0)]),
+        notes=notes)
+
+
+def worst_cell_held(tracking, points: np.ndarray) -> int | None:
+    """The cell with the smallest angle at ``points`` when that angle is below the quality
+    floor's default cap (:func:`~preshape_cli.solve.untangle.needs_worst_cell_stage`) and
+    all its nodes are fixed (no stage can raise it), else None."""
+    cells = tracking.tracked_cells
+    if not needs_worst_cell_stage(points, cells):
+        return None
+    worst = int(np.argmax(smallest_angle_cosines(points, cells)))
+    return worst if bool(tracking.fixed[cells[worst]].all()) else None
 
 
 def oriented_region_change(tracking, result: UntangleResult) -> float:
