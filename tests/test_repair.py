@@ -343,3 +343,28 @@ def test_worst_cells_improve_needs_the_serial_backend():
     with pytest.raises(OptionError, match="--worst-cells improve"):
         Options(backend="petsc", worst_cells="improve")
     assert Options(backend="petsc").worst_cells == "auto"
+
+
+def test_zero_area_cells_with_distinct_vertices_are_lifted(tmp_path):
+    """Seven triangles of the sample square flattened (a vertex moved onto the middle of
+    its opposite edge, as a CAD export's collinear triangles): optimize refuses them in
+    one line; repair lifts them (their infinite stiffness in the metric had made its
+    factorisation fail, then frozen their nodes)."""
+    mesh = read_mesh(SAMPLES / "square.msh")
+    cells = mesh.blocks[[kind for kind, _ in mesh.blocks].index("triangle")][1]
+    points = mesh.points[:, :2].copy()
+    inner = ~boundary_point_mask(len(points), cells)
+    flattened = 0
+    for a, b, c in cells[::700]:
+        if inner[c]:
+            points[c] = 0.5 * (points[a] + points[b])
+            flattened += 1
+    assert flattened == 7
+    path = tmp_path / "flat.msh"
+    write_points(mesh, points, path)
+    refused = invoke("optimize", str(path), str(tmp_path / "o.vtu"))
+    assert refused.exit_code == 4 and "zero-volume cells" in refused.stderr
+    code, summary = repair_json(path, tmp_path / "r.msh")
+    assert code == 0 and summary["folded_after"] == 0
+    assert summary["min_angle_before"] == pytest.approx(0.0, abs=1e-6)
+    assert summary["min_angle_after"] > 15

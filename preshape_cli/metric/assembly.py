@@ -36,6 +36,12 @@ def element_stiffness(grad_lambda: np.ndarray, volumes: np.ndarray, mu: np.ndarr
     return blocks
 
 
+#: A metric cell whose measure is at most this times its longest edge^k is flat: it adds
+#: no stiffness (``MetricAssembler.assemble``). The input check refuses such cells
+#: (1e-8, :func:`~preshape_cli.problem.checks.check_input_cells`); only a mesh to repair has them.
+FLAT = 1e-10
+
+
 def element_mass(volumes: np.ndarray, k1: int, d: int) -> np.ndarray:
     """Element matrices of the vector P1 mass ``int U.V`` by component, (d, d, M, k1, k1):
     ``|C| (1 + delta_ab) / (k1 (k1 + 1))`` on the diagonal blocks, zero off them."""
@@ -130,7 +136,23 @@ class MetricAssembler:
         metric_mass = (mass_local if mass_weight is None
                        else element_mass(volumes * mass_weight, k1, self.dim))
         local = alpha_le * element_stiffness(grad_lambda, volumes, mu) + alpha_l2 * metric_mass
-        return self.scatter(local), self.scatter(mass_local)
+        # A cell of (nearly) zero measure (a mesh to repair: collinear vertices) has an
+        # (almost) infinite stiffness across itself, which would freeze its nodes: it adds
+        # none, its nodes are held by their other cells.
+        corners = np.take(points, self.cells, axis=0)
+        longest = np.max([np.linalg.norm(corners[:, i] - corners[:, j], axis=1)
+                          for i in range(k1) for j in range(i)], axis=0)
+        flat = ~(volumes > FLAT * longest ** (k1 - 1))
+        flat |= ~np.isfinite(local).all(axis=(0, 1, 3, 4))  # local: (d, d, M, k1, k1)
+        if flat.any():
+            local[:, :, flat] = 0.0
+        matrix = self.scatter(local)
+        if flat.any():  # a free node of flat cells only: decoupled, U = rhs / mean diagonal
+            diagonal = matrix.diagonal()
+            alone = diagonal <= 0.0
+            if alone.any():
+                matrix = matrix + sp.diags(np.where(alone, diagonal[~alone].mean(), 0.0))
+        return matrix, self.scatter(mass_local)
 
     def restrict(self, nodal: np.ndarray) -> np.ndarray:
         """Nodal vectors (N, d) -> reduced dof vector (n_free,)."""
