@@ -1,9 +1,11 @@
 """``make compare``: every tool and setting on every case, one judge, docs/COMPARE.md.
 
-    python -m compare.run [--only CASE-SUBSTRING] [--out DIR] [--no-docs]
+    python -m compare.run [--only CASE-SUBSTRING | --only repair] [--out DIR] [--no-docs]
 
 writes DIR/results.json (default out/compare) and docs/COMPARE.md (the README links it
-with a three-line summary that holds no numbers).
+with a three-line summary that holds no numbers). ``--only repair`` runs just the
+repair comparison (compare/repair.py) and replaces only the "Repair" section of
+docs/COMPARE.md, from DIR/repair.json.
 Each row runs twice and keeps the faster wall time (once if the first run took
 longer than ONE_RUN_SECONDS).
 """
@@ -20,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import tools
+from . import repair, tools
 from .cases import ROOT, Case, all_cases
 from .judge import judge
+from .repair_cases import RepairCase, all_repair_cases
 
 PAPER = ["--boundary", "fixed", "--shape-weight", "0"]
 #: a row whose first run takes longer than this is not run a second time (time budget)
@@ -199,8 +202,10 @@ def others(results: list[dict]) -> str:
     return "J0/J " + "; ".join(parts) + ".\n\n"
 
 
-def compare_md(results: list[dict], cases: list[Case], info: dict, total: float) -> str:
-    """The whole of docs/COMPARE.md."""
+def compare_md(results: list[dict], cases: list[Case], info: dict, total: float,
+               repair_rows: list[dict] | None = None,
+               repair_cases: list[RepairCase] | None = None) -> str:
+    """The whole of docs/COMPARE.md (the Repair section when repair_rows are given)."""
     parts = [
         "# How preshape compares: measured side by side",
         "",
@@ -284,15 +289,35 @@ def compare_md(results: list[dict], cases: list[Case], info: dict, total: float)
                   f"{case.source}: {len(case.points)} nodes, {len(case.cells)} "
                   f"{'triangles' if case.dim == 2 else 'tetrahedra'}; target "
                   f"`{case.target}`.", "", table(rows)]
+    if repair_rows:
+        parts += ["", repair.section(repair_rows, repair_cases).rstrip("\n")]
     parts += ["", "## Commands", "", "```",
               "make compare                    # installs preshape[dev,compare], runs all "
               "of the above",
               "python -m compare.run --only cube           # one case, docs untouched",
+              "python -m compare.run --only repair         # the Repair section only",
               "python -m compare.run --from out/compare/results.json   # docs from a run",
               "```", "",
               "Tools' outputs of the last run: `out/compare/case*/` (preshape's) and "
               "`out/compare/results.json` (every row's measures).", ""]
     return "\n".join(parts)
+
+
+def replace_repair_section(text: str, new_section: str) -> str:
+    """docs/COMPARE.md's text with its "## Repair" section (up to "## Commands")
+    replaced by new_section, or inserted before "## Commands" when it has none."""
+    end = text.index("\n## Commands")
+    start = text.find("\n## Repair\n")
+    start = end if start < 0 or start > end else start
+    return text[:start] + "\n\n" + new_section.rstrip("\n") + text[end:]
+
+
+def run_repair(cases: list[RepairCase], out: Path) -> list[dict]:
+    """Every row of the repair cases, each case's tool files in out/repairN."""
+    rows = []
+    for i, case in enumerate(cases):
+        rows += repair.run_case(case, out / f"repair{i}")
+    return rows
 
 
 def main(argv=None) -> None:
@@ -308,22 +333,39 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    repair_cases = all_repair_cases()
+    if args.only == "repair":
+        start = time.perf_counter()
+        rows = run_repair(repair_cases, out)
+        (out / "repair.json").write_text(json.dumps(
+            {"total": time.perf_counter() - start, "rows": rows}, indent=1))
+        if not args.no_docs:
+            page = ROOT / "docs" / "COMPARE.md"
+            page.write_text(replace_repair_section(page.read_text(),
+                                                   repair.section(rows, repair_cases)))
+            print("wrote the Repair section of docs/COMPARE.md")
+        print(f"total {time.perf_counter() - start:.0f} s")
+        return
     cases = [c for c in all_cases() if not args.only or args.only in c.name]
     if args.results:
         saved = json.loads(Path(args.results).read_text())
         info, results, total = saved["info"], saved["rows"], saved["total"]
+        repair_rows = saved.get("repair", [])
     else:
         start = time.perf_counter()
         results = []
         for i, case in enumerate(cases):
             results += run_case(case, out / f"case{i}")
+        repair_rows = [] if args.only else run_repair(repair_cases, out)
         total = time.perf_counter() - start
         info = {"versions": tools.versions(), "machine":
                 f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"}
-        (out / "results.json").write_text(
-            json.dumps({"info": info, "total": total, "rows": results}, indent=1))
+        (out / "results.json").write_text(json.dumps(
+            {"info": info, "total": total, "rows": results, "repair": repair_rows},
+            indent=1))
     if not args.no_docs and not args.only:  # the docs need every case
-        (ROOT / "docs" / "COMPARE.md").write_text(compare_md(results, cases, info, total))
+        (ROOT / "docs" / "COMPARE.md").write_text(
+            compare_md(results, cases, info, total, repair_rows, repair_cases))
         print("wrote docs/COMPARE.md")
     print(f"total {total:.0f} s")
 

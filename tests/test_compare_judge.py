@@ -94,3 +94,24 @@ def test_tetrahedron_dihedral_angles():
     corner = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
     slant = np.degrees(np.arccos(1 / np.sqrt(3)))
     assert sorted(angles(corner, cells)[0]) == pytest.approx([slant] * 3 + [90] * 3)
+
+
+def test_repair_judge_counts_folds_whatever_the_numbering():
+    """compare.repair_judge.folded against preshape's folded_cells on a grid with one
+    interior node pushed across its neighbours, with half the cells renumbered."""
+    from compare.repair_judge import folded, judge_repair
+
+    from preshape_cli.geometry.topology import folded_cells
+
+    points, cells = grid_square(jitter=0.0)
+    cells[::2, :2] = cells[::2, 1::-1]  # both orientations: not folded
+    assert not folded(points, cells).any()
+    moved = points.copy()
+    node = 3 * 7 + 3  # an interior node of the 6 x 6 grid
+    moved[node] += [0.3, 0.25]
+    assert folded(moved, cells).any()
+    assert np.array_equal(folded(moved, cells), folded_cells(moved, cells))
+    result = judge_repair(moved, cells, points, cells)
+    assert result["folded_before"] > 0 and result["folded_after"] == 0
+    assert result["angle_after"] == pytest.approx(45.0)
+    assert result["boundary_deviation"] == pytest.approx(0.0, abs=1e-12)
