@@ -100,7 +100,6 @@ def test_repair_judge_counts_folds_whatever_the_numbering():
     """compare.repair_judge.folded against preshape's folded_cells on a grid with one
     interior node pushed across its neighbours, with half the cells renumbered."""
     from compare.repair_judge import folded, judge_repair
-
     from preshape_cli.geometry.topology import folded_cells
 
     points, cells = grid_square(jitter=0.0)
