@@ -31,6 +31,10 @@ def settings(case: RepairCase, workdir: Path) -> list[tuple[str, str, object]]:
     """(tool, setting, zero-argument runner) for every row of a case."""
     p, c = case.points, case.cells
     rows = [("preshape", "repair, defaults", lambda: tools.run_preshape_repair(p, c, workdir))]
+    if case.surface:  # on the input triangles, as gmsh's relocation on a discrete surface
+        rows.append(("preshape", "repair --projection polygon",
+                     lambda: tools.run_preshape_repair(p, c, workdir,
+                                                       ("--projection", "polygon"))))
     if case.cells.shape[1] == 3:
         crease = np.pi / 4 if case.surface else ONE_SURFACE
         for method in ("Laplace2D", "Relocate2D"):
@@ -165,7 +169,8 @@ def losses(results: list[dict]) -> list[str]:
     found = []
     for case in dict.fromkeys(r["case"] for r in results):
         rows = [r for r in results if r["case"] == case and "failed" not in r]
-        pre = next((r for r in rows if r["tool"] == "preshape"), None)
+        pre = next((r for r in rows if r["tool"] == "preshape"
+                    and r["setting"] == "repair, defaults"), None)
         if pre is None:
             continue
         for r in rows:
@@ -204,7 +209,8 @@ def section(results: list[dict], cases: list[RepairCase]) -> str:
         "of the cells not counted as folded, before → after.",
         "- **boundary deviation**: largest distance of a boundary node from the input's "
         "boundary (segments, triangles), on a surface of any node from the input "
-        "triangles, over the input's bounding-box diagonal.",
+        "triangles (exact: every facet near enough is measured), over the input's "
+        "bounding-box diagonal.",
         "- **time**: wall time, the faster of two runs (one when the first took over "
         f"{ONE_RUN_SECONDS:.0f} s); preshape's includes starting its CLI and reading and "
         "writing the files, the others' are the optimizer call alone. Every row runs in "
@@ -214,8 +220,12 @@ def section(results: list[dict], cases: list[RepairCase]) -> str:
         "Settings:",
         "",
         "- **preshape**: `python -m preshape_cli repair IN OUT --json` with its defaults "
-        "(boundary nodes slide along the boundary, corners and feature lines kept). The "
-        "cases are written without cell tags, so cuubat's interface is not kept as one.",
+        "(boundary nodes slide along the boundary, corners and feature lines kept; on a "
+        "surface the nodes are put back onto the smooth reconstruction through the input "
+        "nodes, which leaves the flat input triangles where the surface is curved), and "
+        "on the surfaces also with `--projection polygon` (nodes kept on the input "
+        "triangles). The cases are written without cell tags, so cuubat's interface is "
+        "not kept as one. The list of losses below is against the defaults row.",
         "- **gmsh** `optimize(method, niter=passes)` imported as in the sections above; "
         "planar meshes with classifySurfaces' angle 2π instead of π/4 (a folded "
         "triangle's normal is turned by 180°, so π/4 splits a folded square into about "

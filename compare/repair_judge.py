@@ -91,35 +91,39 @@ def smallest_angle(points, cells, bad: np.ndarray) -> float:
     return float(angles(points, keep).min())
 
 
-def surface_distance(points0, triangles0, x, candidates: int = 32) -> np.ndarray:
-    """Distance of points x (P, 3) from the triangles of IN (P,), each measured against
-    the ``candidates`` triangles whose centroids are nearest (an upper bound, exact
-    unless a point lies beside a long sliver whose centroid is far)."""
-    tree = cKDTree(points0[triangles0].mean(axis=1))
-    _, near = tree.query(x, k=min(candidates, len(triangles0)))
-    corners = points0[triangles0[near.reshape(len(x), -1)]]  # (P, K, 3, 3)
-    dist = _point_triangle_distance(x, corners[:, :, 0], corners[:, :, 1], corners[:, :, 2])
-    return dist.min(axis=1)
+def _distance(x, corners):
+    """Distance from x (P, d) to simplices corners (P, K, k, d), segments (k = 2) or
+    triangles (k = 3) -> (P, K)."""
+    if corners.shape[2] == 2:
+        return _point_segment_distance(x, corners[:, :, 0], corners[:, :, 1])
+    return _point_triangle_distance(x, corners[:, :, 0], corners[:, :, 1], corners[:, :, 2])
 
 
-def boundary_deviation(points0, cells0, points, cells, candidates: int = 16) -> float:
+def distance_to_simplices(x, corners, candidates: int = 16) -> np.ndarray:
+    """Distance of points x (P, d) from the nearest of the simplices corners (F, k, d)
+    (segments or triangles), (P,), exact: the ``candidates`` simplices with the nearest
+    centroids give an upper bound u, then every simplex whose centroid is within u
+    plus the largest centroid-to-vertex distance is measured (long slivers included)."""
+    centroids = corners.mean(axis=1)
+    reach = float(np.linalg.norm(corners - centroids[:, None], axis=2).max())
+    tree = cKDTree(centroids)
+    _, near = tree.query(x, k=min(candidates, len(corners)))
+    bound = _distance(x, corners[near.reshape(len(x), -1)]).min(axis=1)
+    exact = bound.copy()
+    for i, found in enumerate(tree.query_ball_point(x, bound + reach)):
+        exact[i] = _distance(x[i : i + 1], corners[found][None]).min()
+    return exact
+
+
+def boundary_deviation(points0, cells0, points, cells) -> float:
     """Largest distance of OUT's boundary nodes from IN's boundary, over IN's
     bounding-box diagonal. For a standalone surface: of every node of OUT from IN's
     triangles."""
     diagonal = float(np.linalg.norm(points0.max(axis=0) - points0.min(axis=0)))
     if cells0.shape[1] == 3 and points0.shape[1] == 3:
-        return float(surface_distance(points0, cells0, points).max() / diagonal)
-    facets0 = boundary_facets(cells0)
+        return float(distance_to_simplices(points, points0[cells0]).max() / diagonal)
     x = points[np.unique(boundary_facets(cells))]
-    tree = cKDTree(points0[facets0].mean(axis=1))
-    _, near = tree.query(x, k=min(candidates, len(facets0)))
-    corners = points0[facets0[near.reshape(len(x), -1)]]
-    if points0.shape[1] == 2:
-        dist = _point_segment_distance(x, corners[:, :, 0], corners[:, :, 1])
-    else:
-        dist = _point_triangle_distance(x, corners[:, :, 0], corners[:, :, 1],
-                                        corners[:, :, 2])
-    return float(dist.min(axis=1).max() / diagonal)
+    return float(distance_to_simplices(x, points0[boundary_facets(cells0)]).max() / diagonal)
 
 
 def same_simplices(cells0: np.ndarray, cells: np.ndarray) -> bool:

@@ -309,7 +309,7 @@ def replace_repair_section(text: str, new_section: str) -> str:
     end = text.index("\n## Commands")
     start = text.find("\n## Repair\n")
     start = end if start < 0 or start > end else start
-    return text[:start] + "\n\n" + new_section.rstrip("\n") + text[end:]
+    return text[:start] + "\n\n" + new_section.rstrip("\n") + "\n" + text[end:]
 
 
 def run_repair(cases: list[RepairCase], out: Path) -> list[dict]:

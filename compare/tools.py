@@ -98,18 +98,19 @@ def run_preshape(points, cells, target: str, options: list[str], workdir: Path) 
     return Run(np.asarray(out.points[:, :d], float), out_cells.astype(np.int64), seconds, note)
 
 
-def run_preshape_repair(points, cells, workdir: Path) -> Run:
-    """``python -m preshape_cli repair IN OUT --json`` with its defaults.
+def run_preshape_repair(points, cells, workdir: Path, options: tuple[str, ...] = ()) -> Run:
+    """``python -m preshape_cli repair IN OUT --json OPTIONS``.
 
     Exit codes 0 (no cell left folded) and 4 (folds left, OUT written all the same)
     give a result; the note has the iterations, the stop reason and the folded cells
     before and after as preshape counts them. The time is the whole command's.
     """
     workdir.mkdir(parents=True, exist_ok=True)
-    in_path, out_path = workdir / "in.vtu", workdir / "preshape_repair.vtu"
+    in_path = workdir / "in.vtu"
+    out_path = workdir / f"preshape_repair{'_'.join(('',) + options).replace('-', '')}.vtu"
     write_mesh(in_path, points, cells)
     command = [sys.executable, "-m", "preshape_cli", "repair", str(in_path), str(out_path),
-               "--json", "-q"]
+               "--json", "-q", *options]
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
     seconds = time.perf_counter() - start
