@@ -14,7 +14,7 @@ import numpy as np
 from preshape_cli.errors import MeshError
 from preshape_cli.geometry.cell_search import CellTree, Projections, searched_from
 from preshape_cli.geometry.cell_walk import CellWalk
-from preshape_cli.geometry.simplices import cell_normals, cell_volumes, cross
+from preshape_cli.geometry.simplices import cell_normals, cell_volumes, cross, unit
 from preshape_cli.geometry.topology import facets, unique_rows
 from preshape_cli.options import Problem
 from preshape_cli.options.spec import check_value
@@ -296,6 +296,14 @@ class SurfaceProjector:
         its namesake was put on (:meth:`walked`).
         """
         return self.memory.project(x, self._search, self.on_cells)
+
+    def surface_normals(self, x: np.ndarray) -> np.ndarray | None:
+        """Unit normals (n, 3) of the triangles the last projection put x (n, 3) on, None
+        when it projected another number of points (or the cells are segments)."""
+        cells = self.memory.cell
+        if cells is None or len(cells) != len(x) or self.corners.shape[1:] != (3, 3):
+            return None
+        return unit(self.normals[cells])
 
     def on_cells(self, x: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, d) of x (n, d) on ``cells`` (n,) and their distances (n,)."""

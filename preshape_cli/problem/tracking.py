@@ -228,9 +228,23 @@ class TrackingProblem:
             return self.slider.tangential(gradient, points)
         if not self.is_surface or self.component == "full":
             return gradient
-        out = split_component(gradient, node_normals(points, self.tracked_cells),
-                              self.component)
+        out = split_component(gradient, self.normals(points), self.component)
         return self.constrain(out, points)
+
+    def normals(self, points: np.ndarray) -> np.ndarray:
+        """Unit normals (N, d) that split the derivative: the mesh's node normals, and at
+        the tracked nodes that the projector put onto the shape, the shape's own normal
+        there. The projection's first-order move is the shape's tangent part of a step,
+        so the slope of a step is then the true one; with the mesh's normals, which at
+        slivers differ from the shape's by up to 90 degrees (gmsh t13's STL), a
+        direction could go up on the shape where its slope promised a decrease."""
+        normals = node_normals(points, self.tracked_cells)
+        shape = getattr(self.projector, "surface_normals", None)
+        if shape is not None and self.surface_nodes is not None:
+            on_shape = shape(points[self.surface_nodes])
+            if on_shape is not None:
+                normals[self.surface_nodes] = on_shape
+        return normals
 
     def constrain(self, direction: np.ndarray, points: np.ndarray) -> np.ndarray:
         """A step direction made admissible: tangential at sliding boundary nodes, along

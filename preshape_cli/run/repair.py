@@ -206,7 +206,7 @@ def repair_file(inputs, output, problem: Problem = Problem(), options: Options =
     mesh = read_mesh(inputs)
     for text in mesh.notes:
         keep(text)
-    repaired, result, prepared = untangle_mesh(mesh, problem, options, callback)
+    repaired, result, prepared = untangle_mesh(mesh, problem, options, callback, worst=True)
     tracking = prepared.problem
     cells, points0 = tracking.tracked_cells, tracking.points0
     folded = (np.zeros(len(cells)) if tracking.is_surface

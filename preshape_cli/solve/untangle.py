@@ -62,6 +62,9 @@ SHAPE_FTOL = 1e-3
 #: The worst-cell stage: at most this many iterations of the p-mean of the mean ratio
 #: with this p (:class:`~preshape_cli.terms.worst_cell.MeanRatioPower`).
 WORST_ITER, WORST_POWER = 60, 4.0
+#: ... ending when the p-mean fell by at most SHAPE_FTOL over this many iterations (a
+#: step that fixes the one worst cell is often followed by one of little progress).
+WORST_WINDOW = 5
 #: The first trial step moves the fastest node by this fraction of the mean cell size.
 FIRST_MOVE = 0.5
 #: How an untangling ends (``UntangleResult.stop_reason``).
@@ -131,8 +134,9 @@ def untangle(problem: TrackingProblem, options: Options = Options(),
     """Untangle ``problem``'s input mesh (module docstring), then, if no cell is left
     folded, improve its cells' shape for up to ``shape_iter`` iterations (0: not);
     ``max_iter`` (default ``options.max_iter``) caps the untangling. Then the worst-cell
-    stage (:func:`needs_worst_cell_stage`; ``worst`` True or False forces it on or off).
-    A tracked surface has no folds: only the worst-cell stage applies to it."""
+    stage (:func:`needs_worst_cell_stage`; ``worst`` True or False forces it on or off),
+    whose result is kept only when it raised the smallest angle. A tracked surface has
+    no folds: only the worst-cell stage applies to it."""
     start = time.perf_counter()
     n, d = problem.points0.shape
     metric = MetricSystem(problem.metric_cells, n, d, problem.fixed, options.solver,
@@ -152,10 +156,13 @@ def untangle(problem: TrackingProblem, options: Options = Options(),
     if reason == "untangled" and (worst or (worst is None
                                             and needs_worst_cell_stage(points, cells))):
         shape = MeanRatioPower(points, cells, WORST_POWER)
-        points, _ = descend(problem, shape, guard, points, options, metric,
+        raised, _ = descend(problem, shape, guard, points, options, metric,
                             (history[-1].iteration + 1 if history else 0) + WORST_ITER,
-                            stalled_after(SHAPE_FTOL), callback, start, history,
-                            stage="worst")
+                            stalled_after(SHAPE_FTOL, WORST_WINDOW), callback, start,
+                            history, stage="worst")
+        # A p-mean weighs the worst cells most but need not raise the very worst one.
+        if smallest_angle(raised, cells) > smallest_angle(points, cells):
+            points = raised
     folded = (folded_cells(points, cells) if term is not None
               else np.zeros(len(cells), dtype=bool))
     first = int(np.flatnonzero(folded)[0]) if folded.any() else None
@@ -214,13 +221,15 @@ class InputOrientation:
         return np.nan_to_num(ratio, nan=-1.0)
 
 
-def stalled_after(ftol: float):
-    """A ``finished`` rule: J fell by at most ``ftol`` of itself in the last iteration."""
+def stalled_after(ftol: float, window: int = 1):
+    """A ``finished`` rule: J fell by at most ``ftol`` of itself in the last ``window``
+    iterations."""
     values: list[float] = []
 
     def finished(iteration: int, value: float, bad: int) -> bool:
         values.append(value)
-        return len(values) > 1 and values[-2] - value <= ftol * values[-2]
+        return (len(values) > window
+                and values[-1 - window] - value <= ftol * values[-1 - window])
 
     return finished
 

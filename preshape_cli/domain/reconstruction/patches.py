@@ -365,6 +365,27 @@ class SmoothSurface:
         """
         return self.memory.project(x, self._search, self.on_cells)
 
+    def surface_normals(self, x: np.ndarray) -> np.ndarray | None:
+        """Unit normals (n, 3) of the reconstruction at points x (n, 3) that the last
+        projection put on it (its rows' cells; Newton gives their parameters), None when
+        it projected another number of points."""
+        cells = self.memory.cell
+        if cells is None or len(cells) != len(x):
+            return None
+        flat = self.flat(x, cells[:, None])[0][:, 0]
+        co = self.corners[cells]
+        u, v = barycentric_uv(flat, co[:, 0], co[:, 1], co[:, 2])
+        u, v = self.closest_on(x, cells, u, v)[1:]
+        _, c1, c2, c3, c4, c5, c6, c7, c8, c9 = np.take(self.monomial, cells, axis=2)
+        uu, uv, vv = u * u, u * v, v * v
+        xu = c1 + 2 * c3 * u + c4 * v + 3 * c6 * uu + 2 * c7 * uv + c8 * vv
+        xv = c2 + c4 * u + 2 * c5 * v + c7 * uu + 2 * c8 * uv + 3 * c9 * vv
+        normal = cross(xu.T, xv.T)
+        length = np.linalg.norm(normal, axis=1, keepdims=True)
+        # a degenerate parameterisation (a collapsed patch corner): the flat triangle's
+        return np.where(length > 0, normal / np.where(length > 0, length, 1.0),
+                        unit(self.normals[cells]))
+
     def on_cells(self, x: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (n, 3) of x (n, 3) on the patches of ``cells`` (n,) (Newton from
         the closest point of each flat triangle) and their distances (n,)."""
@@ -384,7 +405,11 @@ class SmoothSurface:
         moved = np.flatnonzero((last.closest != x).any(axis=1))
         out = np.zeros(len(x))
         if len(moved):
-            out[moved] = self._search(x[moved], last.cell[moved])[1]
+            # The patch each was put on bounds the distance too, where the search is not
+            # exact (a patch bulging far from its flat triangle: gmsh t13's STL read 0.8
+            # for nodes within rounding of the surface).
+            out[moved] = np.minimum(self._search(x[moved], last.cell[moved])[1],
+                                    self.on_cells(x[moved], last.cell[moved])[1])
         return out
 
 
