@@ -45,9 +45,6 @@ NEGLIGIBLE_DENSITY_TERM = 1e-6
 #: A run is converged only if its sliding and tracked nodes, put back onto their
 #: geometry after every step, lie within this fraction of the mesh's extent of it.
 OFF_GEOMETRY = 1e-7
-#: After a failed line search on a tracked surface, one more along U with the nodes held
-#: whose move the projection undoes by more than this fraction (:meth:`Descent.undone_nodes`).
-UNDONE = 0.5
 
 
 class Descent(DescentFigures):
@@ -207,18 +204,14 @@ class Descent(DescentFigures):
         return self.options.step_rule == "adaptive" and (self.step == 0.0
                                                          or self.method == "lbfgs")
 
-    def search(self, search: np.ndarray, initial: float, capped: bool = False,
-               consistent: bool = False):
+    def search(self, search: np.ndarray, initial: float, capped: bool = False):
         """One backtracking line search along the reduced direction ``search`` from the
         trial step ``initial``; ``capped``: at most a step that moves no node by more
-        than ``FIRST_MOVE`` of its local cell size; ``consistent``: with the nodes held
-        whose move the projection undoes (:meth:`undone_nodes`)."""
+        than ``FIRST_MOVE`` of its local cell size."""
         o, problem = self.options, self.problem
         self.floor_refusals = (0, 0)
         self.trial = None
         direction = problem.constrain(self.metric.extend(search), self.points)
-        if consistent:
-            direction[self.undone_nodes(direction)] = 0.0
         if capped:
             initial = capped_step(initial, self.length * direction,
                                   node_sizes(self.points, problem.metric_cells))
@@ -245,8 +238,6 @@ class Descent(DescentFigures):
         if fallback:
             self.newton.refused()
             result = self.search(self.u, self.next_step, self.capped_start)
-        if not result.accepted and self.problem.is_surface and self.problem.kept_on_geometry:
-            result = self.search(self.u, self.next_step, True, consistent=True)
         self.line_seconds = time.perf_counter() - t0
         self.floor_history.append(self.floor_refusals)
         if not result.accepted:
@@ -287,19 +278,6 @@ class Descent(DescentFigures):
             return float("inf")
         self.trial = (candidate, value, gradient)
         return value
-
-    def undone_nodes(self, direction: np.ndarray) -> np.ndarray:
-        """The nodes (indices) of a tracked surface whose move along ``direction`` the
-        projection onto the shape undoes for the most part (by more than
-        :data:`UNDONE`, at a step of 1e-6 of the mesh size): there the direction is
-        nearly normal to the reconstruction, whose tangent planes differ from the
-        mesh's node normals that split the derivative (slivers, creases), so that
-        the slope DJ[direction] promises a decrease the projected path does not give."""
-        move = np.linalg.norm(direction, axis=1)
-        step = 1e-6 / max(float(move.max()), 1e-300)
-        trial = self.points - step * self.length * direction
-        undone = np.linalg.norm(self.problem.project(trial) - trial, axis=1)
-        return np.flatnonzero(undone > UNDONE * step * self.length * move)
 
     def hold(self, candidate: np.ndarray,
              direction: np.ndarray) -> tuple[np.ndarray, float] | None:
