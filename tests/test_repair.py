@@ -308,7 +308,7 @@ def optimize_json(path, out, *args):
 
 def test_optimize_raises_a_tetrahedral_meshs_worst_dihedral_first(tmp_path_factory, tmp_path):
     """--worst-cells auto on tetrahedra below the floor's cap: the worst-cell stage
-    first (9.8 -> 22.9 degrees, measured), then the tracking, whose floor keeps the
+    first (9.8 -> 23.4 degrees, measured), then the tracking, whose floor keeps the
     smallest dihedral >= 10 (without the stage it stays at the input's 9.8); the density
     follows the target as well as from IN."""
     path = cube012(str(tmp_path_factory.mktemp("cube012")))
