@@ -77,8 +77,7 @@ class Descent(DescentFigures):
         self.method = options.method_for(problem.tracked_cells.shape[1],
                                          len(problem.points0), problem.points0.shape[1],
                                          problem.metric_cells.shape[1])
-        self.newton = (LevenbergMarquardt(problem, self.objective, options.solver)
-                       if self.method == "gauss-newton" else None)
+        self.newton = self.build_newton() if self.method == "gauss-newton" else None
         self.value, self.gradient = self.evaluate(self.points)
         self.step, self.trials, self.line_seconds = 0.0, 0, 0.0
         self.next_step = options.step
@@ -103,6 +102,11 @@ class Descent(DescentFigures):
         n, d = self.problem.points0.shape
         return MetricSystem(self.problem.metric_cells, n, d, self.problem.fixed,
                             self.options.solver, self.options.linear_rtol)
+
+    def build_newton(self) -> LevenbergMarquardt:
+        """The Gauss-Newton directions and their damping, on the problem's tracked cells."""
+        return LevenbergMarquardt(self.problem, self.objective, self.options.solver,
+                                  self.options.linear_rtol)
 
     def evaluate(self, points: np.ndarray) -> tuple[float, np.ndarray]:
         """J and the part of its derivative that drives the descent at ``points``, with

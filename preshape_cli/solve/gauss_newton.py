@@ -35,6 +35,8 @@ actual to the predicted decrease ``t b.U - t^2/2 U.PHP.U`` of the accepted step 
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from preshape_cli.geometry.simplices import row_blocks
@@ -243,14 +245,20 @@ class LevenbergMarquardt:
     :class:`~preshape_cli.terms.objective.Objective` (the density term, and the angle term and
     the radius-ratio barrier when they are on, give Gauss-Newton parts; other terms
     none), ``solver`` a name of
-    :data:`~preshape_cli.metric.solvers.SOLVERS` or ``auto``. The matrices live on the free
-    dofs of ``problem.fixed``, in the order of the metric's.
+    :data:`~preshape_cli.metric.solvers.SOLVERS` or ``auto``, ``linear_rtol`` the
+    relative residual of the iterative solves (None: :func:`inexact_cg`'s forcing term
+    with ``auto``, the solver's default with ``cg`` and ``amg``). The matrices live on
+    the free dofs of ``problem.fixed``, in the order of the metric's.
+
+    The PETSc backend's :class:`~preshape_cli.parallel.gauss_newton.PetscLevenbergMarquardt`
+    shares the element matrices (:meth:`element_blocks`), the forcing term
+    (:meth:`forcing`) and the damping (:meth:`update`); it assembles and solves the
+    damped system on PETSc instead.
     """
 
-    def __init__(self, problem, objective, solver: str = "auto"):
-
-        self.problem = problem
-        problem.density.keep_quadrature_gradients = True
+    def __init__(self, problem, objective, solver: str = "auto",
+                 linear_rtol: float | None = None):
+        self.use_terms(problem, objective, linear_rtol)
         n, d = problem.points0.shape
         self.assembler = MetricAssembler(problem.tracked_cells, n, d, problem.fixed)
         n_free = len(self.assembler.free_dofs)
@@ -259,34 +267,66 @@ class LevenbergMarquardt:
         self.factor = None if self.inexact else choose_solver(solver, n_free, d)
         if self.factor in (factor_direct, factor_ldl):  # one pattern, a new matrix a step
             self.factor = PatternLDL() if d == 2 else ReorderedDirect()
+        elif linear_rtol is not None and self.factor is not None:  # cg, amg
+            self.factor = partial(self.factor, rtol=linear_rtol)
+
+    def use_terms(self, problem, objective, linear_rtol: float | None) -> None:
+        """Take the terms of ``objective`` that have Gauss-Newton parts (their kernels:
+        :meth:`kernel`) and start the damping and the forcing term."""
+        self.problem = problem
+        self.density_weight, density = objective.density
+        self.density = self.kernel(density)
+        self.density.keep_quadrature_gradients = True
+        self.angle = [(w, self.kernel(t)) for w, t in objective.of_role("angle")]
+        for _, term in self.angle:
+            term.keep_gradients = True
+        self.barrier = [(w, self.kernel(t)) for w, t in objective.of_role("ratio_barrier")]
+        self.linear_rtol = linear_rtol
         self.rhs_norm0: float | None = None
         #: CG iterations of the last inexact solve.
         self.cg_iterations = 0
-        self.angle = objective.of_role("angle")
-        for _, term in self.angle:
-            term.keep_gradients = True
-        self.barrier = objective.of_role("ratio_barrier")
-        self.density_weight = objective.density[0]
         self.damping = DAMPING
         self.predicted = None
 
-    def matrix(self, points: np.ndarray):
-        """P H P (reduced CSR) at ``points``: the density term's Gauss-Newton matrix (with
-        its weight in J) plus those of the angle term and the radius-ratio barrier, with
-        respect to the descent's scaled coordinates ``points / problem.length`` (a factor
-        length^2)."""
+    @staticmethod
+    def kernel(term):
+        """The term whose cells the element matrices are computed on (serial: itself)."""
+        return term
+
+    def element_blocks(self, points: np.ndarray) -> np.ndarray:
+        """The element matrices of P H P (m, k+1, d, k+1, d) on the density term's cells
+        at ``points`` (N, d): the density term's Gauss-Newton blocks (with its weight in
+        J) plus those of the angle term and the radius-ratio barrier on the same cells,
+        projected by the nodes' split maps, with respect to the descent's scaled
+        coordinates ``points / problem.length`` (a factor length^2)."""
         problem = self.problem
-        cells = problem.tracked_cells
         squared_length = problem.length ** 2
-        local = density_blocks(problem.density, points, self.density_weight * squared_length)
+        local = density_blocks(self.density, points, self.density_weight * squared_length)
         for weight, term in self.angle:
             rows, part = angle_blocks(term, points, weight * squared_length)
             local[rows] += part
         for weight, term in self.barrier:
             rows, part = ratio_blocks(term, points, weight * squared_length)
             local[rows] += part
-        local = project_blocks(local, cells, split_projection(problem, points))
-        return self.assembler.scatter(np.moveaxis(local, (2, 4), (0, 1)))
+        return project_blocks(local, self.density.cells, split_projection(problem, points))
+
+    def matrix(self, points: np.ndarray):
+        """P H P (reduced CSR) at ``points``: :meth:`element_blocks` summed on the
+        assembler's pattern."""
+        return self.assembler.scatter(np.moveaxis(self.element_blocks(points), (2, 4), (0, 1)))
+
+    def forcing(self, rhs_norm: float) -> tuple[float, int | None]:
+        """The relative residual of an inexact solve for a right-hand side of norm
+        ``rhs_norm`` and its iteration cap: ``linear_rtol`` when given (cap None: the
+        solver's own), else Eisenstat-Walker's ``ETA_MAX sqrt(|b| / |b_0|)`` within
+        ``[ETA_MIN, ETA_MAX]`` (``b_0`` the first right-hand side) and
+        :data:`CG_MAX_ITERATIONS`."""
+        if self.rhs_norm0 is None:
+            self.rhs_norm0 = max(rhs_norm, 1e-300)
+        if self.linear_rtol is not None:
+            return self.linear_rtol, None
+        eta = ETA_MAX * np.sqrt(rhs_norm / self.rhs_norm0)
+        return float(np.clip(eta, ETA_MIN, ETA_MAX)), CG_MAX_ITERATIONS
 
     def direction(self, points: np.ndarray, rhs: np.ndarray, metric) -> np.ndarray:
         """The reduced step U of ``(P H P + lambda A) U = rhs`` at ``points``, with
@@ -296,11 +336,9 @@ class LevenbergMarquardt:
         scale = hessian.diagonal().sum() / max(metric.matrix.diagonal().sum(), 1e-300)
         system = damped_system(hessian, metric.matrix, self.damping * scale)
         if self.inexact:
-            norm = float(np.linalg.norm(rhs))
-            if self.rhs_norm0 is None:
-                self.rhs_norm0 = max(norm, 1e-300)
-            eta = float(np.clip(ETA_MAX * np.sqrt(norm / self.rhs_norm0), ETA_MIN, ETA_MAX))
-            u, self.cg_iterations = inexact_cg(system, rhs, eta)
+            rtol, cap = self.forcing(float(np.linalg.norm(rhs)))
+            u, self.cg_iterations = inexact_cg(system, rhs, rtol,
+                                               cap or 10 * max(len(rhs), 1))
         else:
             solve = self.factor(system, rigid_motions(points / self.problem.length,
                                                       self.assembler.free_dofs))
