@@ -231,7 +231,8 @@ class Options(Validated):
     method: str = option(
         "auto", "gradient: the paper's descent along -U; lbfgs: quasi-Newton on top of it;"
                 " gauss-newton: Gauss-Newton steps damped by the metric (Levenberg-Marquardt);"
-                " auto: gauss-newton with --backend serial and --shape-weight > 0 for"
+                " auto (the same with --backend serial and petsc): gauss-newton with"
+                " --shape-weight > 0 for"
                 f" triangle meshes in the plane of up to {AUTO_GAUSS_NEWTON_NODES:,} nodes"
                 " and for tetrahedral meshes (with or without a tracked surface) of up to"
                 f" {AUTO_GAUSS_NEWTON_NODES_3D:,}, lbfgs otherwise (summary key method).",
@@ -334,9 +335,6 @@ class Options(Validated):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.backend == "petsc" and self.method == "gauss-newton":
-            raise OptionError("--method gauss-newton runs in one process only: use"
-                              " --backend serial, or lbfgs/gradient with --backend petsc")
         if self.backend == "petsc" and self.untangle:
             raise OptionError("--untangle runs in one process only: use --backend serial,"
                               " or preshape repair first")
@@ -345,14 +343,14 @@ class Options(Validated):
                               " --backend serial")
 
     def _planar_serial(self, cells: int, dim: int) -> bool:
-        """Whether ``auto`` takes the planar choice: a triangle mesh (``cells`` = 3
-        vertices) in the plane (``dim`` 2) with the serial backend."""
+        """Whether the angle rule's ``auto`` takes the planar choice: a triangle mesh
+        (``cells`` = 3 vertices) in the plane (``dim`` 2) with the serial backend."""
         return self.backend == "serial" and cells == 3 and dim == 2
 
     def method_for(self, cells: int, nodes: int, dim: int,
                    metric_cells: int | None = None) -> str:
-        """The method a descent runs: ``method``, or for ``auto`` Gauss-Newton with the
-        serial backend and the shape terms on, on a planar triangle mesh of at most
+        """The method a descent runs: ``method``, or for ``auto`` (the same on both
+        backends) Gauss-Newton with the shape terms on, on a planar triangle mesh of at most
         :data:`AUTO_GAUSS_NEWTON_NODES` ``nodes``, or in 3D on a tetrahedral mesh or a
         surface in a tetrahedral hold-all (``metric_cells`` = 4 vertices; default
         ``cells``) of at most :data:`AUTO_GAUSS_NEWTON_NODES_3D`, else L-BFGS. (Density
@@ -361,9 +359,9 @@ class Options(Validated):
         t13's enclosed volume by -1.3e-3 against L-BFGS's -6.9e-4.)"""
         if self.method != "auto":
             return self.method
-        if self.backend != "serial" or self.shape_weight <= 0:
+        if self.shape_weight <= 0:
             return "lbfgs"
-        if self._planar_serial(cells, dim):
+        if cells == 3 and dim == 2:
             return "gauss-newton" if nodes <= AUTO_GAUSS_NEWTON_NODES else "lbfgs"
         tetrahedral = dim == 3 and cells in (3, 4) and (metric_cells or cells) == 4
         return ("gauss-newton" if tetrahedral and nodes <= AUTO_GAUSS_NEWTON_NODES_3D

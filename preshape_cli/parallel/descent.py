@@ -1,9 +1,10 @@
 """The serial descent (:class:`~preshape_cli.solve.descent.Descent`) on PETSc over MPI.
 
 :class:`ParallelDescent` swaps what touches cells: J and its gradient
-(:mod:`.terms`), the metric (:mod:`.metric`), the line search's inversion, volume and
-quality-floor checks and the figures of the per-iteration record, each on the rank's
-cells with the counts, extrema and sums taken over all ranks. The L-BFGS memory, the
+(:mod:`.terms`), the metric (:mod:`.metric`), the damped Gauss-Newton system
+(:mod:`.gauss_newton`), the line search's inversion, volume and quality-floor checks and
+the figures of the per-iteration record, each on the rank's cells with the counts,
+extrema and sums taken over all ranks. The L-BFGS memory, the Gauss-Newton damping, the
 line search, the projections and the stop test are the serial code, run on every rank
 on the same (bitwise) replicated node vectors, so all ranks take the same decisions.
 """
@@ -18,6 +19,7 @@ from preshape_cli.geometry.simplices import (
     radius_ratio,
     signed_cell_volumes,
 )
+from preshape_cli.parallel.gauss_newton import PetscLevenbergMarquardt
 from preshape_cli.parallel.metric import PetscMetric
 from preshape_cli.parallel.partition import Layout
 from preshape_cli.parallel.terms import parallel_objective
@@ -51,6 +53,11 @@ class ParallelDescent(Descent):
     def build_metric(self) -> PetscMetric:
         return PetscMetric(self.session, self.problem, self.layout, self.options.solver,
                            self.options.linear_rtol)
+
+    def build_newton(self) -> PetscLevenbergMarquardt:
+        return PetscLevenbergMarquardt(self.session, self.problem, self.objective,
+                                       self.metric, self.layout, self.options.solver,
+                                       self.options.linear_rtol)
 
     def trial_value(self, candidate: np.ndarray) -> float:
         """J alone at a line-search trial: a rank's degenerate cell must give +inf on

@@ -168,7 +168,7 @@ class PetscMetric:
         full[self.free_dofs] = reduced
         return full.reshape(self.n_points, self.dim)
 
-    def _whole(self, vector) -> np.ndarray:
+    def whole(self, vector) -> np.ndarray:
         """The distributed ``vector`` as a reduced dof vector on every rank."""
         self.gather.scatter(vector, self.full, addv=self.PETSc.InsertMode.INSERT_VALUES,
                             mode=self.PETSc.ScatterMode.FORWARD)
@@ -187,7 +187,7 @@ class PetscMetric:
             raise ConvergenceError(
                 f"PETSc CG did not converge (KSP reason {reason} after"
                 f" {self.ksp.getIterationNumber()} iterations), try a larger --linear-rtol")
-        return self._whole(self.x)
+        return self.whole(self.x)
 
     def norm(self, reduced: np.ndarray) -> float:
         """||U||_L2 = sqrt(U^T M U), the same on every rank."""
