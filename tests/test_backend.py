@@ -42,9 +42,9 @@ def test_backend_and_flags_are_validated():
         Options(linear_rtol=0.0)
 
 
-def test_gauss_newton_is_serial_only():
-    with pytest.raises(OptionError, match="--method gauss-newton runs in one process only"):
-        Options(backend="petsc", method="gauss-newton")
+def test_gauss_newton_runs_on_both_backends():
+    assert Options(backend="petsc", method="gauss-newton").method_for(4, 100, 3) == (
+        "gauss-newton")
 
 
 def test_last_iterate_writes_the_last_record_once():

@@ -166,10 +166,10 @@ def test_naca_relative_target_with_defaults():
 
 
 def test_auto_method():
-    """--method auto: Gauss-Newton with the shape terms on and the serial backend, on
-    planar triangle meshes of up to AUTO_GAUSS_NEWTON_NODES nodes and on tetrahedral
-    meshes (a surface in a tetrahedral hold-all too) of up to AUTO_GAUSS_NEWTON_NODES_3D;
-    L-BFGS otherwise."""
+    """--method auto: Gauss-Newton with the shape terms on, on planar triangle meshes of
+    up to AUTO_GAUSS_NEWTON_NODES nodes and on tetrahedral meshes (a surface in a
+    tetrahedral hold-all too) of up to AUTO_GAUSS_NEWTON_NODES_3D; L-BFGS otherwise;
+    the same choice with --backend petsc."""
     auto = Options()
     assert auto.method == "auto"
     assert auto.method_for(3, 2211, 2) == "gauss-newton"
@@ -183,8 +183,12 @@ def test_auto_method():
     assert auto.method_for(2, 2211, 3) == "lbfgs"
     assert Options(shape_weight=0.0).method_for(3, 2211, 2) == "lbfgs"
     assert Options(shape_weight=0.0).method_for(4, 2211, 3) == "lbfgs"
-    assert Options(backend="petsc").method_for(3, 2211, 2) == "lbfgs"
-    assert Options(backend="petsc").method_for(4, 2211, 3) == "lbfgs"
+    petsc = Options(backend="petsc")
+    for shape in ((3, 2211, 2), (3, AUTO_GAUSS_NEWTON_NODES + 1, 2), (3, 2211, 3, 4),
+                  (3, 2211, 3), (4, 2211, 3), (4, AUTO_GAUSS_NEWTON_NODES_3D + 1, 3),
+                  (2, 2211, 2)):
+        assert petsc.method_for(*shape) == auto.method_for(*shape), shape
+    assert Options(backend="petsc", shape_weight=0.0).method_for(4, 2211, 3) == "lbfgs"
     assert Options(method="gradient").method_for(3, 2211, 2) == "gradient"
 
 

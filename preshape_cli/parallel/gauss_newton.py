@@ -42,6 +42,12 @@ from preshape_cli.solve.gauss_newton import LevenbergMarquardt
 AUTO_PC = {"auto": "jacobi", "cg": "jacobi", "amg": "gamg"}
 
 
+#: GAMG's Chebyshev smoothers on the damped system: the largest eigenvalue estimate
+#: times 1.2, not PETSc's 1.1 (with 1.1, CG stops at its 5th iteration with an
+#: indefinite preconditioner on the distorted square's first step). Set unless given.
+GAMG_OPTIONS = {"gn_mg_levels_ksp_chebyshev_esteig": "0,0.1,0,1.2"}
+
+
 class PetscLevenbergMarquardt(LevenbergMarquardt):
     """The damped Gauss-Newton direction on PETSc (module docstring).
 
@@ -82,6 +88,10 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         ksp.getPC().setType(preconditioner)
         ksp.setInitialGuessNonzero(False)
+        options = PETSc.Options()
+        for name, value in GAMG_OPTIONS.items():
+            if preconditioner == "gamg" and not options.hasName(name):
+                options.setValue(name, value)
         ksp.setFromOptions()
         return ksp
 

@@ -1,7 +1,8 @@
 """``--backend petsc`` gives the serial run's iterates (run under mpiexec -n 1, 2, 3).
 
-Serial runs solve the metric directly, PETSc runs to a relative residual of 1e-12, so
-both solve it exactly to the precision that matters here. Every rank computes the
+Serial runs solve the metric (and the Gauss-Newton systems) directly, PETSc runs to a
+relative residual of 1e-12, so both solve them exactly to the precision that matters
+here. Every rank computes the
 serial reference itself and asserts the same things on the same (broadcast) numbers.
 """
 
@@ -22,19 +23,36 @@ UNDER_MPI = "OMPI_COMM_WORLD_SIZE" in os.environ or "PMI_RANK" in os.environ
 pytestmark = pytest.mark.skipif(not UNDER_MPI, reason="runs under mpiexec (make test-mpi)")
 
 GRADED = "2+cos(5*2*pi*((x-0.35)**2+2*(y-0.4)**2))"
-#: name: (mesh, options). The sample cube with preshape's defaults but the radius-ratio
-#: barrier, and with it for 10 iterations; the paper's graded
+DISK = "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))"
+#: name: (mesh, options). The sample cube with L-BFGS and preshape's defaults but the
+#: radius-ratio barrier, and with it for 10 iterations; the paper's graded
 #: square (its method: plain gradient descent, step c, fixed boundary, density only);
 #: the sphere in the cube and SU2's graded NACA0012 (the graded metric on), density only
 #: (with the angle terms, rounding differences
 #: of 1e-16 grow to 1e-6 of J over 90 iterations, serial against serial too: docs/large-meshes.md).
 CASES = {
     "cube": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)",
-                                        "radius_ratio_barrier": 0.0}),
+                                        "radius_ratio_barrier": 0.0, "method": "lbfgs"}),
     # the defaults, with the radius-ratio barrier: 10 iterations (over 20, rounding
     # differences grow past 1e-8 of J, serial direct against PETSc CG on 1 rank too)
     "cube_barrier": ("sample_meshes/cube.msh", {"target": "1+0.5*sin(2*pi*x)",
-                                                "max_iter": 10}),
+                                                "max_iter": 10, "method": "lbfgs"}),
+    # Gauss-Newton, density only, to convergence (ftol, 18 iterations on both): the
+    # damped systems solved directly (serial) and by Jacobi-CG to 1e-12 (PETSc)
+    "cube_gauss_newton": ("sample_meshes/cube.msh",
+                          {"target": "1+0.5*sin(2*pi*x)", "shape_weight": 0.0,
+                           "method": "gauss-newton"}),
+    "square_gauss_newton": ("sample_meshes/distorted_square.msh",
+                            {"target": GRADED, "shape_weight": 0.0,
+                             "method": "gauss-newton"}),
+    # Gauss-Newton with the defaults (--method auto picks it on both backends: shape
+    # terms and quality floors on), 10 iterations. Measured: serial direct against
+    # serial CG to 1e-12 differ by at most 1.7e-12 (cube) and 1.5e-11 (disk) of J over
+    # these 10 iterations, PETSc on 1 and 2 ranks by as much, so 1e-8 holds with room.
+    "cube_gauss_newton_defaults": ("sample_meshes/cube.msh",
+                                   {"target": "1+0.5*sin(2*pi*x)", "max_iter": 10}),
+    "disk_gauss_newton_defaults": ("sample_meshes/disk_with_hole.msh",
+                                   {"target": DISK, "max_iter": 10}),
     "graded_square": ("sample_meshes/distorted_square.msh",
                       {"target": GRADED, "method": "gradient", "step_rule": "paper",
                        "boundary": "fixed", "shape_weight": 0.0}),
@@ -43,8 +61,7 @@ CASES = {
     # curved boundaries: sliding on the reconstructed circles, with the domain's measure
     # term (on rank 0), density only, 20 iterations
     "disk": ("sample_meshes/disk_with_hole.msh",
-             {"target": "1+8*exp(-20*((x+0.3)**2+(y-0.2)**2))", "shape_weight": 0.0,
-              "max_iter": 20}),
+             {"target": DISK, "shape_weight": 0.0, "max_iter": 20}),
     # graded (cell sizes spread 7e3): the graded metric is on, density only, 20 iterations
     "graded_naca": ("tests/data/naca0012_5deg_6814.su2",
                     {"target": "g*(1+3*exp(-((x-1.3)**2+y**2)/0.05))", "shape_weight": 0.0,
@@ -60,10 +77,10 @@ def comm():
 
 
 def serial_options(options: Options) -> Options:
-    """``options`` for the serial reference: direct solves, and ``auto`` method and
-    angle rule resolved as the PETSc backend resolves them (lbfgs, fixed)."""
-    pinned = {"method": "lbfgs" if options.method == "auto" else options.method,
-              "min_angle_rule": ("fixed" if options.min_angle_rule == "auto"
+    """``options`` for the serial reference: direct solves (the metric and the
+    Gauss-Newton systems), and the ``auto`` angle rule resolved as the PETSc backend
+    resolves it (fixed; ``auto`` methods resolve alike on both backends)."""
+    pinned = {"min_angle_rule": ("fixed" if options.min_angle_rule == "auto"
                                  else options.min_angle_rule)}
     return Options(**{**vars(options), "solver": "direct", **pinned})
 
@@ -92,6 +109,29 @@ def test_same_iterates(name):
     assert np.abs(petsc.points - serial.points).max() <= 1e-8 * size
     # every rank holds the same final iterate
     assert np.array_equal(comm().bcast(petsc.points, root=0), petsc.points)
+
+
+def test_auto_picks_gauss_newton_on_both_backends():
+    """``--method auto`` on the sample cube with the defaults: Gauss-Newton on both
+    backends (the method the descents resolve, and the direction of their first step
+    is a Gauss-Newton one: it left its predicted decrease)."""
+    from preshape_cli.parallel.comm import session
+    from preshape_cli.parallel.descent import ParallelDescent
+    from preshape_cli.solve.descent import Descent
+
+    path, keywords = CASES["cube_gauss_newton_defaults"]
+    problem, options = split_keywords({**keywords, "max_iter": 1})
+    assert options.method == "auto"
+    prepared = prepare(read_mesh(path), problem)
+    serial = Descent(prepared.problem, options)
+    petsc = ParallelDescent(session(), prepared.problem,
+                            Options(**{**vars(options), "backend": "petsc"}))
+    assert serial.method == petsc.method == "gauss-newton"
+    assert type(petsc.newton).__name__ == "PetscLevenbergMarquardt"
+    for descent in (serial, petsc):
+        descent.represent(0)
+        assert descent.advance()
+        assert descent.newton.predicted[0] > 0  # b.U of the Gauss-Newton direction
 
 
 def test_scaled_mesh_same_iterates_and_diagnosis():
