@@ -323,7 +323,9 @@ class Options(Validated):
                          group="Method")
     linear_rtol: float | None = option(
         None, "Relative residual of the iterative metric solves (--solver cg, amg, and"
-              " --backend petsc) [default: 1e-6 for cg, 1e-4 for amg and petsc].",
+              " --backend petsc) and of Gauss-Newton's iterative solves [default: 1e-6"
+              " for cg, 1e-4 for amg and petsc; Gauss-Newton's inexact CG (--solver auto"
+              " in 3D, --backend petsc): 1e-4..1e-2, tighter as the gradient falls].",
         low=0.0, high=1.0, low_open=True, high_open=True, metavar="RTOL", group="Metric")
     backend: str = option(
         "serial", "serial: this process; petsc: the same descent on PETSc over MPI, run as"
