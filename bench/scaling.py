@@ -1,9 +1,10 @@
 """Strong scaling of ``--backend petsc`` (``make bench`` runs it when ``make mpi`` was run).
 
-``bench/scaling.py [--cells 1e5] [--ranks 1 2] [--iter 5] [--out FILE]`` writes a cube of
-Kuhn tetrahedra (``bench.cube_mesh``, jittered) to a temporary .vtu, runs it serially
-(``--backend serial``, one process) and under ``mpiexec -n P`` for each P, each for
-``--iter`` iterations of L-BFGS with ``gtol = ftol = 0`` and target
+``bench/scaling.py [--cells 1e5] [--ranks 1 2] [--iter 5] [--methods lbfgs gauss-newton]
+[--out FILE]`` writes a cube of Kuhn tetrahedra (``bench.cube_mesh``, jittered) to a
+temporary .vtu, runs it serially (``--backend serial``, one process) and under
+``mpiexec -n P`` for each P, each for ``--iter`` iterations of each method (L-BFGS and
+Gauss-Newton, the same method on both backends) with ``gtol = ftol = 0`` and target
 ``1+0.5*sin(2*pi*x)*cos(2*pi*y)``, and prints per run: seconds per iteration (the
 mean of the records after the first, i.e. without assembly and AMG set-up), the solve
 seconds per iteration, the set-up seconds (until record 0: reading, partitioning,
@@ -28,17 +29,15 @@ TARGET = "1+0.5*sin(2*pi*x)*cos(2*pi*y)"
 MPIEXEC = ["mpiexec", "-q", "--allow-run-as-root", "--oversubscribe"]
 
 
-def worker(mesh: str, backend: str, iterations: int) -> None:
+def worker(mesh: str, backend: str, iterations: int, method: str) -> None:
     """One rank: run the case, print one JSON line on rank 0 (per-iteration seconds,
     peak RSS of every rank)."""
     sys.path.insert(0, str(ROOT))
     from preshape_cli.api import optimize
 
     start = time.perf_counter()
-    # L-BFGS on both backends: the serial default on tetrahedra is Gauss-Newton, which
-    # the PETSc backend does not have (issue 32).
     result = optimize(mesh, target=TARGET, gtol=0.0, ftol=0.0, max_iter=iterations,
-                      backend=backend, method="lbfgs")
+                      backend=backend, method=method)
     total = time.perf_counter() - start
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     rank, ranks = 0, [rss]
@@ -50,7 +49,7 @@ def worker(mesh: str, backend: str, iterations: int) -> None:
         h = result.history
         steady = [b.seconds - a.seconds for a, b in zip(h[1:], h[2:])]
         print(json.dumps({
-            "backend": backend, "ranks": len(ranks),
+            "backend": backend, "ranks": len(ranks), "method": method,
             "cells": int(len(result.problem.tracked_cells)),
             "iterations": result.iterations, "J": result.J, "total_seconds": total,
             "setup_seconds": h[0].seconds, "seconds_per_iteration": sum(steady) / len(steady),
@@ -58,8 +57,8 @@ def worker(mesh: str, backend: str, iterations: int) -> None:
             "peak_rss_per_rank": max(ranks)}))
 
 
-def run(mesh: str, backend: str, ranks: int, iterations: int) -> dict:
-    command = [sys.executable, __file__, "--worker", mesh, backend, str(iterations)]
+def run(mesh: str, backend: str, ranks: int, iterations: int, method: str) -> dict:
+    command = [sys.executable, __file__, "--worker", mesh, backend, str(iterations), method]
     if backend == "petsc":
         command = [*MPIEXEC, "-n", str(ranks), *command]
     out = subprocess.run(command, capture_output=True, text=True, check=True,
@@ -74,10 +73,12 @@ def main(argv=None) -> int:
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--iter", type=int, default=5)
     parser.add_argument("--out", type=Path)
-    parser.add_argument("--worker", nargs=3)
+    parser.add_argument("--methods", nargs="+", default=["lbfgs", "gauss-newton"],
+                        choices=["lbfgs", "gauss-newton", "gradient"])
+    parser.add_argument("--worker", nargs=4)
     args = parser.parse_args(argv)
     if args.worker:
-        worker(args.worker[0], args.worker[1], int(args.worker[2]))
+        worker(args.worker[0], args.worker[1], int(args.worker[2]), args.worker[3])
         return 0
     sys.path.insert(0, str(ROOT / "bench"))
     sys.path.insert(0, str(ROOT))
@@ -90,15 +91,19 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as folder:
         mesh = str(Path(folder) / "cube.vtu")
         meshio.write(mesh, meshio.Mesh(points, [("tetra", cells)]))
-        rows = [run(mesh, "serial", 1, args.iter)]
-        rows += [run(mesh, "petsc", p, args.iter) for p in args.ranks]
-    serial = rows[0]
-    print(f"strong scaling: {serial['cells']} tetrahedra, {args.iter} iterations,"
+        rows = []
+        for method in args.methods:
+            rows.append(run(mesh, "serial", 1, args.iter, method))
+            rows += [run(mesh, "petsc", p, args.iter, method) for p in args.ranks]
+    print(f"strong scaling: {rows[0]['cells']} tetrahedra, {args.iter} iterations,"
           f" {os.cpu_count()} cores")
-    print(f"{'backend':8} {'ranks':>5} {'s/iter':>8} {'solve s':>8} {'setup s':>8}"
-          f" {'peak RSS/rank':>14} {'of serial':>9} {'J':>12}")
+    print(f"{'method':12} {'backend':8} {'ranks':>5} {'s/iter':>8} {'solve s':>8}"
+          f" {'setup s':>8} {'peak RSS/rank':>14} {'of serial':>9} {'J':>12}")
     for r in rows:
-        print(f"{r['backend']:8} {r['ranks']:5d} {r['seconds_per_iteration']:8.3f}"
+        serial = next(s for s in rows if s["method"] == r["method"]
+                      and s["backend"] == "serial")
+        print(f"{r['method']:12} {r['backend']:8} {r['ranks']:5d}"
+              f" {r['seconds_per_iteration']:8.3f}"
               f" {r['solve_seconds']:8.3f} {r['setup_seconds']:8.2f}"
               f" {r['peak_rss_per_rank'] / 2**30:11.2f} GiB"
               f" {r['peak_rss_per_rank'] / serial['peak_rss_per_rank']:9.2f}"

@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from preshape_cli.errors import ConvergenceError
+from preshape_cli.parallel.metric import cg_solver
 from preshape_cli.parallel.terms import PartitionedTerm
 from preshape_cli.solve.gauss_newton import LevenbergMarquardt
 
@@ -82,12 +83,7 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
         """CG with ``preconditioner`` (``jacobi``, ``gamg``) from U = 0, in the
         unpreconditioned residual norm; options prefix ``gn_`` (``-gn_ksp_*``)."""
         PETSc = self.PETSc
-        ksp = PETSc.KSP().create(comm=self.session.comm)
-        ksp.setOptionsPrefix("gn_")
-        ksp.setType("cg")
-        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
-        ksp.getPC().setType(preconditioner)
-        ksp.setInitialGuessNonzero(False)
+        ksp = cg_solver(PETSc, self.session.comm, preconditioner, warm=False, prefix="gn_")
         options = PETSc.Options()
         for name, value in GAMG_OPTIONS.items():
             if preconditioner == "gamg" and not options.hasName(name):

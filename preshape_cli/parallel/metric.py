@@ -66,6 +66,21 @@ def element_matrices(points: np.ndarray, cells: np.ndarray, mu: np.ndarray,
                  for blocks in (metric, mass))
 
 
+def cg_solver(PETSc, comm, preconditioner: str, warm: bool, prefix: str | None = None):
+    """A KSP CG on ``comm`` with PC ``preconditioner`` (``jacobi``, ``gamg``) that
+    measures the unpreconditioned residual norm (as scipy's CG and pyamg do), from the
+    given guess (``warm``) or from 0, options prefix ``prefix``; the caller sets the
+    operator and tolerances, then ``setFromOptions``."""
+    ksp = PETSc.KSP().create(comm=comm)
+    if prefix is not None:
+        ksp.setOptionsPrefix(prefix)
+    ksp.setType("cg")
+    ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+    ksp.getPC().setType(preconditioner)
+    ksp.setInitialGuessNonzero(warm)
+    return ksp
+
+
 class PetscMetric:
     """``(alpha_LE K_mu + alpha_L2 M) U = b`` on the free dofs, distributed over the ranks.
 
@@ -115,18 +130,14 @@ class PetscMetric:
     def _ksp(self, solver: str, rtol: float | None):
         """CG with GAMG (``auto``, ``amg``) or Jacobi (``cg``) on the metric matrix,
         to ``rtol`` in the unpreconditioned residual norm, warm-started."""
-        PETSc = self.PETSc
-        ksp = PETSc.KSP().create(comm=self.session.comm)
-        ksp.setOperators(self.matrices[0])
-        ksp.setType("cg")
-        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         jacobi = solver == "cg"
+        ksp = cg_solver(self.PETSc, self.session.comm, "jacobi" if jacobi else "gamg",
+                        warm=True)
+        ksp.setOperators(self.matrices[0])
         default = CG_RTOL if jacobi else AMG_RTOL
         ksp.setTolerances(rtol=default if rtol is None else rtol, atol=0.0,
                           max_it=10 * max(self.layout.n_free * self.dim, 1) if jacobi
                           else GAMG_MAX_IT)
-        ksp.getPC().setType("jacobi" if jacobi else "gamg")
-        ksp.setInitialGuessNonzero(True)
         ksp.setFromOptions()
         return ksp
 
