@@ -56,8 +56,7 @@ class ParallelDescent(Descent):
 
     def build_newton(self) -> PetscLevenbergMarquardt:
         return PetscLevenbergMarquardt(self.session, self.problem, self.objective,
-                                       self.metric, self.layout, self.options.solver,
-                                       self.options.linear_rtol)
+                                       self.metric, self.layout, self.options.linear_rtol)
 
     def trial_value(self, candidate: np.ndarray) -> float:
         """J alone at a line-search trial: a rank's degenerate cell must give +inf on

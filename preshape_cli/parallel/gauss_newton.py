@@ -18,10 +18,10 @@ solve of ``(P H P + lambda A) U = b``:
   ``[ETA_MIN, ETA_MAX]``, at most ``CG_MAX_ITERATIONS``, a truncated solve kept as the
   serial one is: CG from 0 gives a descent direction at every iteration) or to
   ``--linear-rtol`` when given, in the unpreconditioned residual norm as scipy's CG
-  measures it. The preconditioner of ``--solver auto`` is Jacobi: the matrix is new
-  every iteration, and a GAMG set-up per iteration costs more than the CG iterations it
-  saves (:data:`AUTO_PC`; ``--solver amg`` takes GAMG, with the rigid motions as
-  near-null space);
+  measures it. The preconditioner is Jacobi: the matrix is new every iteration, a
+  GAMG set-up per iteration costs more than the CG iterations it saves on the sample
+  cube and the distorted square, and GAMG's smoothers can make CG fail
+  (:data:`PRECONDITIONER`);
 - U is gathered onto every rank as the metric solve's is, so the predicted decrease
   ``t b.U - t^2/2 U.PHP.U`` (``b.U`` on the replicated vectors, ``U.PHP.U`` summed
   element by element over the ranks) and the damping's updates are the same on all
@@ -37,16 +37,16 @@ from preshape_cli.parallel.metric import cg_solver
 from preshape_cli.parallel.terms import PartitionedTerm
 from preshape_cli.solve.gauss_newton import LevenbergMarquardt
 
-#: The preconditioner of the damped system's CG for each ``--solver``: ``auto`` Jacobi
-#: (measured in docs/large-meshes.md: faster than GAMG on the sample cube and the
-#: distorted square, where each iteration's new matrix would need a new GAMG set-up).
-AUTO_PC = {"auto": "jacobi", "cg": "jacobi", "amg": "gamg"}
-
-
-#: GAMG's Chebyshev smoothers on the damped system: the largest eigenvalue estimate
-#: times 1.2, not PETSc's 1.1 (with 1.1, CG stops at its 5th iteration with an
-#: indefinite preconditioner on the distorted square's first step). Set unless given.
-GAMG_OPTIONS = {"gn_mg_levels_ksp_chebyshev_esteig": "0,0.1,0,1.2"}
+#: The preconditioner of the damped system's CG, whatever ``--solver``: Jacobi. Measured
+#: on one rank (docs/large-meshes.md): a direction on the sample cube 0.25 s with Jacobi
+#: (36 CG iterations) against 0.36 s with GAMG (6), on the distorted square 0.017 s
+#: against 0.025 s: the matrix is new every iteration, and GAMG's set-up costs more
+#: than the iterations it saves. GAMG's Chebyshev smoothers also stop CG with an
+#: indefinite preconditioner on these systems (the square's first step; with the
+#: boundary fixed, even with the eigenvalue bound at 1.2 times its estimate).
+#: ``PETSC_OPTIONS="-gn_pc_type gamg"`` still selects it (the rigid motions are then
+#: its near-null space).
+PRECONDITIONER = "jacobi"
 
 
 class PetscLevenbergMarquardt(LevenbergMarquardt):
@@ -56,12 +56,12 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
     ``objective`` the :class:`~preshape_cli.parallel.terms.ParallelObjective` (its terms on
     this rank's cells), ``metric`` the :class:`~preshape_cli.parallel.metric.PetscMetric`
     whose matrix A damps the step, ``layout`` the
-    :class:`~preshape_cli.parallel.partition.Layout`, ``solver`` ``auto``, ``cg`` or
-    ``amg`` (:data:`AUTO_PC`), ``linear_rtol`` as serial. Directions are reduced dof
-    vectors (node-major free dofs), whole on every rank.
+    :class:`~preshape_cli.parallel.partition.Layout`, ``linear_rtol`` as serial (the
+    preconditioner is :data:`PRECONDITIONER` whatever ``--solver``). Directions are
+    reduced dof vectors (node-major free dofs), whole on every rank.
     """
 
-    def __init__(self, session, problem, objective, metric, layout, solver: str = "auto",
+    def __init__(self, session, problem, objective, metric, layout,
                  linear_rtol: float | None = None):
         self.use_terms(problem, objective, linear_rtol)
         self.session, self.PETSc = session, session.PETSc
@@ -71,25 +71,15 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
         self.cell_free = layout.petsc_node[cells] >= 0
         self.owned_nodes = layout.owned_nodes
         self.system = None
-        self.ksp = self._ksp(AUTO_PC.get(solver, "jacobi"))
+        self.ksp = cg_solver(self.PETSc, session.comm, PRECONDITIONER, warm=False,
+                             prefix="gn_")
+        self.ksp.setFromOptions()
 
     @staticmethod
     def kernel(term):
         """The rank's restricted term inside a :class:`PartitionedTerm` (the density term
         is itself the rank's)."""
         return term.term if isinstance(term, PartitionedTerm) else term
-
-    def _ksp(self, preconditioner: str):
-        """CG with ``preconditioner`` (``jacobi``, ``gamg``) from U = 0, in the
-        unpreconditioned residual norm; options prefix ``gn_`` (``-gn_ksp_*``)."""
-        PETSc = self.PETSc
-        ksp = cg_solver(PETSc, self.session.comm, preconditioner, warm=False, prefix="gn_")
-        options = PETSc.Options()
-        for name, value in GAMG_OPTIONS.items():
-            if preconditioner == "gamg" and not options.hasName(name):
-                options.setValue(name, value)
-        ksp.setFromOptions()
-        return ksp
 
     def damped_matrix(self, local: np.ndarray, metric) -> tuple[object, float]:
         """``P H P + lambda A`` as a distributed matrix from the rank's element matrices
