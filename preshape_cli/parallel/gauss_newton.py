@@ -81,9 +81,10 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
         is itself the rank's)."""
         return term.term if isinstance(term, PartitionedTerm) else term
 
-    def damped_matrix(self, local: np.ndarray, metric) -> tuple[object, float]:
-        """``P H P + lambda A`` as a distributed matrix from the rank's element matrices
-        ``local`` (m, k+1, d, k+1, d) and the assembled metric; and ``lambda``."""
+    def damped_matrix(self, local: np.ndarray, metric):
+        """``P H P + lambda A`` (a distributed Mat, the metric's rows and pattern) from
+        the rank's element matrices ``local`` (m, k+1, d, k+1, d) and the assembled
+        metric, ``lambda = damping tr(PHP) / tr(A)`` with both traces global."""
         PETSc = self.PETSc
         a = metric.matrices[0]
         trace_h = self.session.sum(float(np.sum(np.einsum("maiai->ma", local)
@@ -99,14 +100,14 @@ class PetscLevenbergMarquardt(LevenbergMarquardt):
                                         local.reshape(m, size, size),
                                         addv=PETSc.InsertMode.ADD_VALUES)
         self.system.assemble()
-        return self.system, damping
+        return self.system
 
     def direction(self, points: np.ndarray, rhs: np.ndarray, metric) -> np.ndarray:
         """The reduced step U of ``(P H P + lambda A) U = rhs`` at ``points`` (N, d), on
         every rank, with ``metric`` the assembled PetscMetric (A); keeps the predicted
         decrease's slope and curvature for :meth:`update`."""
         local = self.element_blocks(points)
-        system, _ = self.damped_matrix(local, metric)
+        system = self.damped_matrix(local, metric)
         rtol, cap = self.forcing(float(np.linalg.norm(rhs)))
         ksp = self.ksp
         ksp.setOperators(system)
