@@ -220,10 +220,14 @@ class Descent(DescentFigures):
             initial = capped_step(initial, self.length * direction,
                                   node_sizes(self.points, problem.metric_cells))
         slope = float(np.sum(self.gradient * direction))  # of the scaled quantities
-        return backtracking(self.points, self.length * direction, self.value, slope, initial,
-                            self.trial_value, self.admissible, retract=problem.project,
-                            sigma=o.armijo, max_trials=o.max_trials,
-                            repair=self.hold if self.floor is not None else None)
+        result = backtracking(self.points, self.length * direction, self.value, slope,
+                              initial, self.trial_value, self.admissible,
+                              retract=problem.project, sigma=o.armijo,
+                              max_trials=o.max_trials,
+                              repair=self.hold if self.floor is not None else None)
+        if result.accepted:
+            problem.anchor_projection()
+        return result
 
     def advance(self) -> bool:
         """One line search along the search direction; False when no step is admissible.
