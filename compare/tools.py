@@ -285,6 +285,36 @@ def tmop_mesh(points, cells, fix_orientation: bool = True):
     return mesh, fec, fes, x
 
 
+def tmop_newton(fes, integrator, rules, geometry, quad_order: int, max_iter: int,
+                min_det=None):
+    """The nonlinear form of ``integrator`` with every boundary node fixed and its TMOP
+    Newton solver (MINRES inside, relative tolerance 1e-10, at most ``max_iter``
+    iterations; ``min_det`` a ``doublep`` the untangling metrics share): form, solver and
+    the linear solver (kept alive by the caller, as PyMFEM needs)."""
+    import mfem.ser as mfem
+
+    tmop = mfem.tmop
+    form = mfem.NonlinearForm(fes)
+    form.AddDomainIntegrator(integrator)
+    form.SetEssentialBC(mfem.intArray([1]))  # every boundary node fixed
+    linear = mfem.MINRESSolver()
+    linear.SetMaxIter(100)
+    linear.SetRelTol(1e-12)
+    linear.SetAbsTol(0.0)
+    linear.SetPrintLevel(-1)
+    solver = tmop.TMOPNewtonSolver(rules.Get(geometry, quad_order), 0)
+    solver.SetIntegrationRules(rules, quad_order)
+    solver.SetPreconditioner(linear)
+    solver.SetMaxIter(max_iter)
+    solver.SetRelTol(1e-10)
+    solver.SetAbsTol(0.0)
+    solver.SetPrintLevel(-1)
+    if min_det is not None:
+        solver.SetMinDetPtr(min_det.cast())
+    solver.SetOperator(form)
+    return form, solver, linear
+
+
 def run_tmop(points, cells, target: str, metric_id: int, gamma: float | None = None,
              max_iter: int = 200, quad_order: int | None = None) -> Run:
     """MFEM TMOP (PyMFEM's mfem.ser), boundary fixed, P1 nodes, Newton + MINRES.
@@ -327,22 +357,8 @@ def run_tmop(points, cells, target: str, metric_id: int, gamma: float | None = N
     integrator = tmop.TMOP_Integrator(metric, target_c)
     rules = mfem.IntegrationRules(0, mfem.Quadrature1D.GaussLobatto)
     integrator.SetIntegrationRules(rules, quad_order)
-    form = mfem.NonlinearForm(fes)
-    form.AddDomainIntegrator(integrator)
-    form.SetEssentialBC(mfem.intArray([1]))  # every boundary node fixed
-    linear = mfem.MINRESSolver()
-    linear.SetMaxIter(100)
-    linear.SetRelTol(1e-12)
-    linear.SetAbsTol(0.0)
-    linear.SetPrintLevel(-1)
-    solver = tmop.TMOPNewtonSolver(rules.Get(fes.GetFE(0).GetGeomType(), quad_order), 0)
-    solver.SetIntegrationRules(rules, quad_order)
-    solver.SetPreconditioner(linear)
-    solver.SetMaxIter(max_iter)
-    solver.SetRelTol(1e-10)
-    solver.SetAbsTol(0.0)
-    solver.SetPrintLevel(-1)
-    solver.SetOperator(form)
+    form, solver, linear = tmop_newton(fes, integrator, rules,
+                                       fes.GetFE(0).GetGeomType(), quad_order, max_iter)
     energy0 = form.GetGridFunctionEnergy(x)
     start = time.perf_counter()
     solver.Mult(mfem.Vector(0), x.GetTrueVector())
@@ -411,23 +427,8 @@ def run_tmop_untangle(points, cells, setup: str, max_iter: int = 200) -> Run:
         integrator.ComputeUntangleMetricQuantiles(x, fes)
     if mid == 313:  # its second derivatives are not implemented (the miniapp's -fd)
         integrator.EnableFiniteDifferences(x)
-    form = mfem.NonlinearForm(fes)
-    form.AddDomainIntegrator(integrator)
-    form.SetEssentialBC(mfem.intArray([1]))  # every boundary node fixed
-    linear = mfem.MINRESSolver()
-    linear.SetMaxIter(100)
-    linear.SetRelTol(1e-12)
-    linear.SetAbsTol(0.0)
-    linear.SetPrintLevel(-1)
-    solver = tmop.TMOPNewtonSolver(rules.Get(geometry, quad_order), 0)
-    solver.SetIntegrationRules(rules, quad_order)
-    solver.SetPreconditioner(linear)
-    solver.SetMaxIter(max_iter)
-    solver.SetRelTol(1e-10)
-    solver.SetAbsTol(0.0)
-    solver.SetPrintLevel(-1)
-    solver.SetMinDetPtr(min_det.cast())
-    solver.SetOperator(form)
+    form, solver, linear = tmop_newton(fes, integrator, rules, geometry, quad_order,
+                                       max_iter, min_det)
     start = time.perf_counter()
     solver.Mult(mfem.Vector(0), x.GetTrueVector())
     seconds = time.perf_counter() - start
