@@ -243,7 +243,7 @@ def compare_md(results: list[dict], cases: list[Case], info: dict, total: float,
         "- **connectivity**: a row whose tool changed the cells is left out (the judge "
         "needs the same cells).",
         "- **time**: wall time, the faster of two runs (one run when the first took "
-        f"over {ONE_RUN_SECONDS:.0f} s, to keep `make compare` under 15 minutes); for "
+        f"over {ONE_RUN_SECONDS:.0f} s, to keep `make compare` short); for "
         "gmsh, mmg and TMOP the optimizer call alone (in-process), for preshape the "
         "whole CLI command.",
         "",
